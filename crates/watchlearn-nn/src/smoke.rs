@@ -27,7 +27,7 @@ pub struct SmokeConfig {
 impl Default for SmokeConfig {
     fn default() -> Self {
         Self {
-            steps: 150,
+            steps: 300,
             batch_size: 16,
             image_size: 32,
             learning_rate: 3e-3,

@@ -61,6 +61,11 @@ pub enum Command {
     },
     /// Check the learning stack end to end: train a small conv net on synthetic images.
     Smoke,
+    /// The robot model: kinematics queries.
+    Robot {
+        #[command(subcommand)]
+        action: RobotAction,
+    },
     /// Inspect configuration.
     Config {
         #[command(subcommand)]
@@ -72,4 +77,14 @@ pub enum Command {
 pub enum ConfigAction {
     /// Print the effective config (defaults, then --config FILE, then flags) as TOML.
     Print,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum RobotAction {
+    /// Forward kinematics: link8 (flange) and hand poses, base at the world origin, as JSON.
+    Fk {
+        /// JSON file: `[[q1, ..., q7], ...]`, radians.
+        #[arg(long, value_name = "FILE")]
+        joints: PathBuf,
+    },
 }

@@ -5,6 +5,7 @@
 mod cli;
 mod commands;
 mod config;
+mod output;
 mod progress;
 
 use std::io::IsTerminal;
@@ -17,6 +18,7 @@ fn main() -> ExitCode {
     init_logging(cli.global.verbosity());
     match commands::run(cli) {
         Ok(()) => ExitCode::SUCCESS,
+        Err(err) if output::is_broken_pipe(&err) => ExitCode::SUCCESS,
         Err(err) => {
             // `{:#}` joins the context chain on one line: "reading cfg.toml: unknown field".
             eprintln!("error: {err:#}");

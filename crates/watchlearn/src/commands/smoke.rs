@@ -13,7 +13,7 @@ pub fn run(config: &SmokeConfig, runtime: &Runtime, quiet: bool) -> anyhow::Resu
     })
     .context("smoke check")?;
     bar.finish_and_clear();
-    println!(
+    crate::output::println(&format!(
         "smoke ok: {} steps in {:.2}s on {}, {} parameters; loss {:.4} -> {:.4}, IoU {:.3} -> {:.3}",
         report.steps,
         report.seconds,
@@ -23,6 +23,5 @@ pub fn run(config: &SmokeConfig, runtime: &Runtime, quiet: bool) -> anyhow::Resu
         report.final_loss,
         report.initial_iou,
         report.final_iou
-    );
-    Ok(())
+    ))
 }

@@ -1,0 +1,8 @@
+//! The watchlearn simulator: a Franka Panda workcell with place and pour tasks, RGB-D cameras,
+//! a human demonstrator, and the `Env` API that policies are trained and judged in.
+//!
+//! Owns the robot model (URDF, FK, Jacobian, IK), physics (rapier), rendering, tasks and
+//! demonstrators. Must not touch libtorch: everything learned lives in other crates, and this
+//! crate's tests build and run without it.
+
+pub mod robot;

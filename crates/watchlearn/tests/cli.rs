@@ -1,0 +1,115 @@
+//! The binary's contract with its user: one-line errors and non-zero exits on bad input,
+//! machine-readable output where promised.
+
+use std::process::{Command, Output};
+
+fn watchlearn(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_watchlearn"))
+        .args(args)
+        .env_remove("WATCHLEARN_CONFIG")
+        .output()
+        .unwrap()
+}
+
+fn stderr_line(out: &Output) -> String {
+    let text = String::from_utf8_lossy(&out.stderr).trim().to_string();
+    assert_eq!(
+        text.lines().count(),
+        1,
+        "expected one line on stderr, got:\n{text}"
+    );
+    assert!(!text.contains("panicked"), "{text}");
+    text
+}
+
+#[test]
+fn unavailable_cuda_device_is_a_one_line_error() {
+    // No machine has 100 GPUs, so this fails with or without CUDA.
+    let out = watchlearn(&["--device", "cuda:99", "info"]);
+    assert!(!out.status.success());
+    let err = stderr_line(&out);
+    assert!(
+        err.starts_with("error: device cuda:99 requested but"),
+        "{err}"
+    );
+}
+
+#[test]
+fn info_json_reports_libtorch_2_11() {
+    let out = watchlearn(&["--device", "cpu", "info", "--json"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let info: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(
+        info["libtorch"]["version"]
+            .as_str()
+            .unwrap()
+            .starts_with("2.11.0"),
+        "{info}"
+    );
+    assert_eq!(info["device"], "cpu");
+}
+
+#[test]
+fn robot_fk_prints_flange_and_hand_poses_and_rejects_bad_files() {
+    let dir = std::env::temp_dir().join(format!("watchlearn-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let good = dir.join("joints.json");
+    std::fs::write(&good, "[[0, 0, 0, -0.5, 0, 0, 0]]").unwrap();
+    let out = watchlearn(&["robot", "fk", "--joints", good.to_str().unwrap()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let fk: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let pos: Vec<f64> =
+        serde_json::from_value(fk["configs"][0]["panda_link8"]["pos"].clone()).unwrap();
+    let quat: Vec<f64> =
+        serde_json::from_value(fk["configs"][0]["panda_hand"]["quat_xyzw"].clone()).unwrap();
+    assert_eq!(pos.len(), 3);
+    assert!((quat.iter().map(|q| q * q).sum::<f64>() - 1.0).abs() < 1e-9);
+
+    for (content, expected) in [
+        (
+            "[[0, 0, 0, -0.5, 0, 0]]",
+            "configuration 0 has 6 joint values, expected 7",
+        ),
+        (
+            "[[0, 0, 0, 0.5, 0, 0, 0]]",
+            "configuration 0 q4 = 0.5 is outside its limits",
+        ),
+        ("{\"q\": 1}", "expected a JSON list of 7-number lists"),
+    ] {
+        let bad = dir.join("bad.json");
+        std::fs::write(&bad, content).unwrap();
+        let out = watchlearn(&["robot", "fk", "--joints", bad.to_str().unwrap()]);
+        assert!(!out.status.success());
+        let err = stderr_line(&out);
+        assert!(err.contains("bad.json") && err.contains(expected), "{err}");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn config_print_round_trips_and_unknown_keys_fail_with_file_and_line() {
+    let out = watchlearn(&["--seed", "5", "config", "print"]);
+    assert!(out.status.success());
+    let printed = String::from_utf8(out.stdout).unwrap();
+    assert!(printed.contains("seed = 5"), "{printed}");
+    let dir = std::env::temp_dir().join(format!("watchlearn-cfg-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("run.toml");
+    std::fs::write(&file, "[runtime]\nseed = 1\nsead = 3\n").unwrap();
+    let out = watchlearn(&["--config", file.to_str().unwrap(), "config", "print"]);
+    assert!(!out.status.success());
+    let err = stderr_line(&out);
+    assert!(
+        err.contains("run.toml: line 3") && err.contains("unknown field `sead`"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
