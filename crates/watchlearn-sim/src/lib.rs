@@ -5,4 +5,6 @@
 //! demonstrators. Must not touch libtorch: everything learned lives in other crates, and this
 //! crate's tests build and run without it.
 
+mod convert;
+pub mod render;
 pub mod robot;
