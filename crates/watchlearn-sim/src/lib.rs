@@ -6,5 +6,7 @@
 //! crate's tests build and run without it.
 
 mod convert;
+pub mod physics;
+pub mod place;
 pub mod render;
 pub mod robot;

@@ -28,10 +28,18 @@ impl Mesh {
     pub fn of(shape: &ShapeKind) -> Self {
         let mut mesh = Mesh::default();
         match *shape {
-            ShapeKind::Cuboid { half_extents: [x, y, z] } => mesh.cuboid(x, y, z),
-            ShapeKind::Cylinder { radius, half_length } => mesh.cylinder(radius, half_length),
+            ShapeKind::Cuboid {
+                half_extents: [x, y, z],
+            } => mesh.cuboid(x, y, z),
+            ShapeKind::Cylinder {
+                radius,
+                half_length,
+            } => mesh.cylinder(radius, half_length),
             ShapeKind::Sphere { radius } => mesh.sphere_cap(radius, 0.0, 0.0, PI),
-            ShapeKind::Capsule { radius, half_length } => {
+            ShapeKind::Capsule {
+                radius,
+                half_length,
+            } => {
                 mesh.cylinder_side(radius, half_length);
                 mesh.sphere_cap(radius, half_length, 0.0, PI / 2.0);
                 mesh.sphere_cap(radius, -half_length, PI / 2.0, PI);
@@ -69,7 +77,12 @@ impl Mesh {
                 let mut n = [0.0; 3];
                 n[axis] = sign;
                 let n = Vector3::from(n);
-                let (a, b, c, d) = (corner(-1.0, -1.0), corner(1.0, -1.0), corner(1.0, 1.0), corner(-1.0, 1.0));
+                let (a, b, c, d) = (
+                    corner(-1.0, -1.0),
+                    corner(1.0, -1.0),
+                    corner(1.0, 1.0),
+                    corner(-1.0, 1.0),
+                );
                 self.push(a, b, c, n);
                 self.push(a, c, d, n);
             }
@@ -109,14 +122,19 @@ impl Mesh {
         let point = |ring: usize, seg: usize| {
             let theta = theta0 + (theta1 - theta0) * ring as f64 / rings as f64;
             let phi = 2.0 * PI * seg as f64 / SEGMENTS as f64;
-            Point3::new(r * theta.sin() * phi.cos(), r * theta.sin() * phi.sin(), z0 + r * theta.cos())
+            Point3::new(
+                r * theta.sin() * phi.cos(),
+                r * theta.sin() * phi.sin(),
+                z0 + r * theta.cos(),
+            )
         };
         let centre = Point3::new(0.0, 0.0, z0);
         for ring in 0..rings {
             for seg in 0..SEGMENTS {
                 let (a, b) = (point(ring, seg), point(ring, seg + 1));
                 let (c, d) = (point(ring + 1, seg), point(ring + 1, seg + 1));
-                let out = ((a.coords + b.coords + c.coords + d.coords) / 4.0 - centre.coords).normalize();
+                let out =
+                    ((a.coords + b.coords + c.coords + d.coords) / 4.0 - centre.coords).normalize();
                 self.push(a, c, d, out);
                 self.push(a, d, b, out);
             }
@@ -133,7 +151,12 @@ mod tests {
     fn volume(mesh: &Mesh) -> f64 {
         mesh.triangles
             .iter()
-            .map(|t| t.vertices[0].coords.dot(&t.vertices[1].coords.cross(&t.vertices[2].coords)) / 6.0)
+            .map(|t| {
+                t.vertices[0]
+                    .coords
+                    .dot(&t.vertices[1].coords.cross(&t.vertices[2].coords))
+                    / 6.0
+            })
             .sum()
     }
 
@@ -141,13 +164,33 @@ mod tests {
     fn tessellations_are_closed_outward_and_close_to_the_true_volume() {
         let r = 0.05;
         for (shape, exact) in [
-            (ShapeKind::Cuboid { half_extents: [0.1, 0.2, 0.3] }, 0.2 * 0.4 * 0.6),
-            (ShapeKind::Cylinder { radius: r, half_length: 0.1 }, PI * r * r * 0.2),
+            (
+                ShapeKind::Cuboid {
+                    half_extents: [0.1, 0.2, 0.3],
+                },
+                0.2 * 0.4 * 0.6,
+            ),
+            (
+                ShapeKind::Cylinder {
+                    radius: r,
+                    half_length: 0.1,
+                },
+                PI * r * r * 0.2,
+            ),
             (ShapeKind::Sphere { radius: r }, 4.0 / 3.0 * PI * r.powi(3)),
-            (ShapeKind::Capsule { radius: r, half_length: 0.1 }, PI * r * r * 0.2 + 4.0 / 3.0 * PI * r.powi(3)),
+            (
+                ShapeKind::Capsule {
+                    radius: r,
+                    half_length: 0.1,
+                },
+                PI * r * r * 0.2 + 4.0 / 3.0 * PI * r.powi(3),
+            ),
         ] {
             let v = volume(&Mesh::of(&shape));
-            assert!(v > 0.0 && (v - exact).abs() / exact < 0.03, "{shape:?}: {v} vs {exact}");
+            assert!(
+                v > 0.0 && (v - exact).abs() / exact < 0.03,
+                "{shape:?}: {v} vs {exact}"
+            );
         }
     }
 }

@@ -23,9 +23,17 @@ pub struct Rasterizer {
 fn shape_key(shape: &ShapeKind) -> [u64; 4] {
     let b = |v: f64| v.to_bits();
     match *shape {
-        ShapeKind::Cuboid { half_extents: [x, y, z] } => [0, b(x), b(y), b(z)],
-        ShapeKind::Cylinder { radius, half_length } => [1, b(radius), b(half_length), 0],
-        ShapeKind::Capsule { radius, half_length } => [2, b(radius), b(half_length), 0],
+        ShapeKind::Cuboid {
+            half_extents: [x, y, z],
+        } => [0, b(x), b(y), b(z)],
+        ShapeKind::Cylinder {
+            radius,
+            half_length,
+        } => [1, b(radius), b(half_length), 0],
+        ShapeKind::Capsule {
+            radius,
+            half_length,
+        } => [2, b(radius), b(half_length), 0],
         ShapeKind::Sphere { radius } => [3, b(radius), 0, 0],
     }
 }
@@ -50,7 +58,10 @@ impl Rasterizer {
         let light = Vector3::from(scene.light_direction).normalize();
         let world_to_cam = camera.pose.0.inverse();
         for item in &scene.items {
-            let mesh = self.meshes.entry(shape_key(&item.shape)).or_insert_with(|| Mesh::of(&item.shape));
+            let mesh = self
+                .meshes
+                .entry(shape_key(&item.shape))
+                .or_insert_with(|| Mesh::of(&item.shape));
             let to_cam = world_to_cam * item.pose;
             for tri in &mesh.triangles {
                 let n_cam = to_cam.rotation * tri.normal;
@@ -61,7 +72,11 @@ impl Rasterizer {
                 }
                 let n_world = item.pose.rotation * tri.normal;
                 let shade = scene.ambient + scene.diffuse * n_world.dot(&light).max(0.0) as f32;
-                let rgb = [to_u8(item.rgb[0] * shade), to_u8(item.rgb[1] * shade), to_u8(item.rgb[2] * shade)];
+                let rgb = [
+                    to_u8(item.rgb[0] * shade),
+                    to_u8(item.rgb[1] * shade),
+                    to_u8(item.rgb[2] * shade),
+                ];
                 let mut clipped = [Point3::origin(); 4];
                 let count = clip_near(&v, &mut clipped);
                 let project = |p: &Point3<f64>| ScreenVertex {
@@ -72,7 +87,12 @@ impl Rasterizer {
                 if count >= 3 {
                     let s0 = project(&clipped[0]);
                     for i in 1..count - 1 {
-                        fill(frame, [s0, project(&clipped[i]), project(&clipped[i + 1])], rgb, item.label);
+                        fill(
+                            frame,
+                            [s0, project(&clipped[i]), project(&clipped[i + 1])],
+                            rgb,
+                            item.label,
+                        );
                     }
                 }
             }
@@ -110,9 +130,17 @@ fn fill(frame: &mut Frame, t: [ScreenVertex; 3], rgb: [u8; 3], label: u16) {
     }
     let (w, h) = (frame.width as f32, frame.height as f32);
     let min_x = t.iter().map(|v| v.x).fold(f32::INFINITY, f32::min).max(0.0);
-    let max_x = t.iter().map(|v| v.x).fold(f32::NEG_INFINITY, f32::max).min(w);
+    let max_x = t
+        .iter()
+        .map(|v| v.x)
+        .fold(f32::NEG_INFINITY, f32::max)
+        .min(w);
     let min_y = t.iter().map(|v| v.y).fold(f32::INFINITY, f32::min).max(0.0);
-    let max_y = t.iter().map(|v| v.y).fold(f32::NEG_INFINITY, f32::max).min(h);
+    let max_y = t
+        .iter()
+        .map(|v| v.y)
+        .fold(f32::NEG_INFINITY, f32::max)
+        .min(h);
     if min_x >= max_x || min_y >= max_y {
         return;
     }

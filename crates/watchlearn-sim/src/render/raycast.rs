@@ -15,22 +15,36 @@ pub fn raycast_depth(scene: &Scene, camera: &Camera) -> Vec<f32> {
     let (w, h) = (k.width as usize, k.height as usize);
     let origin = to_vector(&camera.pose.0.translation.vector);
     // parry cylinders and capsules run along y; ours along z.
-    let z_to_y = nalgebra::Isometry3::rotation(nalgebra::Vector3::x() * std::f64::consts::FRAC_PI_2);
+    let z_to_y =
+        nalgebra::Isometry3::rotation(nalgebra::Vector3::x() * std::f64::consts::FRAC_PI_2);
     let shapes: Vec<(Box<dyn RayCast>, parry3d::math::Pose)> = scene
         .items
         .iter()
         .map(|item| {
             let (shape, pose): (Box<dyn RayCast>, _) = match item.shape {
-                ShapeKind::Cuboid { half_extents: [x, y, z] } => {
-                    (Box::new(Cuboid::new(parry3d::math::Vector::new(x as f32, y as f32, z as f32))), item.pose)
-                }
+                ShapeKind::Cuboid {
+                    half_extents: [x, y, z],
+                } => (
+                    Box::new(Cuboid::new(parry3d::math::Vector::new(
+                        x as f32, y as f32, z as f32,
+                    ))),
+                    item.pose,
+                ),
                 ShapeKind::Sphere { radius } => (Box::new(Ball::new(radius as f32)), item.pose),
-                ShapeKind::Cylinder { radius, half_length } => {
-                    (Box::new(Cylinder::new(half_length as f32, radius as f32)), item.pose * z_to_y)
-                }
-                ShapeKind::Capsule { radius, half_length } => {
-                    (Box::new(Capsule::new_y(half_length as f32, radius as f32)), item.pose * z_to_y)
-                }
+                ShapeKind::Cylinder {
+                    radius,
+                    half_length,
+                } => (
+                    Box::new(Cylinder::new(half_length as f32, radius as f32)),
+                    item.pose * z_to_y,
+                ),
+                ShapeKind::Capsule {
+                    radius,
+                    half_length,
+                } => (
+                    Box::new(Capsule::new_y(half_length as f32, radius as f32)),
+                    item.pose * z_to_y,
+                ),
             };
             (shape, to_pose(&pose))
         })

@@ -1,0 +1,373 @@
+//! The placement task (paper §4, "placement"): the gripper holds a USB-stick-sized object and
+//! must set it down inside a target area on a platform whose height differs from the start.
+//! Action: Δ(x, y, z) of the end effector per 20 Hz control step, bounded.
+
+use nalgebra::{Isometry3, Translation3, Vector3};
+use rand::{Rng, SeedableRng, rngs::StdRng};
+use serde::{Deserialize, Serialize};
+
+use crate::physics::{HeldObjectSpec, SUBSTEPS, Workcell};
+use crate::robot::{ArmConfig, IkConfig, PANDA_READY, RobotModel, ShapeKind, solve_ik};
+
+/// Dimensions and limits of the placement task; the `[place]` config section.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PlaceTaskConfig {
+    /// Held object (a USB stick): length, width between the fingers, thickness, metres.
+    pub object_size_m: [f64; 3],
+    pub object_mass_kg: f64,
+    /// Start of the TCP (object centre), world frame, metres.
+    pub start_m: [f64; 3],
+    /// Platform: centre (x, y), half extents (x, y), height of its top surface, metres.
+    pub platform_centre_m: [f64; 2],
+    pub platform_half_extents_m: [f64; 2],
+    pub platform_height_m: f64,
+    /// Half side of the square target area, centred on the platform, metres.
+    pub target_half_size_m: f64,
+    /// Largest |Δ| per axis per control step, metres.
+    pub max_action_m: f64,
+    /// Episode length limit, seconds of simulated time.
+    pub time_limit_s: f64,
+    /// Start perturbation d: U(±d, ±d, +d), centimetres (Tables 3–4 use 0, 3, 5).
+    pub offset_cm: f64,
+}
+
+impl Default for PlaceTaskConfig {
+    fn default() -> Self {
+        Self {
+            object_size_m: [0.05, 0.02, 0.01],
+            object_mass_kg: 0.01,
+            start_m: [0.40, -0.10, 0.30],
+            platform_centre_m: [0.60, 0.10],
+            platform_half_extents_m: [0.08, 0.08],
+            platform_height_m: 0.12,
+            target_half_size_m: 0.03,
+            max_action_m: 0.02,
+            time_limit_s: 10.0,
+            offset_cm: 0.0,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum TaskConfigError {
+    #[error("place.{field} = {value}: {reason}")]
+    Invalid {
+        field: &'static str,
+        value: String,
+        reason: &'static str,
+    },
+}
+
+/// Positive and finite (NaN is neither).
+fn is_positive(x: f64) -> bool {
+    x.is_finite() && x > 0.0
+}
+
+impl PlaceTaskConfig {
+    pub fn validate(&self) -> Result<(), TaskConfigError> {
+        let invalid = |field, value: f64, reason| {
+            Err(TaskConfigError::Invalid {
+                field,
+                value: value.to_string(),
+                reason,
+            })
+        };
+        for (i, &s) in self.object_size_m.iter().enumerate() {
+            if !(s > 0.0 && s < 0.5) {
+                return invalid(
+                    ["object_size_m[0]", "object_size_m[1]", "object_size_m[2]"][i],
+                    s,
+                    "must be in (0, 0.5) m",
+                );
+            }
+        }
+        if self.object_size_m[1] > 0.08 {
+            return invalid(
+                "object_size_m[1]",
+                self.object_size_m[1],
+                "wider than the gripper opens (0.08 m)",
+            );
+        }
+        if !is_positive(self.object_mass_kg) {
+            return invalid("object_mass_kg", self.object_mass_kg, "must be positive");
+        }
+        if !(self.platform_height_m > 0.0 && self.platform_height_m < self.start_m[2]) {
+            return invalid(
+                "platform_height_m",
+                self.platform_height_m,
+                "must be above the table and below the start",
+            );
+        }
+        if !(self.target_half_size_m > 0.0
+            && self.target_half_size_m
+                <= self.platform_half_extents_m[0].min(self.platform_half_extents_m[1]))
+        {
+            return invalid(
+                "target_half_size_m",
+                self.target_half_size_m,
+                "must be positive and fit on the platform",
+            );
+        }
+        if !(self.max_action_m > 0.0 && self.max_action_m <= 0.05) {
+            return invalid(
+                "max_action_m",
+                self.max_action_m,
+                "must be in (0, 0.05] m per step",
+            );
+        }
+        if !is_positive(self.time_limit_s) {
+            return invalid("time_limit_s", self.time_limit_s, "must be positive");
+        }
+        if !(self.offset_cm >= 0.0 && self.offset_cm <= 10.0) {
+            return invalid("offset_cm", self.offset_cm, "must be in [0, 10] cm");
+        }
+        Ok(())
+    }
+
+    pub fn target_centre(&self) -> Vector3<f64> {
+        let [x, y] = self.platform_centre_m;
+        Vector3::new(x, y, self.platform_height_m)
+    }
+}
+
+/// What the task reports each control step (cameras come with the rendering `Env`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlaceState {
+    /// Commanded TCP position (the controller's target), world frame.
+    pub tcp_target: Vector3<f64>,
+    /// Actual TCP position after the step.
+    pub tcp: Vector3<f64>,
+    pub object: Isometry3<f64>,
+    pub held: bool,
+    pub time_s: f64,
+    pub success: bool,
+    pub done: bool,
+}
+
+/// One placement episode's physics and control (no rendering).
+#[derive(Debug)]
+pub struct PlaceTask {
+    pub config: PlaceTaskConfig,
+    model: RobotModel,
+    workcell: Workcell,
+    q: ArmConfig,
+    tcp_target: Vector3<f64>,
+    tcp_orientation: nalgebra::UnitQuaternion<f64>,
+    tcp_link: usize,
+    finger_opening: f64,
+    steps: usize,
+    ik: IkConfig,
+    success: bool,
+}
+
+/// Speeds below which the released object counts as at rest.
+const REST_LINEAR_M_S: f64 = 0.01;
+const REST_ANGULAR_RAD_S: f64 = 0.1;
+
+impl PlaceTask {
+    /// A new episode; `seed` draws the start offset. Same seed, same episode.
+    pub fn reset(config: &PlaceTaskConfig, seed: u64) -> Result<Self, TaskConfigError> {
+        config.validate()?;
+        let model = RobotModel::panda();
+        let tcp_link = model
+            .link_index("panda_hand_tcp")
+            .expect("Panda has a TCP frame");
+        let mut rng = StdRng::seed_from_u64(seed);
+        let d = config.offset_cm / 100.0;
+        let offset = if d > 0.0 {
+            Vector3::new(
+                rng.random_range(-d..=d),
+                rng.random_range(-d..=d),
+                rng.random_range(0.0..=d),
+            )
+        } else {
+            Vector3::zeros()
+        };
+        let start = Vector3::from(config.start_m) + offset;
+        let orientation = model.link_pose(&PANDA_READY, tcp_link).rotation;
+        let target = Isometry3::from_parts(Translation3::from(start), orientation);
+        let ik = IkConfig::default();
+        let q = solve_ik(
+            &model,
+            tcp_link,
+            &target,
+            &PANDA_READY,
+            &PANDA_READY,
+            &IkConfig {
+                max_iterations: 500,
+                ..ik
+            },
+        )
+        .q;
+        let [ox, oy, oz] = config.object_size_m;
+        let finger_opening = oy / 2.0;
+        let [px, py] = config.platform_centre_m;
+        let [hx, hy] = config.platform_half_extents_m;
+        let h = config.platform_height_m;
+        let scenery = [
+            // Table top at z = 0.
+            (
+                ShapeKind::Cuboid {
+                    half_extents: [1.0, 1.0, 0.02],
+                },
+                Isometry3::translation(0.3, 0.0, -0.02),
+            ),
+            (
+                ShapeKind::Cuboid {
+                    half_extents: [hx, hy, h / 2.0],
+                },
+                Isometry3::translation(px, py, h / 2.0),
+            ),
+        ];
+        let object = HeldObjectSpec {
+            shape: ShapeKind::Cuboid {
+                half_extents: [ox / 2.0, oy / 2.0, oz / 2.0],
+            },
+            mass_kg: config.object_mass_kg,
+            friction: 0.8,
+            grasp: Isometry3::identity(),
+        };
+        let workcell = Workcell::new(&model, &q, finger_opening, &scenery, &object);
+        Ok(Self {
+            config: config.clone(),
+            model,
+            workcell,
+            q,
+            tcp_target: start,
+            tcp_orientation: orientation,
+            tcp_link,
+            finger_opening,
+            steps: 0,
+            ik,
+            success: false,
+        })
+    }
+
+    pub fn time_s(&self) -> f64 {
+        self.steps as f64 * SUBSTEPS as f64 * crate::physics::PHYSICS_DT
+    }
+
+    pub fn arm_config(&self) -> &ArmConfig {
+        &self.q
+    }
+
+    pub fn model(&self) -> &RobotModel {
+        &self.model
+    }
+
+    pub fn state(&self) -> PlaceState {
+        let tcp = self
+            .model
+            .link_pose(&self.q, self.tcp_link)
+            .translation
+            .vector;
+        let time_s = self.time_s();
+        PlaceState {
+            tcp_target: self.tcp_target,
+            tcp,
+            object: self.workcell.object_pose(),
+            held: self.workcell.held,
+            time_s,
+            success: self.success,
+            done: self.success || time_s >= self.config.time_limit_s,
+        }
+    }
+
+    /// One 20 Hz control step: move the TCP target by `delta` (clamped to the action bound),
+    /// solve IK from the current configuration with joint motion limited by the velocity
+    /// limits, and run the physics substeps while the arm interpolates.
+    pub fn step(&mut self, delta: [f64; 3]) -> PlaceState {
+        let bound = self.config.max_action_m;
+        let delta = Vector3::from(delta.map(|d| {
+            if d.is_finite() {
+                d.clamp(-bound, bound)
+            } else {
+                0.0
+            }
+        }));
+        self.tcp_target += delta;
+        // Keep the target in reach of the workcell: above the table, within the arm's span.
+        self.tcp_target.z = self.tcp_target.z.max(0.02);
+        let target =
+            Isometry3::from_parts(Translation3::from(self.tcp_target), self.tcp_orientation);
+        let control_dt = SUBSTEPS as f64 * crate::physics::PHYSICS_DT;
+        let max_joint_step = self
+            .model
+            .arm_max_velocity()
+            .iter()
+            .copied()
+            .fold(f64::INFINITY, f64::min)
+            * control_dt;
+        let solution = solve_ik(
+            &self.model,
+            self.tcp_link,
+            &target,
+            &self.q,
+            &PANDA_READY,
+            &IkConfig {
+                max_iterations: 20,
+                max_step: max_joint_step,
+                ..self.ik
+            },
+        );
+        // Clamp the whole control step's joint motion to the velocity limits.
+        let velocity = self.model.arm_max_velocity();
+        let q0 = self.q;
+        let q1: ArmConfig = std::array::from_fn(|i| {
+            q0[i]
+                + (solution.q[i] - q0[i]).clamp(-velocity[i] * control_dt, velocity[i] * control_dt)
+        });
+        for s in 1..=SUBSTEPS {
+            let t = s as f64 / SUBSTEPS as f64;
+            let q: ArmConfig = std::array::from_fn(|i| q0[i] + (q1[i] - q0[i]) * t);
+            if !self.workcell.held {
+                self.finger_opening = 0.04;
+            }
+            self.workcell.substep(&self.model, &q, self.finger_opening);
+        }
+        self.q = q1;
+        self.steps += 1;
+        if !self.success && !self.workcell.held {
+            self.success = self.object_placed();
+        }
+        self.state()
+    }
+
+    /// Success: released, at rest, centre over the target area, resting on the platform top.
+    fn object_placed(&self) -> bool {
+        let (v, w) = self.workcell.object_speed();
+        let pose = self.workcell.object_pose();
+        let c = pose.translation.vector;
+        let target = self.config.target_centre();
+        let inside = (c.x - target.x).abs() <= self.config.target_half_size_m
+            && (c.y - target.y).abs() <= self.config.target_half_size_m;
+        let on_platform = c.z > target.z
+            && c.z
+                < target.z
+                    + self
+                        .config
+                        .object_size_m
+                        .iter()
+                        .copied()
+                        .fold(0.0, f64::max);
+        v < REST_LINEAR_M_S && w < REST_ANGULAR_RAD_S && inside && on_platform
+    }
+}
+
+/// The scripted robot oracle: above the target at the current height, then straight down until
+/// the object is released, then hold still.
+pub fn place_oracle_action(state: &PlaceState, config: &PlaceTaskConfig) -> [f64; 3] {
+    let target = config.target_centre();
+    let above = Vector3::new(target.x, target.y, state.tcp_target.z);
+    let lateral = above - state.tcp_target;
+    let goal = if !state.held {
+        state.tcp_target
+    } else if lateral.norm() > 0.003 {
+        above
+    } else {
+        Vector3::new(target.x, target.y, target.z - 0.05)
+    };
+    let d = goal - state.tcp_target;
+    [d.x, d.y, d.z]
+}
