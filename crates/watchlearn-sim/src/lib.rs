@@ -5,8 +5,10 @@
 //! demonstrators. Must not touch libtorch: everything learned lives in other crates, and this
 //! crate's tests build and run without it.
 
+pub mod arm;
 mod convert;
 pub mod physics;
 pub mod place;
+pub mod pour;
 pub mod render;
 pub mod robot;

@@ -39,13 +39,24 @@ pub(crate) fn collider_for(shape: &ShapeKind) -> ColliderBuilder {
     }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct HeldObjectSpec {
-    pub shape: ShapeKind,
+    /// Shapes in the object's frame (one for a USB stick; a compound for a cup).
+    pub shapes: Vec<(ShapeKind, Isometry3<f64>)>,
     pub mass_kg: f64,
     pub friction: f64,
     /// Object pose in the TCP frame while held.
     pub grasp: Isometry3<f64>,
+    /// Let go at the first contact with anything (placement); otherwise held throughout.
+    pub release_on_contact: bool,
+}
+
+/// Loose dynamic spheres (the pouring task's particles).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ParticleSpec {
+    pub radius_m: f64,
+    pub mass_kg: f64,
+    pub positions: Vec<Vector3<f64>>,
 }
 
 /// Rapier state of one workcell.
@@ -53,8 +64,10 @@ pub struct Workcell {
     pub world: PhysicsWorld,
     link_bodies: Vec<Option<RigidBodyHandle>>,
     pub object_body: RigidBodyHandle,
-    object_collider: ColliderHandle,
+    object_colliders: Vec<ColliderHandle>,
+    release_on_contact: bool,
     pub held: bool,
+    particles: Vec<RigidBodyHandle>,
     tcp_link: usize,
     grasp: Isometry3<f64>,
     poses: Vec<Isometry3<f64>>,
@@ -77,6 +90,7 @@ impl Workcell {
         finger_opening: f64,
         scenery: &[(ShapeKind, Isometry3<f64>)],
         object: &HeldObjectSpec,
+        particles: Option<&ParticleSpec>,
     ) -> Self {
         let mut world = PhysicsWorld::new();
         world.gravity = Vector::new(0.0, 0.0, -9.81);
@@ -117,21 +131,54 @@ impl Workcell {
                 .pose(to_pose(&object_pose))
                 .ccd_enabled(true),
         );
-        let object_collider = world.insert_collider(
-            collider_for(&object.shape)
-                .mass(object.mass_kg as f32)
-                .friction(object.friction as f32)
-                .active_collision_types(
-                    ActiveCollisionTypes::default() | ActiveCollisionTypes::KINEMATIC_FIXED,
-                ),
-            Some(object_body),
-        );
+        let part_mass = object.mass_kg / object.shapes.len() as f64;
+        let object_colliders = object
+            .shapes
+            .iter()
+            .map(|(shape, pose)| {
+                let builder = collider_for(shape);
+                let local = builder.position;
+                world.insert_collider(
+                    builder
+                        .position(to_pose(pose) * local)
+                        .mass(part_mass as f32)
+                        .friction(object.friction as f32)
+                        .active_collision_types(
+                            ActiveCollisionTypes::default() | ActiveCollisionTypes::KINEMATIC_FIXED,
+                        ),
+                    Some(object_body),
+                )
+            })
+            .collect();
+        let particles = particles.map_or_else(Vec::new, |spec| {
+            spec.positions
+                .iter()
+                .map(|p| {
+                    let body = world.insert_body(
+                        RigidBodyBuilder::dynamic()
+                            .pose(to_pose(&Isometry3::translation(p.x, p.y, p.z)))
+                            .ccd_enabled(true)
+                            .angular_damping(1.0),
+                        // rapier has no rolling friction; damping stands in for it.
+                    );
+                    world.insert_collider(
+                        ColliderBuilder::ball(spec.radius_m as f32)
+                            .mass(spec.mass_kg as f32)
+                            .friction(0.2),
+                        Some(body),
+                    );
+                    body
+                })
+                .collect()
+        });
         Self {
             world,
             link_bodies,
             object_body,
-            object_collider,
+            object_colliders,
+            release_on_contact: object.release_on_contact,
             held: true,
+            particles,
             tcp_link,
             grasp: object.grasp,
             poses,
@@ -153,16 +200,18 @@ impl Workcell {
             self.world.bodies[self.object_body].set_next_kinematic_position(next);
         }
         self.world.step();
-        if self.held && self.object_touches_something() {
+        if self.held && self.release_on_contact && self.object_touches_something() {
             self.release();
         }
     }
 
     fn object_touches_something(&self) -> bool {
-        self.world
-            .narrow_phase
-            .contact_pairs_with(self.object_collider)
-            .any(|pair| pair.has_any_active_contact())
+        self.object_colliders.iter().any(|&c| {
+            self.world
+                .narrow_phase
+                .contact_pairs_with(c)
+                .any(|pair| pair.has_any_active_contact())
+        })
     }
 
     fn release(&mut self) {
@@ -184,5 +233,22 @@ impl Workcell {
             from_vector(body.linvel()).norm(),
             from_vector(body.angvel()).norm(),
         )
+    }
+}
+
+impl Workcell {
+    /// World positions of the particles.
+    pub fn particle_positions(&self) -> impl Iterator<Item = Vector3<f64>> + '_ {
+        self.particles
+            .iter()
+            .map(|h| from_vector(self.world.bodies[*h].translation()))
+    }
+
+    /// Largest particle speed, m/s (0 without particles).
+    pub fn max_particle_speed(&self) -> f64 {
+        self.particles
+            .iter()
+            .map(|h| from_vector(self.world.bodies[*h].linvel()).norm())
+            .fold(0.0, f64::max)
     }
 }

@@ -3,11 +3,12 @@
 //! Action: Δ(x, y, z) of the end effector per 20 Hz control step, bounded.
 
 use nalgebra::{Isometry3, Translation3, Vector3};
-use rand::{Rng, SeedableRng, rngs::StdRng};
+use rand::{SeedableRng, rngs::StdRng};
 use serde::{Deserialize, Serialize};
 
-use crate::physics::{HeldObjectSpec, SUBSTEPS, Workcell};
-use crate::robot::{ArmConfig, IkConfig, PANDA_READY, RobotModel, ShapeKind, solve_ik};
+use crate::arm::{ArmController, CONTROL_DT, clamp_action, keep_above_table, start_offset};
+use crate::physics::{HeldObjectSpec, Workcell};
+use crate::robot::ShapeKind;
 
 /// Dimensions and limits of the placement task; the `[place]` config section.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -51,8 +52,9 @@ impl Default for PlaceTaskConfig {
 
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum TaskConfigError {
-    #[error("place.{field} = {value}: {reason}")]
+    #[error("{task}.{field} = {value}: {reason}")]
     Invalid {
+        task: &'static str,
         field: &'static str,
         value: String,
         reason: &'static str,
@@ -68,6 +70,7 @@ impl PlaceTaskConfig {
     pub fn validate(&self) -> Result<(), TaskConfigError> {
         let invalid = |field, value: f64, reason| {
             Err(TaskConfigError::Invalid {
+                task: "place",
                 field,
                 value: value.to_string(),
                 reason,
@@ -149,15 +152,10 @@ pub struct PlaceState {
 #[derive(Debug)]
 pub struct PlaceTask {
     pub config: PlaceTaskConfig,
-    model: RobotModel,
-    workcell: Workcell,
-    q: ArmConfig,
-    tcp_target: Vector3<f64>,
-    tcp_orientation: nalgebra::UnitQuaternion<f64>,
-    tcp_link: usize,
+    pub arm: ArmController,
+    pub workcell: Workcell,
     finger_opening: f64,
     steps: usize,
-    ik: IkConfig,
     success: bool,
 }
 
@@ -169,37 +167,13 @@ impl PlaceTask {
     /// A new episode; `seed` draws the start offset. Same seed, same episode.
     pub fn reset(config: &PlaceTaskConfig, seed: u64) -> Result<Self, TaskConfigError> {
         config.validate()?;
-        let model = RobotModel::panda();
-        let tcp_link = model
-            .link_index("panda_hand_tcp")
-            .expect("Panda has a TCP frame");
         let mut rng = StdRng::seed_from_u64(seed);
-        let d = config.offset_cm / 100.0;
-        let offset = if d > 0.0 {
-            Vector3::new(
-                rng.random_range(-d..=d),
-                rng.random_range(-d..=d),
-                rng.random_range(0.0..=d),
-            )
-        } else {
-            Vector3::zeros()
-        };
+        let offset = start_offset(&mut rng, config.offset_cm);
         let start = Vector3::from(config.start_m) + offset;
-        let orientation = model.link_pose(&PANDA_READY, tcp_link).rotation;
-        let target = Isometry3::from_parts(Translation3::from(start), orientation);
-        let ik = IkConfig::default();
-        let q = solve_ik(
-            &model,
-            tcp_link,
-            &target,
-            &PANDA_READY,
-            &PANDA_READY,
-            &IkConfig {
-                max_iterations: 500,
-                ..ik
-            },
-        )
-        .q;
+        let arm = ArmController::new(Isometry3::from_parts(
+            Translation3::from(start),
+            ArmController::downward_orientation(),
+        ));
         let [ox, oy, oz] = config.object_size_m;
         let finger_opening = oy / 2.0;
         let [px, py] = config.platform_centre_m;
@@ -221,51 +195,37 @@ impl PlaceTask {
             ),
         ];
         let object = HeldObjectSpec {
-            shape: ShapeKind::Cuboid {
-                half_extents: [ox / 2.0, oy / 2.0, oz / 2.0],
-            },
+            shapes: vec![(
+                ShapeKind::Cuboid {
+                    half_extents: [ox / 2.0, oy / 2.0, oz / 2.0],
+                },
+                Isometry3::identity(),
+            )],
             mass_kg: config.object_mass_kg,
             friction: 0.8,
             grasp: Isometry3::identity(),
+            release_on_contact: true,
         };
-        let workcell = Workcell::new(&model, &q, finger_opening, &scenery, &object);
+        let workcell = Workcell::new(&arm.model, &arm.q, finger_opening, &scenery, &object, None);
         Ok(Self {
             config: config.clone(),
-            model,
+            arm,
             workcell,
-            q,
-            tcp_target: start,
-            tcp_orientation: orientation,
-            tcp_link,
             finger_opening,
             steps: 0,
-            ik,
             success: false,
         })
     }
 
     pub fn time_s(&self) -> f64 {
-        self.steps as f64 * SUBSTEPS as f64 * crate::physics::PHYSICS_DT
-    }
-
-    pub fn arm_config(&self) -> &ArmConfig {
-        &self.q
-    }
-
-    pub fn model(&self) -> &RobotModel {
-        &self.model
+        self.steps as f64 * CONTROL_DT
     }
 
     pub fn state(&self) -> PlaceState {
-        let tcp = self
-            .model
-            .link_pose(&self.q, self.tcp_link)
-            .translation
-            .vector;
         let time_s = self.time_s();
         PlaceState {
-            tcp_target: self.tcp_target,
-            tcp,
+            tcp_target: self.arm.target.translation.vector,
+            tcp: self.arm.tcp_pose().translation.vector,
             object: self.workcell.object_pose(),
             held: self.workcell.held,
             time_s,
@@ -274,59 +234,21 @@ impl PlaceTask {
         }
     }
 
-    /// One 20 Hz control step: move the TCP target by `delta` (clamped to the action bound),
-    /// solve IK from the current configuration with joint motion limited by the velocity
-    /// limits, and run the physics substeps while the arm interpolates.
+    /// One 20 Hz control step: move the TCP target by `delta` (each axis clamped to the action
+    /// bound) and run the physics substeps while the arm follows.
     pub fn step(&mut self, delta: [f64; 3]) -> PlaceState {
         let bound = self.config.max_action_m;
-        let delta = Vector3::from(delta.map(|d| {
-            if d.is_finite() {
-                d.clamp(-bound, bound)
-            } else {
-                0.0
-            }
-        }));
-        self.tcp_target += delta;
-        // Keep the target in reach of the workcell: above the table, within the arm's span.
-        self.tcp_target.z = self.tcp_target.z.max(0.02);
-        let target =
-            Isometry3::from_parts(Translation3::from(self.tcp_target), self.tcp_orientation);
-        let control_dt = SUBSTEPS as f64 * crate::physics::PHYSICS_DT;
-        let max_joint_step = self
-            .model
-            .arm_max_velocity()
-            .iter()
-            .copied()
-            .fold(f64::INFINITY, f64::min)
-            * control_dt;
-        let solution = solve_ik(
-            &self.model,
-            self.tcp_link,
-            &target,
-            &self.q,
-            &PANDA_READY,
-            &IkConfig {
-                max_iterations: 20,
-                max_step: max_joint_step,
-                ..self.ik
-            },
-        );
-        // Clamp the whole control step's joint motion to the velocity limits.
-        let velocity = self.model.arm_max_velocity();
-        let q0 = self.q;
-        let q1: ArmConfig = std::array::from_fn(|i| {
-            q0[i]
-                + (solution.q[i] - q0[i]).clamp(-velocity[i] * control_dt, velocity[i] * control_dt)
-        });
-        for s in 1..=SUBSTEPS {
-            let t = s as f64 / SUBSTEPS as f64;
-            let q: ArmConfig = std::array::from_fn(|i| q0[i] + (q1[i] - q0[i]) * t);
+        let delta = Vector3::from(clamp_action(delta, &[bound; 3]));
+        let mut target = self.arm.target;
+        target.translation.vector += delta;
+        keep_above_table(&mut target.translation.vector);
+        for q in self.arm.command(target) {
             if !self.workcell.held {
                 self.finger_opening = 0.04;
             }
-            self.workcell.substep(&self.model, &q, self.finger_opening);
+            self.workcell
+                .substep(&self.arm.model, &q, self.finger_opening);
         }
-        self.q = q1;
         self.steps += 1;
         if !self.success && !self.workcell.held {
             self.success = self.object_placed();

@@ -1,0 +1,70 @@
+//! The pouring task's physics and its scripted oracle.
+
+use watchlearn_sim::pour::{PourState, PourTask, PourTaskConfig, pour_oracle_action};
+
+fn run_oracle(config: &PourTaskConfig, seed: u64) -> PourState {
+    let mut task = PourTask::reset(config, seed).unwrap();
+    let mut state = task.state();
+    while !state.done {
+        state = task.step(pour_oracle_action(&state, config));
+    }
+    state
+}
+
+#[test]
+fn robot_oracle_pours_most_particles_into_the_tray() {
+    for offset_cm in [0.0, 5.0] {
+        let config = PourTaskConfig {
+            offset_cm,
+            ..Default::default()
+        };
+        for seed in 0..3 {
+            let state = run_oracle(&config, seed);
+            println!(
+                "offset {offset_cm} seed {seed}: {}/{} in tray at {:.2}s, success {}",
+                state.particles_in_tray, state.particle_count, state.time_s, state.success
+            );
+            assert!(state.success, "offset {offset_cm} cm seed {seed}");
+        }
+    }
+}
+
+#[test]
+fn holding_the_cup_upright_keeps_the_particles_in_it() {
+    let config = PourTaskConfig {
+        time_limit_s: 2.0,
+        ..Default::default()
+    };
+    let mut task = PourTask::reset(&config, 0).unwrap();
+    let mut state = task.state();
+    while !state.done {
+        state = task.step([0.0, 0.0, 0.0, 0.0]);
+    }
+    assert!(!state.success);
+    assert_eq!(state.particles_in_tray, 0);
+    let cup = state.cup.translation.vector;
+    let in_cup = task
+        .workcell
+        .particle_positions()
+        .filter(|p| (p - cup).norm() < config.cup_height_m)
+        .count();
+    assert_eq!(
+        in_cup, config.particle_count,
+        "particles escaped from an upright cup"
+    );
+}
+
+#[test]
+fn invalid_pour_config_names_the_field() {
+    let config = PourTaskConfig {
+        cup_wall_m: 0.05,
+        ..Default::default()
+    };
+    let Err(err) = PourTask::reset(&config, 0) else {
+        panic!("a 5 cm cup wall was accepted")
+    };
+    assert!(
+        err.to_string().starts_with("pour.cup_wall_m = 0.05:"),
+        "{err}"
+    );
+}
