@@ -6,9 +6,15 @@
 //! crate's tests build and run without it.
 
 pub mod arm;
+pub mod cameras;
 mod convert;
+pub mod demonstrator;
+pub mod embodiment;
+pub mod env;
 pub mod physics;
 pub mod place;
 pub mod pour;
 pub mod render;
 pub mod robot;
+pub mod scene;
+pub mod task;

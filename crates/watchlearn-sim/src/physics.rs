@@ -1,5 +1,5 @@
-//! The rapier world of the workcell: fixed scenery, the arm as kinematic link bodies posed from
-//! forward kinematics, and the held object, which rides in the gripper until it first touches
+//! The rapier world of the workcell: fixed scenery, the effector (robot links posed from forward
+//! kinematics, or the human hand's segments) as kinematic bodies, and the held object, which rides in the gripper until it first touches
 //! something and then falls under real dynamics.
 //!
 //! The arm is kinematic (not a rapier multibody) because kinematic multibody joints with limits
@@ -9,7 +9,7 @@ use nalgebra::{Isometry3, Vector3};
 use rapier3d::prelude::*;
 
 use crate::convert::{from_pose, from_vector, to_pose};
-use crate::robot::{ArmConfig, RobotModel, ShapeKind};
+use crate::robot::ShapeKind;
 
 /// Physics step, seconds (240 Hz).
 pub const PHYSICS_DT: f64 = 1.0 / 240.0;
@@ -62,15 +62,13 @@ pub struct ParticleSpec {
 /// Rapier state of one workcell.
 pub struct Workcell {
     pub world: PhysicsWorld,
-    link_bodies: Vec<Option<RigidBodyHandle>>,
+    part_bodies: Vec<Option<RigidBodyHandle>>,
     pub object_body: RigidBodyHandle,
     object_colliders: Vec<ColliderHandle>,
     release_on_contact: bool,
     pub held: bool,
     particles: Vec<RigidBodyHandle>,
-    tcp_link: usize,
     grasp: Isometry3<f64>,
-    poses: Vec<Isometry3<f64>>,
 }
 
 impl std::fmt::Debug for Workcell {
@@ -81,17 +79,21 @@ impl std::fmt::Debug for Workcell {
     }
 }
 
+/// Shapes of one rigid kinematic part (a robot link, a hand segment), in the part's frame.
+pub type PartShapes = Vec<(ShapeKind, Isometry3<f64>)>;
+
 impl Workcell {
-    /// Builds the world: `scenery` are fixed (shape, pose, friction) triples; the arm starts at
-    /// `q` holding the object.
+    /// Builds the world: `scenery` is fixed; the effector's kinematic `parts` start at
+    /// `part_poses` and hold the object at `tcp · object.grasp`.
     pub fn new(
-        model: &RobotModel,
-        q: &ArmConfig,
-        finger_opening: f64,
+        parts: &[PartShapes],
+        part_poses: &[Isometry3<f64>],
+        tcp: &Isometry3<f64>,
         scenery: &[(ShapeKind, Isometry3<f64>)],
         object: &HeldObjectSpec,
         particles: Option<&ParticleSpec>,
     ) -> Self {
+        assert_eq!(parts.len(), part_poses.len(), "one pose per kinematic part");
         let mut world = PhysicsWorld::new();
         world.gravity = Vector::new(0.0, 0.0, -9.81);
         let params = &mut world.integration_parameters;
@@ -105,27 +107,27 @@ impl Workcell {
                 None,
             );
         }
-        let tcp_link = model
-            .link_index("panda_hand_tcp")
-            .expect("Panda has a TCP frame");
-        let mut poses = Vec::new();
-        model.link_poses_into(q, finger_opening, &mut poses);
-        let mut link_bodies = vec![None; model.links.len()];
-        for (i, link) in model.links.iter().enumerate() {
-            if link.shapes.is_empty() {
-                continue;
-            }
-            let body = world
-                .insert_body(RigidBodyBuilder::kinematic_position_based().pose(to_pose(&poses[i])));
-            for shape in &link.shapes {
-                let relative = to_pose(&shape.origin);
-                let builder = collider_for(&shape.kind);
-                let local = builder.position;
-                world.insert_collider(builder.position(relative * local).friction(0.8), Some(body));
-            }
-            link_bodies[i] = Some(body);
-        }
-        let object_pose = poses[tcp_link] * object.grasp;
+        let part_bodies = parts
+            .iter()
+            .zip(part_poses)
+            .map(|(shapes, pose)| {
+                if shapes.is_empty() {
+                    return None;
+                }
+                let body = world
+                    .insert_body(RigidBodyBuilder::kinematic_position_based().pose(to_pose(pose)));
+                for (shape, origin) in shapes {
+                    let builder = collider_for(shape);
+                    let local = builder.position;
+                    world.insert_collider(
+                        builder.position(to_pose(origin) * local).friction(0.8),
+                        Some(body),
+                    );
+                }
+                Some(body)
+            })
+            .collect();
+        let object_pose = tcp * object.grasp;
         let object_body = world.insert_body(
             RigidBodyBuilder::kinematic_position_based()
                 .pose(to_pose(&object_pose))
@@ -173,30 +175,27 @@ impl Workcell {
         });
         Self {
             world,
-            link_bodies,
+            part_bodies,
             object_body,
             object_colliders,
             release_on_contact: object.release_on_contact,
             held: true,
             particles,
-            tcp_link,
             grasp: object.grasp,
-            poses,
         }
     }
 
-    /// Advances one physics substep with the arm moving to `q` (and fingers to `finger_opening`).
-    /// While held, the object follows the TCP; the first contact releases it, with the velocity
-    /// the gripper gave it.
-    pub fn substep(&mut self, model: &RobotModel, q: &ArmConfig, finger_opening: f64) {
-        model.link_poses_into(q, finger_opening, &mut self.poses);
-        for (i, body) in self.link_bodies.iter().enumerate() {
+    /// Advances one physics substep with the effector's parts moving to `part_poses` and its
+    /// TCP to `tcp`. While held, the object follows the TCP; the first contact releases it,
+    /// with the velocity the effector gave it.
+    pub fn substep(&mut self, part_poses: &[Isometry3<f64>], tcp: &Isometry3<f64>) {
+        for (body, pose) in self.part_bodies.iter().zip(part_poses) {
             if let Some(handle) = body {
-                self.world.bodies[*handle].set_next_kinematic_position(to_pose(&self.poses[i]));
+                self.world.bodies[*handle].set_next_kinematic_position(to_pose(pose));
             }
         }
         if self.held {
-            let next = to_pose(&(self.poses[self.tcp_link] * self.grasp));
+            let next = to_pose(&(tcp * self.grasp));
             self.world.bodies[self.object_body].set_next_kinematic_position(next);
         }
         self.world.step();
@@ -237,6 +236,28 @@ impl Workcell {
 }
 
 impl Workcell {
+    /// Moves the effector's parts and, if held, the object (and any particles, rigidly with it)
+    /// to a new pose instantly, with no dynamics. For rendering posed scenes (labelled images),
+    /// not for episodes.
+    pub fn teleport(&mut self, part_poses: &[Isometry3<f64>], tcp: &Isometry3<f64>) {
+        for (body, pose) in self.part_bodies.iter().zip(part_poses) {
+            if let Some(handle) = body {
+                self.world.bodies[*handle].set_position(to_pose(pose), true);
+            }
+        }
+        if self.held {
+            let old = self.object_pose();
+            let new = tcp * self.grasp;
+            let delta = new * old.inverse();
+            self.world.bodies[self.object_body].set_position(to_pose(&new), true);
+            for h in &self.particles {
+                let body = &mut self.world.bodies[*h];
+                let p = delta * nalgebra::Point3::from(from_vector(body.translation()));
+                body.set_position(to_pose(&Isometry3::translation(p.x, p.y, p.z)), true);
+            }
+        }
+    }
+
     /// World positions of the particles.
     pub fn particle_positions(&self) -> impl Iterator<Item = Vector3<f64>> + '_ {
         self.particles

@@ -7,6 +7,7 @@ use rand::{SeedableRng, rngs::StdRng};
 use serde::{Deserialize, Serialize};
 
 use crate::arm::{ArmController, CONTROL_DT, clamp_action, keep_above_table, start_offset};
+use crate::embodiment::{Effector, Embodiment, HumanAppearance};
 use crate::physics::{HeldObjectSpec, Workcell};
 use crate::robot::ShapeKind;
 
@@ -152,12 +153,16 @@ pub struct PlaceState {
 #[derive(Debug)]
 pub struct PlaceTask {
     pub config: PlaceTaskConfig,
-    pub arm: ArmController,
+    pub effector: Effector,
     pub workcell: Workcell,
-    finger_opening: f64,
+    pub finger_opening: f64,
+    poses: Vec<Isometry3<f64>>,
     steps: usize,
     success: bool,
 }
+
+/// Half-opening of the fingers after release, metres (the Panda opens to 8 cm).
+const RELEASED_OPENING_M: f64 = 0.04;
 
 /// Speeds below which the released object counts as at rest.
 const REST_LINEAR_M_S: f64 = 0.01;
@@ -165,15 +170,23 @@ const REST_ANGULAR_RAD_S: f64 = 0.1;
 
 impl PlaceTask {
     /// A new episode; `seed` draws the start offset. Same seed, same episode.
-    pub fn reset(config: &PlaceTaskConfig, seed: u64) -> Result<Self, TaskConfigError> {
+    pub fn reset(
+        config: &PlaceTaskConfig,
+        embodiment: Embodiment,
+        seed: u64,
+    ) -> Result<Self, TaskConfigError> {
         config.validate()?;
         let mut rng = StdRng::seed_from_u64(seed);
         let offset = start_offset(&mut rng, config.offset_cm);
         let start = Vector3::from(config.start_m) + offset;
-        let arm = ArmController::new(Isometry3::from_parts(
-            Translation3::from(start),
-            ArmController::downward_orientation(),
-        ));
+        let effector = Effector::new(
+            embodiment,
+            Isometry3::from_parts(
+                Translation3::from(start),
+                ArmController::downward_orientation(),
+            ),
+            HumanAppearance::default(),
+        );
         let [ox, oy, oz] = config.object_size_m;
         let finger_opening = oy / 2.0;
         let [px, py] = config.platform_centre_m;
@@ -206,12 +219,22 @@ impl PlaceTask {
             grasp: Isometry3::identity(),
             release_on_contact: true,
         };
-        let workcell = Workcell::new(&arm.model, &arm.q, finger_opening, &scenery, &object, None);
+        let mut poses = Vec::new();
+        effector.part_poses_into(finger_opening, &mut poses);
+        let workcell = Workcell::new(
+            &effector.collision_parts(),
+            &poses,
+            &effector.tcp_pose(),
+            &scenery,
+            &object,
+            None,
+        );
         Ok(Self {
             config: config.clone(),
-            arm,
+            effector,
             workcell,
             finger_opening,
+            poses,
             steps: 0,
             success: false,
         })
@@ -224,8 +247,8 @@ impl PlaceTask {
     pub fn state(&self) -> PlaceState {
         let time_s = self.time_s();
         PlaceState {
-            tcp_target: self.arm.target.translation.vector,
-            tcp: self.arm.tcp_pose().translation.vector,
+            tcp_target: self.effector.target().translation.vector,
+            tcp: self.effector.tcp_pose().translation.vector,
             object: self.workcell.object_pose(),
             held: self.workcell.held,
             time_s,
@@ -239,16 +262,20 @@ impl PlaceTask {
     pub fn step(&mut self, delta: [f64; 3]) -> PlaceState {
         let bound = self.config.max_action_m;
         let delta = Vector3::from(clamp_action(delta, &[bound; 3]));
-        let mut target = self.arm.target;
+        let mut target = self.effector.target();
         target.translation.vector += delta;
         keep_above_table(&mut target.translation.vector);
-        for q in self.arm.command(target) {
-            if !self.workcell.held {
-                self.finger_opening = 0.04;
-            }
-            self.workcell
-                .substep(&self.arm.model, &q, self.finger_opening);
+        // Once the object is released the fingers open fully (from the next step on).
+        if !self.workcell.held {
+            self.finger_opening = RELEASED_OPENING_M;
         }
+        let workcell = &mut self.workcell;
+        self.effector.command(
+            target,
+            self.finger_opening,
+            &mut self.poses,
+            |poses, tcp| workcell.substep(poses, tcp),
+        );
         self.steps += 1;
         if !self.success && !self.workcell.held {
             self.success = self.object_placed();

@@ -10,6 +10,7 @@ use rand::{SeedableRng, rngs::StdRng};
 use serde::{Deserialize, Serialize};
 
 use crate::arm::{ArmController, CONTROL_DT, clamp_action, keep_above_table, start_offset};
+use crate::embodiment::{Effector, Embodiment, HumanAppearance};
 use crate::physics::{HeldObjectSpec, ParticleSpec, Workcell};
 use crate::place::TaskConfigError;
 use crate::robot::ShapeKind;
@@ -167,6 +168,11 @@ impl PourTaskConfig {
             .collect()
     }
 
+    /// Half-opening of the fingers that pinch the cup wall.
+    pub fn finger_opening(&self) -> f64 {
+        self.cup_wall_m / 2.0
+    }
+
     /// Cup shapes in the cup frame: a base disc and a ring of wall slabs.
     pub fn cup_shapes(&self) -> Vec<(ShapeKind, Isometry3<f64>)> {
         let (ri, w, h) = (self.cup_inner_radius_m, self.cup_wall_m, self.cup_height_m);
@@ -243,7 +249,7 @@ impl PourTaskConfig {
     }
 
     /// Whether a particle centre lies inside the tray.
-    fn in_tray(&self, p: &Vector3<f64>) -> bool {
+    pub fn in_tray(&self, p: &Vector3<f64>) -> bool {
         let [cx, cy] = self.tray_centre_m;
         let [hx, hy] = self.tray_inner_half_extents_m;
         let floor = self.platform_height_m + 0.005;
@@ -265,7 +271,7 @@ pub fn pour_orientation(theta: f64) -> UnitQuaternion<f64> {
 
 /// Cup frame (axis +z, centre at mid-height) in the TCP frame: the fingers pinch the cup wall
 /// 1.5 cm below the rim, one finger inside the cup, one outside; the TCP's z points down.
-fn cup_in_tcp(config: &PourTaskConfig) -> Isometry3<f64> {
+pub fn cup_in_tcp(config: &PourTaskConfig) -> Isometry3<f64> {
     let wall_centre = config.cup_inner_radius_m + config.cup_wall_m / 2.0;
     Isometry3::from_parts(
         Translation3::new(0.0, -wall_centre, config.cup_height_m / 2.0 - 0.015),
@@ -289,8 +295,9 @@ pub struct PourState {
 #[derive(Debug)]
 pub struct PourTask {
     pub config: PourTaskConfig,
-    pub arm: ArmController,
+    pub effector: Effector,
     pub workcell: Workcell,
+    poses: Vec<Isometry3<f64>>,
     theta: f64,
     steps: usize,
     success: bool,
@@ -303,14 +310,19 @@ const POUR_ANGLE_RAD: f64 = -2.3;
 const SETTLED_M_S: f64 = 0.05;
 
 impl PourTask {
-    pub fn reset(config: &PourTaskConfig, seed: u64) -> Result<Self, TaskConfigError> {
+    pub fn reset(
+        config: &PourTaskConfig,
+        embodiment: Embodiment,
+        seed: u64,
+    ) -> Result<Self, TaskConfigError> {
         config.validate()?;
         let mut rng = StdRng::seed_from_u64(seed);
         let start = Vector3::from(config.start_m) + start_offset(&mut rng, config.offset_cm);
-        let arm = ArmController::new(Isometry3::from_parts(
-            Translation3::from(start),
-            pour_orientation(0.0),
-        ));
+        let effector = Effector::new(
+            embodiment,
+            Isometry3::from_parts(Translation3::from(start), pour_orientation(0.0)),
+            HumanAppearance::default(),
+        );
         let mut scenery = vec![(
             ShapeKind::Cuboid {
                 half_extents: [1.0, 1.0, 0.02],
@@ -326,7 +338,7 @@ impl PourTask {
             release_on_contact: false,
         };
         // Particles start in the cup where the arm actually is (IK may be a hair off target).
-        let cup_pose = arm.tcp_pose() * cup_in_tcp(config);
+        let cup_pose = effector.tcp_pose() * cup_in_tcp(config);
         let particles = ParticleSpec {
             radius_m: config.particle_radius_m,
             mass_kg: config.particle_mass_kg,
@@ -336,19 +348,21 @@ impl PourTask {
                 .map(|p| (cup_pose * nalgebra::Point3::from(*p)).coords)
                 .collect(),
         };
-        let finger_opening = config.cup_wall_m / 2.0;
+        let mut poses = Vec::new();
+        effector.part_poses_into(config.finger_opening(), &mut poses);
         let workcell = Workcell::new(
-            &arm.model,
-            &arm.q,
-            finger_opening,
+            &effector.collision_parts(),
+            &poses,
+            &effector.tcp_pose(),
             &scenery,
             &cup,
             Some(&particles),
         );
         Ok(Self {
             config: config.clone(),
-            arm,
+            effector,
             workcell,
+            poses,
             theta: 0.0,
             steps: 0,
             success: false,
@@ -362,9 +376,9 @@ impl PourTask {
     pub fn state(&self) -> PourState {
         let time_s = self.time_s();
         PourState {
-            tcp_target: self.arm.target.translation.vector,
+            tcp_target: self.effector.target().translation.vector,
             theta: self.theta,
-            tcp: self.arm.tcp_pose().translation.vector,
+            tcp: self.effector.tcp_pose().translation.vector,
             cup: self.workcell.object_pose(),
             particles_in_tray: self
                 .workcell
@@ -382,16 +396,19 @@ impl PourTask {
     pub fn step(&mut self, action: [f64; 4]) -> PourState {
         let (m, r) = (self.config.max_action_m, self.config.max_rotation_rad);
         let [dx, dy, dz, dtheta] = clamp_action(action, &[m, m, m, r]);
-        let mut position = self.arm.target.translation.vector + Vector3::new(dx, dy, dz);
+        let mut position = self.effector.target().translation.vector + Vector3::new(dx, dy, dz);
         keep_above_table(&mut position);
         // The wrist turns at most ±π/2 either way from upright.
         self.theta = (self.theta + dtheta).clamp(-PI * 0.75, PI * 0.75);
         let target =
             Isometry3::from_parts(Translation3::from(position), pour_orientation(self.theta));
-        let opening = self.config.cup_wall_m / 2.0;
-        for q in self.arm.command(target) {
-            self.workcell.substep(&self.arm.model, &q, opening);
-        }
+        let workcell = &mut self.workcell;
+        self.effector.command(
+            target,
+            self.config.finger_opening(),
+            &mut self.poses,
+            |poses, tcp| workcell.substep(poses, tcp),
+        );
         self.steps += 1;
         if !self.success {
             let inside = self

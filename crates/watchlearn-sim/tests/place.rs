@@ -1,9 +1,10 @@
 //! The placement task's physics and its scripted oracle.
 
+use watchlearn_sim::embodiment::Embodiment;
 use watchlearn_sim::place::{PlaceTask, PlaceTaskConfig, place_oracle_action};
 
-fn run_oracle(config: &PlaceTaskConfig, seed: u64) -> (bool, f64) {
-    let mut task = PlaceTask::reset(config, seed).unwrap();
+fn run_oracle(config: &PlaceTaskConfig, embodiment: Embodiment, seed: u64) -> (bool, f64) {
+    let mut task = PlaceTask::reset(config, embodiment, seed).unwrap();
     let mut state = task.state();
     while !state.done {
         state = task.step(place_oracle_action(&state, config));
@@ -12,19 +13,23 @@ fn run_oracle(config: &PlaceTaskConfig, seed: u64) -> (bool, f64) {
 }
 
 #[test]
-fn robot_oracle_places_the_object_from_offset_starts() {
-    for offset_cm in [0.0, 3.0, 5.0] {
-        let config = PlaceTaskConfig {
-            offset_cm,
-            ..Default::default()
-        };
-        let results: Vec<(bool, f64)> = (0..10).map(|seed| run_oracle(&config, seed)).collect();
-        let successes = results.iter().filter(|r| r.0).count();
-        println!(
-            "offset {offset_cm} cm: {successes}/10, times {:?}",
-            results.iter().map(|r| r.1).collect::<Vec<_>>()
-        );
-        assert_eq!(successes, 10, "offset {offset_cm} cm");
+fn oracle_places_the_object_from_offset_starts_in_both_embodiments() {
+    for embodiment in [Embodiment::Robot, Embodiment::Human] {
+        for offset_cm in [0.0, 3.0, 5.0] {
+            let config = PlaceTaskConfig {
+                offset_cm,
+                ..Default::default()
+            };
+            let results: Vec<(bool, f64)> = (0..10)
+                .map(|seed| run_oracle(&config, embodiment, seed))
+                .collect();
+            let successes = results.iter().filter(|r| r.0).count();
+            println!(
+                "{embodiment:?} offset {offset_cm} cm: {successes}/10, times {:?}",
+                results.iter().map(|r| r.1).collect::<Vec<_>>()
+            );
+            assert_eq!(successes, 10, "{embodiment:?} offset {offset_cm} cm");
+        }
     }
 }
 
@@ -34,7 +39,7 @@ fn doing_nothing_never_succeeds_and_the_object_stays_held() {
         time_limit_s: 2.0,
         ..Default::default()
     };
-    let mut task = PlaceTask::reset(&config, 0).unwrap();
+    let mut task = PlaceTask::reset(&config, Embodiment::Robot, 0).unwrap();
     let start = task.state().object.translation.vector;
     let mut state = task.state();
     while !state.done {
@@ -54,7 +59,7 @@ fn reset_with_the_same_seed_gives_the_same_episode() {
         ..Default::default()
     };
     let run = |seed| {
-        let mut task = PlaceTask::reset(&config, seed).unwrap();
+        let mut task = PlaceTask::reset(&config, Embodiment::Robot, seed).unwrap();
         let mut state = task.state();
         for _ in 0..40 {
             state = task.step(place_oracle_action(&state, &config));
@@ -71,6 +76,8 @@ fn invalid_task_config_names_the_field() {
         platform_height_m: 0.5,
         ..Default::default()
     };
-    let err = PlaceTask::reset(&config, 0).unwrap_err().to_string();
+    let err = PlaceTask::reset(&config, Embodiment::Robot, 0)
+        .unwrap_err()
+        .to_string();
     assert!(err.starts_with("place.platform_height_m = 0.5:"), "{err}");
 }

@@ -1,9 +1,10 @@
 //! The pouring task's physics and its scripted oracle.
 
+use watchlearn_sim::embodiment::Embodiment;
 use watchlearn_sim::pour::{PourState, PourTask, PourTaskConfig, pour_oracle_action};
 
-fn run_oracle(config: &PourTaskConfig, seed: u64) -> PourState {
-    let mut task = PourTask::reset(config, seed).unwrap();
+fn run_oracle(config: &PourTaskConfig, embodiment: Embodiment, seed: u64) -> PourState {
+    let mut task = PourTask::reset(config, embodiment, seed).unwrap();
     let mut state = task.state();
     while !state.done {
         state = task.step(pour_oracle_action(&state, config));
@@ -12,19 +13,24 @@ fn run_oracle(config: &PourTaskConfig, seed: u64) -> PourState {
 }
 
 #[test]
-fn robot_oracle_pours_most_particles_into_the_tray() {
-    for offset_cm in [0.0, 5.0] {
-        let config = PourTaskConfig {
-            offset_cm,
-            ..Default::default()
-        };
-        for seed in 0..3 {
-            let state = run_oracle(&config, seed);
-            println!(
-                "offset {offset_cm} seed {seed}: {}/{} in tray at {:.2}s, success {}",
-                state.particles_in_tray, state.particle_count, state.time_s, state.success
-            );
-            assert!(state.success, "offset {offset_cm} cm seed {seed}");
+fn oracle_pours_most_particles_into_the_tray_in_both_embodiments() {
+    for embodiment in [Embodiment::Robot, Embodiment::Human] {
+        for offset_cm in [0.0, 5.0] {
+            let config = PourTaskConfig {
+                offset_cm,
+                ..Default::default()
+            };
+            for seed in 0..3 {
+                let state = run_oracle(&config, embodiment, seed);
+                println!(
+                    "{embodiment:?} offset {offset_cm} seed {seed}: {}/{} in tray at {:.2}s",
+                    state.particles_in_tray, state.particle_count, state.time_s
+                );
+                assert!(
+                    state.success,
+                    "{embodiment:?} offset {offset_cm} cm seed {seed}"
+                );
+            }
         }
     }
 }
@@ -35,7 +41,7 @@ fn holding_the_cup_upright_keeps_the_particles_in_it() {
         time_limit_s: 2.0,
         ..Default::default()
     };
-    let mut task = PourTask::reset(&config, 0).unwrap();
+    let mut task = PourTask::reset(&config, Embodiment::Robot, 0).unwrap();
     let mut state = task.state();
     while !state.done {
         state = task.step([0.0, 0.0, 0.0, 0.0]);
@@ -60,7 +66,7 @@ fn invalid_pour_config_names_the_field() {
         cup_wall_m: 0.05,
         ..Default::default()
     };
-    let Err(err) = PourTask::reset(&config, 0) else {
+    let Err(err) = PourTask::reset(&config, Embodiment::Robot, 0) else {
         panic!("a 5 cm cup wall was accepted")
     };
     assert!(

@@ -1,0 +1,13 @@
+//! Demonstrations on disk: the episode format (see `docs/formats.md`), an atomic writer and a
+//! validating reader that every later stage uses.
+//!
+//! Owns file layout, serialisation and image encoding. Must not depend on the simulator or on
+//! libtorch: real recordings (RealSense bags, image folders) become episodes here too, so the
+//! format names tasks, embodiments and cameras as plain strings.
+
+pub mod episode;
+
+pub use episode::{
+    CameraMeta, DataError, Episode, EpisodeMeta, EpisodeWriter, FORMAT_NAME, FORMAT_VERSION,
+    FrameRecord, Keypoint2dRecord, PoseRecord, list_episodes, remove_partial_episodes,
+};

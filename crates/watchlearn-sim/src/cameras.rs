@@ -1,0 +1,164 @@
+//! The two task cameras (paper §4: a side and a frontal view), with D435-like intrinsics at any
+//! square size and an optional "set up by eye" perturbation of their poses.
+
+use nalgebra::{Point3, Vector3};
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+use watchlearn_geometry::{CameraIntrinsics, CameraPose};
+
+use crate::render::Camera;
+use crate::task::TaskKind;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CameraName {
+    Side,
+    Front,
+}
+
+impl CameraName {
+    pub const ALL: [CameraName; 2] = [CameraName::Side, CameraName::Front];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Side => "side",
+            Self::Front => "front",
+        }
+    }
+}
+
+impl std::str::FromStr for CameraName {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "side" => Ok(Self::Side),
+            "front" => Ok(Self::Front),
+            _ => Err(format!("unknown camera '{s}' (expected side or front)")),
+        }
+    }
+}
+
+/// Random error of a camera "set up by eye", drawn once per episode when enabled.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CameraJitter {
+    pub enabled: bool,
+    /// Largest tilt about each camera axis, degrees.
+    pub max_tilt_deg: f64,
+    /// Largest shift along each world axis, metres.
+    pub max_offset_m: f64,
+}
+
+impl Default for CameraJitter {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            max_tilt_deg: 3.0,
+            max_offset_m: 0.03,
+        }
+    }
+}
+
+/// The `[cameras]` config section.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CameraConfig {
+    /// Square image size, pixels (paper: 256).
+    pub size: u32,
+    pub views: Vec<CameraName>,
+    pub jitter: CameraJitter,
+}
+
+impl Default for CameraConfig {
+    fn default() -> Self {
+        Self {
+            size: 256,
+            views: CameraName::ALL.to_vec(),
+            jitter: CameraJitter::default(),
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum CameraConfigError {
+    #[error("cameras.size = {0}: must be in [16, 2048] pixels")]
+    Size(u32),
+    #[error("cameras.views is empty: at least one of side, front is needed")]
+    NoViews,
+    #[error("cameras.jitter: max_tilt_deg and max_offset_m must be in [0, 20] deg and [0, 0.2] m")]
+    Jitter,
+}
+
+impl CameraConfig {
+    pub fn validate(&self) -> Result<(), CameraConfigError> {
+        if !(16..=2048).contains(&self.size) {
+            return Err(CameraConfigError::Size(self.size));
+        }
+        if self.views.is_empty() {
+            return Err(CameraConfigError::NoViews);
+        }
+        let j = &self.jitter;
+        if !((0.0..=20.0).contains(&j.max_tilt_deg) && (0.0..=0.2).contains(&j.max_offset_m)) {
+            return Err(CameraConfigError::Jitter);
+        }
+        Ok(())
+    }
+}
+
+/// Nominal pose of a task camera. The side camera looks across the workcell from −y; the front
+/// camera faces the robot from +x. For pouring the front camera's optical axis is along world −x
+/// and level, so the wrist roll θ (about world x) appears as the thumb–index angle in its image.
+pub fn nominal_pose(task: TaskKind, camera: CameraName) -> CameraPose {
+    let (eye, target) = match (task, camera) {
+        (TaskKind::Place, CameraName::Side) => ([0.50, -0.80, 0.42], [0.50, 0.0, 0.14]),
+        (TaskKind::Place, CameraName::Front) => ([1.20, 0.0, 0.48], [0.48, 0.0, 0.14]),
+        (TaskKind::Pour, CameraName::Side) => ([0.45, -0.85, 0.45], [0.45, 0.0, 0.16]),
+        (TaskKind::Pour, CameraName::Front) => ([1.20, 0.0, 0.22], [0.45, 0.0, 0.22]),
+    };
+    CameraPose::look_at(Point3::from(eye), Point3::from(target), Vector3::z())
+        .expect("nominal camera poses are not degenerate")
+}
+
+/// A posed camera with its name and the perturbation applied to it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RigCamera {
+    pub name: CameraName,
+    pub camera: Camera,
+    /// Tilt (axis-angle, radians, camera frame) and offset (metres, world) applied.
+    pub tilt: Vector3<f64>,
+    pub offset: Vector3<f64>,
+}
+
+/// The cameras of one episode.
+pub fn camera_rig(task: TaskKind, config: &CameraConfig, rng: &mut impl Rng) -> Vec<RigCamera> {
+    let intrinsics = CameraIntrinsics::d435_square(config.size);
+    config
+        .views
+        .iter()
+        .map(|&name| {
+            let (tilt, offset) = if config.jitter.enabled {
+                let t = config.jitter.max_tilt_deg.to_radians();
+                let o = config.jitter.max_offset_m;
+                let mut draw = |m: f64| {
+                    if m > 0.0 {
+                        Vector3::from_fn(|_, _| rng.random_range(-m..=m))
+                    } else {
+                        Vector3::zeros()
+                    }
+                };
+                (draw(t), draw(o))
+            } else {
+                (Vector3::zeros(), Vector3::zeros())
+            };
+            RigCamera {
+                name,
+                camera: Camera {
+                    intrinsics,
+                    pose: nominal_pose(task, name).perturbed(tilt, offset),
+                },
+                tilt,
+                offset,
+            }
+        })
+        .collect()
+}

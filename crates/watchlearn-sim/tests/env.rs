@@ -1,0 +1,184 @@
+//! The Env API: determinism, ground truth, demonstrators, vectorised stepping.
+
+use watchlearn_sim::cameras::CameraName;
+use watchlearn_sim::demonstrator::{Demonstrator, DemonstratorKind, HumanMotionConfig};
+use watchlearn_sim::embodiment::Embodiment;
+use watchlearn_sim::env::{Env, EnvConfig, VecEnv};
+use watchlearn_sim::scene::labels;
+use watchlearn_sim::task::{Task, TaskKind, TasksConfig};
+
+fn config(task: TaskKind, embodiment: Embodiment, size: u32) -> EnvConfig {
+    let mut c = EnvConfig {
+        task,
+        embodiment,
+        variety: true,
+        ..Default::default()
+    };
+    c.cameras.size = size;
+    c.cameras.jitter.enabled = true;
+    c.tasks = c.tasks.with_offset_cm(3.0);
+    c
+}
+
+#[test]
+fn reset_with_the_same_seed_gives_identical_frames() {
+    for task in TaskKind::ALL {
+        for embodiment in [Embodiment::Robot, Embodiment::Human] {
+            let mut env = Env::new(config(task, embodiment, 64)).unwrap();
+            let run = |env: &mut Env, seed| {
+                let mut obs = env.reset(seed);
+                let mut demo = Demonstrator::new(
+                    DemonstratorKind::Human,
+                    env.task(),
+                    HumanMotionConfig::default(),
+                    seed,
+                );
+                for _ in 0..8 {
+                    let action = demo.act(env.task());
+                    obs = env.step(&action).unwrap().obs;
+                }
+                obs
+            };
+            let a = run(&mut env, 11);
+            let b = run(&mut env, 11);
+            let c = run(&mut env, 12);
+            assert_eq!(
+                a, b,
+                "{task:?} {embodiment:?}: same seed, different episode"
+            );
+            assert_ne!(a.views[0].rgb, c.views[0].rgb, "{task:?} {embodiment:?}");
+        }
+    }
+}
+
+#[test]
+fn both_cameras_see_the_effector_and_its_keypoints() {
+    for task in TaskKind::ALL {
+        for embodiment in [Embodiment::Robot, Embodiment::Human] {
+            let mut c = config(task, embodiment, 128);
+            c.variety = false;
+            c.cameras.jitter.enabled = false;
+            let obs = Env::new(c).unwrap().reset(0);
+            for view in &obs.views {
+                let effector = view
+                    .labels
+                    .iter()
+                    .filter(|&&l| l == labels::EFFECTOR)
+                    .count();
+                assert!(
+                    effector > 200,
+                    "{task:?} {embodiment:?} {:?}: {effector} effector pixels",
+                    view.name
+                );
+                let object = view.labels.iter().filter(|&&l| l == labels::OBJECT).count();
+                assert!(object > 10, "{task:?} {embodiment:?} {:?}", view.name);
+                for (k, kp) in view.keypoints.iter().enumerate() {
+                    assert!(
+                        kp.uv[0] > 0.0 && kp.uv[0] < 128.0 && kp.uv[1] > 0.0 && kp.uv[1] < 128.0,
+                        "{task:?} {embodiment:?} {:?} keypoint {k} outside: {:?}",
+                        view.name,
+                        kp.uv
+                    );
+                }
+                // The front camera faces the hand: the wrist is always visible there.
+                if view.name == CameraName::Front {
+                    assert!(view.keypoints[0].visible, "{task:?} {embodiment:?}");
+                }
+                // Depth reads on (almost) every pixel that shows an object.
+                let (hit, valid) = view
+                    .labels
+                    .iter()
+                    .zip(&view.depth_mm)
+                    .filter(|(l, _)| **l != labels::BACKGROUND)
+                    .fold((0, 0), |(h, v), (_, d)| (h + 1, v + usize::from(*d > 0)));
+                assert!(valid as f64 > 0.9 * hit as f64, "{valid}/{hit}");
+            }
+        }
+    }
+}
+
+#[test]
+fn the_front_camera_sees_the_pouring_rotation_as_the_thumb_index_angle() {
+    let mut c = config(TaskKind::Pour, Embodiment::Human, 256);
+    c.cameras.jitter.enabled = false;
+    c.variety = false;
+    let mut env = Env::new(c).unwrap();
+    let angle = |obs: &watchlearn_sim::env::Obs| {
+        let view = obs
+            .views
+            .iter()
+            .find(|v| v.name == CameraName::Front)
+            .unwrap();
+        let [t, i] = [view.keypoints[1].uv, view.keypoints[2].uv];
+        (i[1] - t[1]).atan2(i[0] - t[0])
+    };
+    let obs0 = env.reset(0);
+    let a0 = angle(&obs0);
+    let mut obs = obs0;
+    for _ in 0..6 {
+        obs = env.step(&[0.0, 0.0, 0.0, -0.15]).unwrap().obs;
+    }
+    let turned = angle(&obs) - a0;
+    let theta = obs.state.theta;
+    assert!((theta + 0.9).abs() < 1e-9, "{theta}");
+    // Image v points down, so a roll of θ about the optical axis turns the image line by ±θ.
+    assert!(
+        (turned.abs() - theta.abs()).abs() < 0.03,
+        "image angle changed by {turned}, wrist rolled {theta}"
+    );
+}
+
+#[test]
+fn human_demonstrator_succeeds_in_both_tasks() {
+    for task in TaskKind::ALL {
+        for offset_cm in [0.0, 5.0] {
+            let config = TasksConfig::default().with_offset_cm(offset_cm);
+            let mut successes = 0;
+            let mut times = Vec::new();
+            for seed in 0..8 {
+                let mut t = Task::reset(task, &config, Embodiment::Human, seed).unwrap();
+                let mut demo = Demonstrator::new(
+                    DemonstratorKind::Human,
+                    &t,
+                    HumanMotionConfig::default(),
+                    seed,
+                );
+                let mut state = t.state();
+                while !state.done {
+                    let action = demo.act(&t);
+                    state = t.step(&action).unwrap();
+                }
+                successes += usize::from(state.success);
+                times.push(state.time_s);
+            }
+            println!("{task:?} offset {offset_cm}: {successes}/8, times {times:.2?}");
+            assert!(successes >= 7, "{task:?} offset {offset_cm}: {successes}/8");
+        }
+    }
+}
+
+#[test]
+fn vectorised_envs_match_sequential_ones() {
+    let c = config(TaskKind::Place, Embodiment::Robot, 32);
+    let seeds = [3, 4, 5];
+    let mut venv = VecEnv::new(&c, 3, 2).unwrap();
+    venv.reset(&seeds);
+    let actions = vec![vec![0.01, 0.0, -0.01]; 3];
+    let parallel = venv.step(&actions).unwrap();
+    for (i, seed) in seeds.iter().enumerate() {
+        let mut env = Env::new(c.clone()).unwrap();
+        env.reset(*seed);
+        let step = env.step(&actions[i]).unwrap();
+        assert_eq!(step, parallel[i]);
+    }
+}
+
+#[test]
+fn a_wrong_sized_action_is_an_error_naming_the_task() {
+    let mut env = Env::new(config(TaskKind::Pour, Embodiment::Robot, 32)).unwrap();
+    let err = env.step(&[0.0; 3]).unwrap_err().to_string();
+    assert_eq!(
+        err,
+        "action has 3 components; task pour expects 4 (dx, dy, dz, dtheta)"
+    );
+}
