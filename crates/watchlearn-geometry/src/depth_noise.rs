@@ -22,7 +22,8 @@ pub struct DepthNoiseModel {
     /// Nearest and farthest valid depth, metres; others read 0.
     pub min_depth_m: f64,
     pub max_depth_m: f64,
-    /// A pixel is on a depth edge when a 4-neighbour differs by more than this, metres.
+    /// A pixel is on a depth edge when it departs from the mean of two opposite neighbours by
+    /// more than this, metres, or a neighbour has no depth.
     pub edge_threshold_m: f64,
     /// Probability that an edge pixel reads 0 (no stereo match).
     pub edge_hole_probability: f64,
@@ -82,13 +83,24 @@ impl DepthNoiseModel {
                     out[i] = to_mm(z);
                     continue;
                 }
-                let on_edge = [(0, -1), (0, 1), (-1, 0), (1, 0)].iter().any(|&(dx, dy)| {
-                    let (nx, ny) = (x as i64 + dx, y as i64 + dy);
-                    if nx < 0 || ny < 0 || nx >= width as i64 || ny >= height as i64 {
-                        return false;
+                let at = |nx: i64, ny: i64| {
+                    (nx >= 0 && ny >= 0 && nx < width as i64 && ny < height as i64)
+                        .then(|| f64::from(depth_m[ny as usize * width + nx as usize]))
+                };
+                // A discontinuity is a jump the local slope does not explain: the pixel departs
+                // from the mean of two opposite neighbours. (A plain neighbour difference would
+                // call every grazing-angle floor pixel an edge at low resolutions.)
+                let on_edge = [(1, 0), (0, 1)].iter().any(|&(dx, dy)| {
+                    let (xi, yi) = (x as i64, y as i64);
+                    match (at(xi - dx, yi - dy), at(xi + dx, yi + dy)) {
+                        (Some(a), Some(b)) => {
+                            !valid(a)
+                                || !valid(b)
+                                || ((a + b) / 2.0 - z).abs() > self.edge_threshold_m
+                        }
+                        (Some(n), None) | (None, Some(n)) => !valid(n),
+                        (None, None) => false,
                     }
-                    let n = f64::from(depth_m[ny as usize * width + nx as usize]);
-                    !n.is_finite() || n <= 0.0 || (n - z).abs() > self.edge_threshold_m
                 });
                 let hole_p = if on_edge {
                     self.edge_hole_probability

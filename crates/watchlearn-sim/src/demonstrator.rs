@@ -136,7 +136,7 @@ pub struct HumanDemonstrator {
 impl HumanDemonstrator {
     /// Plans a demonstration of `task` from its current state; `seed` draws every variation.
     pub fn new(task: &Task, config: HumanMotionConfig, seed: u64) -> Self {
-        let mut rng = StdRng::seed_from_u64(seed ^ 0x5eed_0f_4a4d);
+        let mut rng = StdRng::seed_from_u64(seed ^ 0x005e_ed0f_4a4d);
         let v = config.speed_variation.clamp(0.0, 0.9);
         let speed_factor = rng.random_range(1.0 - v..=1.0 + v);
         let tremor = std::array::from_fn(|_| Tremor::draw(&mut rng, config.tremor_m));

@@ -230,7 +230,7 @@ impl HumanHand {
 /// directly (a person has no joint-space bottleneck at these speeds).
 #[derive(Debug, Clone)]
 pub enum Effector {
-    Robot(ArmController),
+    Robot(Box<ArmController>),
     Human {
         hand: HumanHand,
         pose: Isometry3<f64>,
@@ -241,7 +241,7 @@ pub enum Effector {
 impl Effector {
     pub fn new(embodiment: Embodiment, start: Isometry3<f64>, appearance: HumanAppearance) -> Self {
         match embodiment {
-            Embodiment::Robot => Self::Robot(ArmController::new(start)),
+            Embodiment::Robot => Self::Robot(Box::new(ArmController::new(start))),
             Embodiment::Human => Self::Human {
                 hand: HumanHand::new(appearance),
                 pose: start,

@@ -18,3 +18,6 @@ pub mod render;
 pub mod robot;
 pub mod scene;
 pub mod task;
+
+/// The geometry crate, re-exported so users of the simulator see the same types.
+pub use watchlearn_geometry as geometry;

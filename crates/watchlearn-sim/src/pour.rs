@@ -306,6 +306,9 @@ pub struct PourTask {
 /// How far the oracle rolls the wrist to pour (about 130°).
 const POUR_ANGLE_RAD: f64 = -2.3;
 
+/// Amplitude of the oracle's rocking while it pours, radians.
+const SHAKE_RAD: f64 = 0.35;
+
 /// Particles slower than this count as settled, m/s.
 const SETTLED_M_S: f64 = 0.05;
 
@@ -425,8 +428,10 @@ impl PourTask {
 }
 
 /// The scripted robot oracle: bring the gripper over the tray, then roll the wrist to
-/// `POUR_ANGLE_RAD` and hold. Rolling about the pinched wall swings the cup's mouth under the
-/// gripper, so the gripper (not the cup) is what goes over the tray's centre.
+/// `POUR_ANGLE_RAD` and rock it by `SHAKE_RAD` every half second, as people shake a cup:
+/// particles that jam against the inner finger otherwise stay in the cup. Rolling about the
+/// pinched wall swings the cup's mouth under the gripper, so the gripper (not the cup) is what
+/// goes over the tray's centre.
 pub fn pour_oracle_action(state: &PourState, config: &PourTaskConfig) -> [f64; 4] {
     let [tx, ty] = config.tray_centre_m;
     let pour_at = Vector3::new(
@@ -439,10 +444,13 @@ pub fn pour_oracle_action(state: &PourState, config: &PourTaskConfig) -> [f64; 4
     } else {
         Vector3::zeros()
     };
-    let theta_goal = if d.norm() < 0.005 || state.theta.abs() > 1e-9 {
+    let pouring = d.norm() < 0.005 || state.theta.abs() > 1e-9;
+    let theta_goal = if !pouring {
+        0.0
+    } else if (state.time_s * 2.0).floor() as i64 % 2 == 0 {
         POUR_ANGLE_RAD
     } else {
-        0.0
+        POUR_ANGLE_RAD + SHAKE_RAD
     };
     [d.x, d.y, d.z, theta_goal - state.theta]
 }

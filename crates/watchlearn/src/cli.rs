@@ -4,6 +4,9 @@ use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand};
 use watchlearn_nn::DeviceSpec;
+use watchlearn_sim::demonstrator::DemonstratorKind;
+use watchlearn_sim::embodiment::Embodiment;
+use watchlearn_sim::task::TaskKind;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -66,6 +69,21 @@ pub enum Command {
         #[command(subcommand)]
         action: RobotAction,
     },
+    /// Simulated demonstrations: record episodes, success statistics.
+    Demos {
+        #[command(subcommand)]
+        action: DemosAction,
+    },
+    /// Look at the simulator: scene renders, episode GIFs, labelled images.
+    Sim {
+        #[command(subcommand)]
+        action: SimAction,
+    },
+    /// Performance measurements against reference implementations.
+    Bench {
+        #[command(subcommand)]
+        action: BenchAction,
+    },
     /// Inspect configuration.
     Config {
         #[command(subcommand)]
@@ -86,5 +104,132 @@ pub enum RobotAction {
         /// JSON file: `[[q1, ..., q7], ...]`, radians.
         #[arg(long, value_name = "FILE")]
         joints: PathBuf,
+    },
+}
+
+/// Rendering options shared by the commands that produce images.
+#[derive(Debug, Args, Clone)]
+pub struct RenderArgs {
+    /// Square image size in pixels (overrides [cameras] size).
+    #[arg(long, value_name = "PX")]
+    pub size: Option<u32>,
+    /// Perturb the camera poses per episode as if set up by eye.
+    #[arg(long)]
+    pub camera_jitter: bool,
+    /// Exact depth (quantised to 1 mm) instead of the D435 noise model.
+    #[arg(long)]
+    pub no_depth_noise: bool,
+    /// Random scene styles: backgrounds, colours, lighting, skin, distractors.
+    #[arg(long)]
+    pub variety: bool,
+}
+
+fn parse_demonstrator(s: &str) -> Result<DemonstratorKind, String> {
+    match s {
+        "oracle" => Ok(DemonstratorKind::Oracle),
+        "human" => Ok(DemonstratorKind::Human),
+        _ => Err(format!(
+            "unknown demonstrator '{s}' (expected oracle or human)"
+        )),
+    }
+}
+
+#[derive(Debug, Subcommand)]
+pub enum DemosAction {
+    /// Record demonstrations at 20 Hz into episode directories under --out.
+    Record {
+        #[arg(long)]
+        task: TaskKind,
+        #[arg(long, default_value = "human")]
+        embodiment: Embodiment,
+        /// Who moves: oracle (IK waypoints) or human (simulated person); default: the human
+        /// for the human embodiment, the oracle for the robot.
+        #[arg(long, value_parser = parse_demonstrator)]
+        demonstrator: Option<DemonstratorKind>,
+        #[arg(long, default_value_t = 10)]
+        episodes: usize,
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        /// Start perturbation d: U(±d, ±d, +d) cm.
+        #[arg(long, default_value_t = 0.0, value_name = "D")]
+        offset_cm: f64,
+        #[command(flatten)]
+        render: RenderArgs,
+    },
+    /// Success rates of the demonstrators per task, embodiment and start offset.
+    Stats {
+        #[arg(long, value_delimiter = ',', default_value = "place,pour")]
+        tasks: Vec<TaskKind>,
+        #[arg(long, value_delimiter = ',', default_value = "robot,human")]
+        embodiments: Vec<Embodiment>,
+        #[arg(long, value_delimiter = ',', default_value = "0,3,5")]
+        offsets: Vec<f64>,
+        /// Seeds per cell (seed, seed+1, …).
+        #[arg(long, default_value_t = 100)]
+        trials: usize,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+pub enum SimAction {
+    /// PNGs of the task scenes in both embodiments from both cameras (RGB + depth preview).
+    Render {
+        /// place, pour or all.
+        #[arg(long, default_value = "all")]
+        task: String,
+        #[arg(long, value_name = "DIR", default_value = "sim-render")]
+        out: PathBuf,
+        /// Demonstrator steps to take before rendering.
+        #[arg(long, default_value_t = 0)]
+        steps: usize,
+        #[command(flatten)]
+        render: RenderArgs,
+    },
+    /// Animated GIF of one camera of an episode.
+    Gif {
+        episode: PathBuf,
+        /// Camera name (default: the episode's first).
+        #[arg(long)]
+        camera: Option<String>,
+        /// Output file (default: EPISODE/<camera>.gif).
+        #[arg(long, value_name = "FILE")]
+        out: Option<PathBuf>,
+        /// Keep every N-th frame.
+        #[arg(long, default_value_t = 1)]
+        every: usize,
+    },
+    /// Labelled images (RGB, depth, keypoints) with scene variety and random wrist poses.
+    Images {
+        #[arg(long)]
+        task: TaskKind,
+        #[arg(long, default_value = "human")]
+        embodiment: Embodiment,
+        /// Images per camera.
+        #[arg(long, default_value_t = 100)]
+        count: usize,
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        #[command(flatten)]
+        render: RenderArgs,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+pub enum BenchAction {
+    /// Env steps/s with two RGB-D renders per step on one thread, place and pour, with the
+    /// PyBullet reference (bench/reference/pybullet_sim.py) run beside it.
+    Sim {
+        #[arg(long, default_value_t = 200)]
+        steps: usize,
+        /// Square image size (overrides [cameras] size).
+        #[arg(long, value_name = "PX")]
+        size: Option<u32>,
+        /// Also run the PyBullet reference with this Python (e.g. .venv/bin/python).
+        #[arg(long, value_name = "PYTHON")]
+        reference: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
     },
 }

@@ -8,6 +8,12 @@ use anyhow::Context;
 use serde::{Deserialize, Serialize};
 use watchlearn_nn::RuntimeConfig;
 use watchlearn_nn::smoke::SmokeConfig;
+use watchlearn_sim::cameras::CameraConfig;
+use watchlearn_sim::demonstrator::HumanMotionConfig;
+use watchlearn_sim::geometry::DepthNoiseModel;
+use watchlearn_sim::place::PlaceTaskConfig;
+use watchlearn_sim::pour::PourTaskConfig;
+use watchlearn_sim::task::TasksConfig;
 
 use crate::cli::GlobalArgs;
 
@@ -16,6 +22,12 @@ use crate::cli::GlobalArgs;
 pub struct Config {
     pub runtime: RuntimeConfig,
     pub smoke: SmokeConfig,
+    pub place: PlaceTaskConfig,
+    pub pour: PourTaskConfig,
+    pub cameras: CameraConfig,
+    pub depth_noise: DepthNoiseModel,
+    /// How the simulated human demonstrator moves.
+    pub human: HumanMotionConfig,
 }
 
 impl Config {
@@ -53,6 +65,13 @@ impl Config {
             });
             anyhow::anyhow!("{}{}", location.unwrap_or_default(), e.message().trim())
         })
+    }
+
+    pub fn tasks(&self) -> TasksConfig {
+        TasksConfig {
+            place: self.place.clone(),
+            pour: self.pour.clone(),
+        }
     }
 
     pub fn to_toml(&self) -> String {

@@ -1,13 +1,23 @@
 //! One function per subcommand; each resolves what it needs (config, libtorch runtime), then
 //! calls a library. Commands without learning never initialise libtorch or a device.
 
+mod bench;
+pub mod demos;
 mod info;
 mod robot;
+mod sim;
 mod smoke;
 
 use watchlearn_nn::Runtime;
 
-use crate::cli::{Cli, Command, ConfigAction, RobotAction};
+use anyhow::bail;
+use watchlearn_sim::embodiment::Embodiment;
+use watchlearn_sim::env::EnvConfig;
+use watchlearn_sim::task::TaskKind;
+
+use crate::cli::{
+    BenchAction, Cli, Command, ConfigAction, DemosAction, RenderArgs, RobotAction, SimAction,
+};
 use crate::config::Config;
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
@@ -26,5 +36,136 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         } => robot::fk(&joints),
         Command::Info { json } => info::run(&runtime()?, json),
         Command::Smoke => smoke::run(&config.smoke, &runtime()?, cli.global.quiet),
+        Command::Demos { action } => demos_command(action, &config, cli.global.quiet),
+        Command::Sim { action } => sim_command(action, &config, cli.global.quiet),
+        Command::Bench {
+            action:
+                BenchAction::Sim {
+                    steps,
+                    size,
+                    reference,
+                    json,
+                },
+        } => {
+            let mut env = env_config(&config, TaskKind::Place, Embodiment::Robot, None);
+            if let Some(size) = size {
+                env.cameras.size = size;
+            }
+            bench::sim(&env, steps, reference.as_deref(), json)
+        }
+    }
+}
+
+/// The environment a command asks for: the config's sections, overridden by its flags.
+fn env_config(
+    config: &Config,
+    task: TaskKind,
+    embodiment: Embodiment,
+    render: Option<&RenderArgs>,
+) -> EnvConfig {
+    let mut env = EnvConfig {
+        task,
+        embodiment,
+        tasks: config.tasks(),
+        cameras: config.cameras.clone(),
+        depth_noise: config.depth_noise.clone(),
+        variety: false,
+    };
+    if let Some(r) = render {
+        if let Some(size) = r.size {
+            env.cameras.size = size;
+        }
+        env.cameras.jitter.enabled |= r.camera_jitter;
+        if r.no_depth_noise {
+            env.depth_noise.enabled = false;
+        }
+        env.variety = r.variety;
+    }
+    env
+}
+
+fn threads(config: &Config) -> usize {
+    match config.runtime.threads {
+        0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+        n => n,
+    }
+}
+
+fn demos_command(action: DemosAction, config: &Config, quiet: bool) -> anyhow::Result<()> {
+    match action {
+        DemosAction::Record {
+            task,
+            embodiment,
+            demonstrator,
+            episodes,
+            out,
+            offset_cm,
+            render,
+        } => {
+            let mut env = env_config(config, task, embodiment, Some(&render));
+            env.tasks = env.tasks.with_offset_cm(offset_cm);
+            let request = demos::RecordRequest {
+                env,
+                demonstrator: demonstrator.unwrap_or(demos::default_demonstrator(embodiment)),
+                motion: config.human,
+                episodes,
+                first_seed: config.runtime.seed,
+                out,
+            };
+            demos::record(&request, quiet)
+        }
+        DemosAction::Stats {
+            tasks,
+            embodiments,
+            offsets,
+            trials,
+            json,
+        } => {
+            let grid = demos::StatsGrid {
+                tasks,
+                embodiments,
+                offsets,
+                trials,
+            };
+            demos::stats(config, &grid, threads(config), json, quiet)
+        }
+    }
+}
+
+fn sim_command(action: SimAction, config: &Config, quiet: bool) -> anyhow::Result<()> {
+    let seed = config.runtime.seed;
+    match action {
+        SimAction::Render {
+            task,
+            out,
+            steps,
+            render,
+        } => {
+            let tasks = match task.as_str() {
+                "all" => TaskKind::ALL.to_vec(),
+                other => match other.parse::<TaskKind>() {
+                    Ok(t) => vec![t],
+                    Err(e) => bail!("--task: {e}, or all"),
+                },
+            };
+            let env = env_config(config, tasks[0], Embodiment::Robot, Some(&render));
+            sim::render(&env, &tasks, steps, seed, &out)
+        }
+        SimAction::Gif {
+            episode,
+            camera,
+            out,
+            every,
+        } => sim::gif(&episode, camera.as_deref(), out.as_deref(), every),
+        SimAction::Images {
+            task,
+            embodiment,
+            count,
+            out,
+            render,
+        } => {
+            let env = env_config(config, task, embodiment, Some(&render));
+            sim::images(&env, count, seed, &out, quiet)
+        }
     }
 }

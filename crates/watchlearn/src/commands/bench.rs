@@ -1,0 +1,142 @@
+//! `watchlearn bench sim`: env steps per second with two RGB-D renders per step on one thread,
+//! for both tasks, beside the PyBullet reference script run in the same invocation.
+
+use std::path::Path;
+use std::process::Command;
+use std::time::Instant;
+
+use anyhow::Context;
+use serde::Serialize;
+use watchlearn_sim::demonstrator::{Demonstrator, DemonstratorKind, HumanMotionConfig};
+use watchlearn_sim::embodiment::Embodiment;
+use watchlearn_sim::env::{Env, EnvConfig};
+use watchlearn_sim::task::{Task, TaskKind};
+
+#[derive(Debug, Serialize)]
+struct TaskBench {
+    task: TaskKind,
+    steps: usize,
+    /// Full env steps (physics + two renders + depth noise + ground truth).
+    env_steps_per_s: f64,
+    /// Physics and control only.
+    physics_steps_per_s: f64,
+    /// PyBullet reference, same work per step (None when not run).
+    pybullet_steps_per_s: Option<f64>,
+    ratio: Option<f64>,
+}
+
+/// Steps `env` with the oracle for `steps` steps (resetting when an episode ends); steps/s.
+fn time_env(env: &mut Env, steps: usize) -> anyhow::Result<f64> {
+    let mut seed = 0;
+    env.reset(seed);
+    let mut demo = Demonstrator::new(
+        DemonstratorKind::Oracle,
+        env.task(),
+        HumanMotionConfig::default(),
+        0,
+    );
+    let start = Instant::now();
+    for _ in 0..steps {
+        let action = demo.act(env.task());
+        if env.step(&action)?.done {
+            seed += 1;
+            env.reset(seed);
+        }
+    }
+    Ok(steps as f64 / start.elapsed().as_secs_f64())
+}
+
+fn time_physics(base: &EnvConfig, steps: usize) -> anyhow::Result<f64> {
+    let mut seed = 0;
+    let mut task = Task::reset(base.task, &base.tasks, Embodiment::Robot, seed)?;
+    let start = Instant::now();
+    for _ in 0..steps {
+        let action = task.oracle_action();
+        if task.step(&action)?.done {
+            seed += 1;
+            task = Task::reset(base.task, &base.tasks, Embodiment::Robot, seed)?;
+        }
+    }
+    Ok(steps as f64 / start.elapsed().as_secs_f64())
+}
+
+fn pybullet(python: &Path, task: TaskKind, steps: usize, size: u32) -> anyhow::Result<f64> {
+    let script = Path::new("bench/reference/pybullet_sim.py");
+    let output = Command::new(python)
+        .arg(script)
+        .args([
+            "--task",
+            task.name(),
+            "--steps",
+            &steps.to_string(),
+            "--size",
+            &size.to_string(),
+        ])
+        .output()
+        .with_context(|| format!("cannot run {} {}", python.display(), script.display()))?;
+    if !output.status.success() {
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        let last = stderr.lines().last().unwrap_or("no output");
+        anyhow::bail!("{} failed: {last}", script.display());
+    }
+    let line = String::from_utf8_lossy(&output.stdout);
+    let value: serde_json::Value = serde_json::from_str(line.trim())
+        .with_context(|| format!("{}: unexpected output {line:?}", script.display()))?;
+    value["steps_per_s"]
+        .as_f64()
+        .with_context(|| format!("{}: no steps_per_s in {line:?}", script.display()))
+}
+
+/// `watchlearn bench sim`.
+pub fn sim(
+    base: &EnvConfig,
+    steps: usize,
+    python: Option<&Path>,
+    json: bool,
+) -> anyhow::Result<()> {
+    let mut results = Vec::new();
+    for task in TaskKind::ALL {
+        let config = EnvConfig {
+            task,
+            embodiment: Embodiment::Robot,
+            ..base.clone()
+        };
+        let mut env = Env::new(config.clone())?;
+        // One warm-up episode fills the rasterizer's mesh cache.
+        time_env(&mut env, 20)?;
+        let env_rate = time_env(&mut env, steps)?;
+        let physics_rate = time_physics(&config, steps * 5)?;
+        let reference = python
+            .map(|py| pybullet(py, task, steps, base.cameras.size))
+            .transpose()?;
+        results.push(TaskBench {
+            task,
+            steps,
+            env_steps_per_s: env_rate,
+            physics_steps_per_s: physics_rate,
+            pybullet_steps_per_s: reference,
+            ratio: reference.map(|r| env_rate / r),
+        });
+    }
+    if json {
+        return crate::output::println(&serde_json::to_string_pretty(&results)?);
+    }
+    let views = base.cameras.views.len();
+    let size = base.cameras.size;
+    let mut text = format!(
+        "env steps/s, {views} RGB-D renders of {size}×{size} per step, 1 thread\n\
+         | task | watchlearn env | physics only | PyBullet | ratio |\n|---|---|---|---|---|\n"
+    );
+    for r in &results {
+        text += &format!(
+            "| {} | {:.0} | {:.0} | {} | {} |\n",
+            r.task.name(),
+            r.env_steps_per_s,
+            r.physics_steps_per_s,
+            r.pybullet_steps_per_s
+                .map_or("not run".into(), |v| format!("{v:.1}")),
+            r.ratio.map_or("-".into(), |v| format!("{v:.1}×")),
+        );
+    }
+    crate::output::print(&text)
+}

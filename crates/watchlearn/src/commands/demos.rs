@@ -1,0 +1,365 @@
+//! `watchlearn demos record|stats`: demonstrations from the simulator into episodes, and the
+//! success rates of the demonstrators.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use image::{GrayImage, ImageBuffer, Luma, RgbImage};
+use watchlearn_data::{
+    CameraMeta, EpisodeMeta, EpisodeWriter, FORMAT_NAME, FORMAT_VERSION, FrameRecord,
+    Keypoint2dRecord, PoseRecord, list_episodes, remove_partial_episodes,
+};
+use watchlearn_sim::arm::clamp_action;
+use watchlearn_sim::demonstrator::{Demonstrator, DemonstratorKind, HumanMotionConfig};
+use watchlearn_sim::embodiment::{Embodiment, KEYPOINT_NAMES};
+use watchlearn_sim::env::{Env, EnvConfig, Obs};
+use watchlearn_sim::scene::labels;
+use watchlearn_sim::task::{Task, TaskKind, TasksConfig};
+
+use crate::config::Config;
+
+/// Everything `demos record` needs.
+#[derive(Debug, Clone)]
+pub struct RecordRequest {
+    pub env: EnvConfig,
+    pub demonstrator: DemonstratorKind,
+    pub motion: HumanMotionConfig,
+    pub episodes: usize,
+    pub first_seed: u64,
+    pub out: PathBuf,
+}
+
+/// The demonstrator that normally drives an embodiment: the simulated person drives the hand,
+/// the IK oracle the robot.
+pub fn default_demonstrator(embodiment: Embodiment) -> DemonstratorKind {
+    match embodiment {
+        Embodiment::Robot => DemonstratorKind::Oracle,
+        Embodiment::Human => DemonstratorKind::Human,
+    }
+}
+
+fn episode_name(index: usize) -> String {
+    format!("episode_{index:04}")
+}
+
+fn images(
+    view: &watchlearn_sim::env::CameraView,
+) -> (RgbImage, ImageBuffer<Luma<u16>, Vec<u16>>, GrayImage) {
+    let (w, h) = (view.width as u32, view.height as u32);
+    let rgb = RgbImage::from_raw(w, h, view.rgb.clone()).expect("view buffers match their size");
+    let depth = ImageBuffer::from_raw(w, h, view.depth_mm.clone()).expect("depth matches size");
+    let labels = GrayImage::from_raw(
+        w,
+        h,
+        view.labels.iter().map(|&l| l.min(255) as u8).collect(),
+    )
+    .expect("labels match size");
+    (rgb, depth, labels)
+}
+
+fn frame_record(obs: &Obs, action: Option<Vec<f64>>) -> FrameRecord {
+    let s = &obs.state;
+    FrameRecord {
+        index: 0,
+        time_s: s.time_s,
+        ee: Some(PoseRecord::from_isometry(&s.tcp)),
+        theta: Some(s.theta),
+        opening: Some(s.opening),
+        held: Some(s.held),
+        joints: obs.joints.map(|q| q.to_vec()),
+        action,
+        keypoints_world: Some(
+            obs.keypoints_world
+                .iter()
+                .map(|p| [p.x, p.y, p.z])
+                .collect(),
+        ),
+        keypoints_2d: obs
+            .views
+            .iter()
+            .map(|v| {
+                let kps = v
+                    .keypoints
+                    .iter()
+                    .map(|k| Keypoint2dRecord {
+                        uv: k.uv,
+                        depth_m: k.depth_m,
+                        visible: k.visible,
+                    })
+                    .collect();
+                (v.name.name().to_string(), kps)
+            })
+            .collect(),
+        success: Some(s.success),
+    }
+}
+
+fn episode_meta(
+    env: &Env,
+    request: &RecordRequest,
+    seed: u64,
+    frames: usize,
+    success: bool,
+) -> EpisodeMeta {
+    let config = env.config();
+    EpisodeMeta {
+        format: FORMAT_NAME.into(),
+        version: FORMAT_VERSION,
+        task: config.task.name().into(),
+        embodiment: config.embodiment.name().into(),
+        source: match request.demonstrator {
+            DemonstratorKind::Oracle => "oracle".into(),
+            DemonstratorKind::Human => "human".into(),
+        },
+        seed: Some(seed),
+        fps: 1.0 / watchlearn_sim::arm::CONTROL_DT,
+        frame_count: frames,
+        success: Some(success),
+        cameras: env
+            .cameras()
+            .iter()
+            .map(|rig| CameraMeta {
+                name: rig.name.name().into(),
+                intrinsics: rig.camera.intrinsics,
+                camera_to_world: PoseRecord::from_isometry(&rig.camera.pose.0),
+                depth_scale_m: 0.001,
+                jitter: config
+                    .cameras
+                    .jitter
+                    .enabled
+                    .then(|| (rig.tilt.into(), rig.offset.into())),
+                has_labels: true,
+            })
+            .collect(),
+        keypoint_names: KEYPOINT_NAMES.iter().map(|s| s.to_string()).collect(),
+        action_names: config
+            .task
+            .action_names()
+            .iter()
+            .map(|s| s.to_string())
+            .collect(),
+        labels: labels::NAMES
+            .iter()
+            .map(|(id, name)| (*id, name.to_string()))
+            .collect(),
+        units: EpisodeMeta::standard_units(),
+        config: serde_json::json!({
+            "env": config,
+            "demonstrator": request.demonstrator,
+            "human_motion": request.motion,
+        }),
+        created_by: format!("watchlearn {}", env!("CARGO_PKG_VERSION")),
+    }
+}
+
+/// Records one episode into `dir` (atomically); returns (frames, success).
+pub fn record_episode(
+    env: &mut Env,
+    request: &RecordRequest,
+    seed: u64,
+    dir: &Path,
+) -> anyhow::Result<(usize, bool)> {
+    let mut obs = env.reset(seed);
+    let mut demo = Demonstrator::new(request.demonstrator, env.task(), request.motion, seed);
+    let mut writer = EpisodeWriter::create(dir)?;
+    loop {
+        for view in &obs.views {
+            let (rgb, depth, labels) = images(view);
+            writer.write_images(view.name.name(), &rgb, &depth, Some(&labels))?;
+        }
+        if obs.state.done {
+            writer.push_frame(frame_record(&obs, None))?;
+            break;
+        }
+        // Recorded as executed: clamped to the task's bounds.
+        let bounds = env.task().action_bounds();
+        let action: Vec<f64> = demo
+            .act(env.task())
+            .iter()
+            .zip(&bounds)
+            .map(|(a, b)| clamp_action([*a], &[*b])[0])
+            .collect();
+        writer.push_frame(frame_record(&obs, Some(action.clone())))?;
+        obs = env.step(&action)?.obs;
+    }
+    let (frames, success) = (writer.frame_count(), obs.state.success);
+    writer.finish(episode_meta(env, request, seed, frames, success))?;
+    Ok((frames, success))
+}
+
+/// `watchlearn demos record`.
+pub fn record(request: &RecordRequest, quiet: bool) -> anyhow::Result<()> {
+    let out = &request.out;
+    if out.is_file() {
+        bail!("{}: is a file, not a directory", out.display());
+    }
+    let removed = remove_partial_episodes(out)?;
+    if removed > 0 {
+        tracing::info!(
+            "removed {removed} unfinished episode(s) left in {}",
+            out.display()
+        );
+    }
+    if out.is_dir() {
+        let existing = list_episodes(out)?;
+        if !existing.is_empty() {
+            bail!(
+                "{}: already holds {} episode(s); choose an empty --out",
+                out.display(),
+                existing.len()
+            );
+        }
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let mut env = Env::new(request.env.clone())?;
+    let bar = crate::progress::bar(request.episodes as u64, "episodes", quiet);
+    let (mut successes, mut frames) = (0, 0);
+    for i in 0..request.episodes {
+        let seed = request.first_seed + i as u64;
+        let (n, ok) = record_episode(&mut env, request, seed, &out.join(episode_name(i)))?;
+        successes += usize::from(ok);
+        frames += n;
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    crate::output::println(&format!(
+        "recorded {} {} {} episode(s) ({} frames, {} successful) in {}",
+        request.episodes,
+        request.env.task.name(),
+        request.env.embodiment.name(),
+        frames,
+        successes,
+        out.display()
+    ))
+}
+
+/// Runs one demonstration without rendering; returns whether it succeeded.
+pub fn run_demo(
+    task: TaskKind,
+    tasks: &TasksConfig,
+    embodiment: Embodiment,
+    demonstrator: DemonstratorKind,
+    motion: HumanMotionConfig,
+    seed: u64,
+) -> anyhow::Result<bool> {
+    let mut t = Task::reset(task, tasks, embodiment, seed)?;
+    let mut demo = Demonstrator::new(demonstrator, &t, motion, seed);
+    let mut state = t.state();
+    while !state.done {
+        let action = demo.act(&t);
+        state = t.step(&action)?;
+    }
+    Ok(state.success)
+}
+
+/// One row of `demos stats`.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct StatsRow {
+    pub task: TaskKind,
+    pub embodiment: Embodiment,
+    pub demonstrator: DemonstratorKind,
+    pub offset_cm: f64,
+    pub successes: usize,
+    pub trials: usize,
+}
+
+/// The cells of `demos stats`: every task × embodiment × offset, `trials` seeds each.
+#[derive(Debug, Clone)]
+pub struct StatsGrid {
+    pub tasks: Vec<TaskKind>,
+    pub embodiments: Vec<Embodiment>,
+    pub offsets: Vec<f64>,
+    pub trials: usize,
+}
+
+/// `watchlearn demos stats`: success rates of both demonstrators over seeds, per task and
+/// start offset, physics only (the cameras do not change the outcome).
+pub fn stats(
+    config: &Config,
+    grid: &StatsGrid,
+    threads: usize,
+    json: bool,
+    quiet: bool,
+) -> anyhow::Result<()> {
+    let trials = grid.trials;
+    let mut cells = Vec::new();
+    for &task in &grid.tasks {
+        for &embodiment in &grid.embodiments {
+            for &offset_cm in &grid.offsets {
+                cells.push((task, embodiment, offset_cm));
+            }
+        }
+    }
+    let bar = crate::progress::bar((cells.len() * trials) as u64, "episodes", quiet);
+    let base_seed = config.runtime.seed;
+    let mut rows = Vec::new();
+    for (task, embodiment, offset_cm) in cells {
+        let tasks_config = config.tasks().with_offset_cm(offset_cm);
+        let demonstrator = default_demonstrator(embodiment);
+        let seeds: Vec<u64> = (0..trials as u64).map(|i| base_seed + i).collect();
+        let chunk = seeds.len().div_ceil(threads.max(1)).max(1);
+        let outcomes: Vec<anyhow::Result<bool>> = std::thread::scope(|scope| {
+            let handles: Vec<_> = seeds
+                .chunks(chunk)
+                .map(|part| {
+                    let (tasks_config, bar) = (&tasks_config, &bar);
+                    scope.spawn(move || {
+                        part.iter()
+                            .map(|&seed| {
+                                let r = run_demo(
+                                    task,
+                                    tasks_config,
+                                    embodiment,
+                                    demonstrator,
+                                    config.human,
+                                    seed,
+                                );
+                                bar.inc(1);
+                                r
+                            })
+                            .collect::<Vec<_>>()
+                    })
+                })
+                .collect();
+            handles
+                .into_iter()
+                .flat_map(|h| h.join().expect("demo thread panicked"))
+                .collect()
+        });
+        let mut successes = 0;
+        for outcome in outcomes {
+            successes += usize::from(outcome?);
+        }
+        rows.push(StatsRow {
+            task,
+            embodiment,
+            demonstrator,
+            offset_cm,
+            successes,
+            trials,
+        });
+    }
+    bar.finish_and_clear();
+    if json {
+        return crate::output::println(&serde_json::to_string_pretty(&rows)?);
+    }
+    let mut text = String::from(
+        "| task | embodiment | demonstrator | offset (cm) | success |\n|---|---|---|---|---|\n",
+    );
+    for r in &rows {
+        text += &format!(
+            "| {} | {} | {} | {} | {}/{} ({:.0} %) |\n",
+            r.task.name(),
+            r.embodiment.name(),
+            match r.demonstrator {
+                DemonstratorKind::Oracle => "oracle",
+                DemonstratorKind::Human => "human",
+            },
+            r.offset_cm,
+            r.successes,
+            r.trials,
+            100.0 * r.successes as f64 / r.trials.max(1) as f64
+        );
+    }
+    crate::output::print(&text)
+}

@@ -1,0 +1,197 @@
+//! Simulator commands end to end: record episodes, read them back, make a GIF and renders;
+//! bad input fails with one line naming the problem.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use watchlearn_data::{Episode, list_episodes};
+
+fn watchlearn(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_watchlearn"))
+        .args(args)
+        .env_remove("WATCHLEARN_CONFIG")
+        .output()
+        .unwrap()
+}
+
+fn ok(out: &Output) -> String {
+    assert!(
+        out.status.success(),
+        "failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).to_string()
+}
+
+fn one_line_error(out: &Output) -> String {
+    assert!(!out.status.success());
+    let text = String::from_utf8_lossy(&out.stderr).trim().to_string();
+    assert_eq!(text.lines().count(), 1, "{text}");
+    assert!(!text.contains("panicked"), "{text}");
+    text
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+#[test]
+fn recorded_human_demos_open_as_episodes_and_become_a_gif() {
+    let root = tempfile::tempdir().unwrap();
+    let out = root.path().join("demos");
+    let args = [
+        "--seed",
+        "5",
+        "-q",
+        "demos",
+        "record",
+        "--task",
+        "place",
+        "--embodiment",
+        "human",
+        "--episodes",
+        "2",
+        "--size",
+        "32",
+        "--camera-jitter",
+        "--out",
+        s(&out),
+    ];
+    let stdout = ok(&watchlearn(&args));
+    assert!(
+        stdout.contains("recorded 2 place human episode(s)"),
+        "{stdout}"
+    );
+    let episodes = list_episodes(&out).unwrap();
+    assert_eq!(episodes.len(), 2);
+    let ep = Episode::open(&episodes[1]).unwrap();
+    assert_eq!(ep.meta.seed, Some(6));
+    assert_eq!(ep.meta.embodiment, "human");
+    assert_eq!(ep.meta.success, Some(true));
+    assert_eq!(ep.meta.cameras.len(), 2);
+    assert!(ep.meta.cameras[0].jitter.is_some());
+    assert!(ep.len() > 20, "{} frames", ep.len());
+    // Every frame but the last carries the executed action; the keypoints are in both views.
+    assert!(
+        ep.frames[..ep.len() - 1]
+            .iter()
+            .all(|f| f.action.as_ref().is_some_and(|a| a.len() == 3))
+    );
+    assert!(ep.frames.last().unwrap().action.is_none());
+    assert_eq!(ep.frames[0].keypoints_2d["front"].len(), 3);
+    let depth = ep.depth_mm("side", 3).unwrap();
+    assert!(depth.pixels().filter(|p| p.0[0] > 0).count() > 32 * 32 / 3);
+    // Recording into a directory that already holds episodes is refused.
+    let err = one_line_error(&watchlearn(&args));
+    assert!(err.contains("already holds 2 episode(s)"), "{err}");
+
+    let gif = root.path().join("ep.gif");
+    let stdout = ok(&watchlearn(&[
+        "sim",
+        "gif",
+        s(&episodes[0]),
+        "--camera",
+        "front",
+        "--out",
+        s(&gif),
+    ]));
+    assert!(stdout.contains("frames of camera front"), "{stdout}");
+    assert_eq!(&std::fs::read(&gif).unwrap()[..6], b"GIF89a");
+    let err = one_line_error(&watchlearn(&[
+        "sim",
+        "gif",
+        s(&episodes[0]),
+        "--camera",
+        "top",
+    ]));
+    assert!(err.ends_with("no camera 'top' (has: side, front)"), "{err}");
+}
+
+#[test]
+fn renders_and_labelled_images_are_written() {
+    let root = tempfile::tempdir().unwrap();
+    let out = root.path().join("render");
+    ok(&watchlearn(&[
+        "sim",
+        "render",
+        "--task",
+        "pour",
+        "--size",
+        "32",
+        "--out",
+        s(&out),
+    ]));
+    for name in [
+        "pour-human-front.png",
+        "pour-robot-side.png",
+        "pour-robot-side-depth.png",
+    ] {
+        assert!(out.join(name).is_file(), "{name}");
+    }
+    let images = root.path().join("images");
+    ok(&watchlearn(&[
+        "-q",
+        "sim",
+        "images",
+        "--task",
+        "place",
+        "--count",
+        "3",
+        "--size",
+        "32",
+        "--out",
+        s(&images),
+    ]));
+    let labels = std::fs::read_to_string(images.join("labels.jsonl")).unwrap();
+    assert_eq!(labels.lines().count(), 6);
+    let first: serde_json::Value = serde_json::from_str(labels.lines().next().unwrap()).unwrap();
+    assert_eq!(first["keypoints"].as_array().unwrap().len(), 3);
+    assert!(images.join(first["rgb"].as_str().unwrap()).is_file());
+}
+
+#[test]
+fn bad_simulator_input_is_a_one_line_error() {
+    let root = tempfile::tempdir().unwrap();
+    let cfg = root.path().join("bad.toml");
+    std::fs::write(&cfg, "[place]\nplatform_height_m = 0.5\n").unwrap();
+    let out = root.path().join("x");
+    let err = one_line_error(&watchlearn(&[
+        "--config",
+        s(&cfg),
+        "demos",
+        "record",
+        "--task",
+        "place",
+        "--episodes",
+        "1",
+        "--out",
+        s(&out),
+    ]));
+    assert!(
+        err.starts_with("error: place.platform_height_m = 0.5:"),
+        "{err}"
+    );
+    assert!(!out.join("episode_0000").exists());
+    let err = one_line_error(&watchlearn(&[
+        "sim",
+        "render",
+        "--task",
+        "stack",
+        "--out",
+        s(&out),
+    ]));
+    assert!(err.contains("unknown task 'stack'"), "{err}");
+    let err = one_line_error(&watchlearn(&["sim", "gif", s(&root.path().join("nope"))]));
+    assert!(err.contains("nope/meta.json: "), "{err}");
+    let err = one_line_error(&watchlearn(&[
+        "demos",
+        "record",
+        "--task",
+        "place",
+        "--size",
+        "4",
+        "--out",
+        s(&out),
+    ]));
+    assert!(err.contains("cameras.size = 4"), "{err}");
+}
