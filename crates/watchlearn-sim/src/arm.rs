@@ -50,13 +50,16 @@ impl ArmController {
 
     /// Hand pointing straight down, as in the ready posture.
     pub fn downward_orientation() -> UnitQuaternion<f64> {
-        let model = RobotModel::panda();
-        model
-            .link_pose(
-                &PANDA_READY,
-                model.link_index("panda_hand_tcp").expect("TCP"),
-            )
-            .rotation
+        static DOWNWARD: std::sync::OnceLock<UnitQuaternion<f64>> = std::sync::OnceLock::new();
+        *DOWNWARD.get_or_init(|| {
+            let model = RobotModel::panda();
+            model
+                .link_pose(
+                    &PANDA_READY,
+                    model.link_index("panda_hand_tcp").expect("TCP"),
+                )
+                .rotation
+        })
     }
 
     pub fn tcp_pose(&self) -> Isometry3<f64> {

@@ -3,7 +3,8 @@
 //! ground-truth keypoints) plus proprioception, and a vectorised wrapper over threads.
 
 use nalgebra::{Isometry3, Point3};
-use rand::{SeedableRng, rngs::StdRng};
+use rand::rngs::{SmallRng, StdRng};
+use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 use watchlearn_geometry::DepthNoiseModel;
 
@@ -114,6 +115,9 @@ pub struct Env {
     scene: Scene,
     frame: Frame,
     rng: StdRng,
+    /// Per-pixel depth noise draws ~130k numbers per step: a fast generator (xoshiro), seeded
+    /// from the episode's stream, so noise stays reproducible per seed.
+    noise_rng: SmallRng,
     seed: u64,
 }
 
@@ -130,6 +134,7 @@ impl Env {
             scene: Scene::default(),
             frame: Frame::default(),
             rng: StdRng::seed_from_u64(0),
+            noise_rng: SmallRng::seed_from_u64(0),
             seed: 0,
             config,
         };
@@ -154,6 +159,7 @@ impl Env {
             SceneStyle::plain(&self.task)
         };
         self.task.effector_mut().set_appearance(self.style.human);
+        self.noise_rng = SmallRng::seed_from_u64(self.rng.random());
         self.seed = seed;
         self.observe()
     }
@@ -208,7 +214,7 @@ impl Env {
                 &self.frame.depth_m,
                 w,
                 &mut depth_mm,
-                &mut self.rng,
+                &mut self.noise_rng,
             );
             let keypoints = keypoints_world.map(|p| {
                 let p_cam = camera.pose.world_to_camera(&p);

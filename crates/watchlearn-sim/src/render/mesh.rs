@@ -13,20 +13,52 @@ pub struct Triangle {
     pub normal: Vector3<f64>,
 }
 
+/// A triangle of an indexed mesh.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Face {
+    pub indices: [u32; 3],
+    pub normal: Vector3<f64>,
+}
+
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Mesh {
     pub triangles: Vec<Triangle>,
+    /// The same surface indexed: each shared vertex once, so a renderer transforms ~6× fewer.
+    pub vertices: Vec<Point3<f64>>,
+    pub faces: Vec<Face>,
+    segments: usize,
+    radius: f64,
 }
 
-/// Segments around a cylinder or sphere: the chord of 48 segments deviates from the circle by
-/// r·(1 − cos(π/48)) ≈ 0.2 % of the radius (0.13 mm on the Panda's 6 cm links). With 32, grazing
-/// views of the links put the rasterizer's depth > 1 mm off the exact shape on 0.5 % of pixels.
-const SEGMENTS: usize = 48;
-const SPHERE_RINGS: usize = 24;
+/// Most segments around a cylinder or sphere: the chord of 48 segments deviates from the circle
+/// by r·(1 − cos(π/48)) ≈ 0.2 % of the radius (0.13 mm on the Panda's 6 cm links). With 32,
+/// grazing views of the links put the rasterizer's depth > 1 mm off the exact shape on 0.5 % of
+/// pixels. Small shapes far away need far fewer (see `segments_for`).
+pub const MAX_SEGMENTS: usize = 48;
+const MIN_SEGMENTS: usize = 8;
+/// Largest distance between the true outline and the tessellated one, pixels.
+const MAX_CHORD_ERROR_PX: f64 = 0.05;
+
+/// Segments needed for a circle of `radius_px` pixels to stay within `MAX_CHORD_ERROR_PX` of
+/// its true outline: n = π / acos(1 − e/r), rounded up to a multiple of 4 (fewer cached meshes).
+pub fn segments_for(radius_px: f64) -> usize {
+    // Also catches NaN.
+    if radius_px.is_nan() || radius_px <= MAX_CHORD_ERROR_PX {
+        return MIN_SEGMENTS;
+    }
+    let n = (PI / (1.0 - MAX_CHORD_ERROR_PX / radius_px).acos()).ceil() as usize;
+    n.div_ceil(4)
+        .saturating_mul(4)
+        .clamp(MIN_SEGMENTS, MAX_SEGMENTS)
+}
 
 impl Mesh {
-    pub fn of(shape: &ShapeKind) -> Self {
-        let mut mesh = Mesh::default();
+    /// The shape with `segments` around its round parts (cuboids ignore it).
+    pub fn of(shape: &ShapeKind, segments: usize) -> Self {
+        let mut mesh = Mesh {
+            segments: segments.clamp(MIN_SEGMENTS, MAX_SEGMENTS),
+            ..Mesh::default()
+        };
         match *shape {
             ShapeKind::Cuboid {
                 half_extents: [x, y, z],
@@ -45,7 +77,37 @@ impl Mesh {
                 mesh.sphere_cap(radius, -half_length, PI / 2.0, PI);
             }
         }
+        mesh.index();
         mesh
+    }
+
+    /// Distance of the farthest vertex from the shape's origin.
+    pub fn bounding_radius(&self) -> f64 {
+        self.radius
+    }
+
+    /// Builds `vertices` and `faces` from `triangles`, merging bit-identical vertices (the
+    /// generators compute shared corners with the same expression, so they are identical).
+    fn index(&mut self) {
+        let mut seen = std::collections::HashMap::new();
+        for t in &self.triangles {
+            let indices = t.vertices.map(|p| {
+                let key = [p.x.to_bits(), p.y.to_bits(), p.z.to_bits()];
+                *seen.entry(key).or_insert_with(|| {
+                    self.vertices.push(p);
+                    (self.vertices.len() - 1) as u32
+                })
+            });
+            self.faces.push(Face {
+                indices,
+                normal: t.normal,
+            });
+        }
+        self.radius = self
+            .vertices
+            .iter()
+            .map(|p| p.coords.norm())
+            .fold(0.0, f64::max);
     }
 
     fn push(&mut self, a: Point3<f64>, b: Point3<f64>, c: Point3<f64>, outward_hint: Vector3<f64>) {
@@ -89,16 +151,16 @@ impl Mesh {
         }
     }
 
-    fn ring(radius: f64, z: f64, i: usize) -> Point3<f64> {
-        let a = 2.0 * PI * i as f64 / SEGMENTS as f64;
+    fn ring(&self, radius: f64, z: f64, i: usize) -> Point3<f64> {
+        let a = 2.0 * PI * i as f64 / self.segments as f64;
         Point3::new(radius * a.cos(), radius * a.sin(), z)
     }
 
     fn cylinder_side(&mut self, r: f64, h: f64) {
-        for i in 0..SEGMENTS {
-            let (a0, a1) = (Self::ring(r, -h, i), Self::ring(r, -h, i + 1));
-            let (b0, b1) = (Self::ring(r, h, i), Self::ring(r, h, i + 1));
-            let mid = 2.0 * PI * (i as f64 + 0.5) / SEGMENTS as f64;
+        for i in 0..self.segments {
+            let (a0, a1) = (self.ring(r, -h, i), self.ring(r, -h, i + 1));
+            let (b0, b1) = (self.ring(r, h, i), self.ring(r, h, i + 1));
+            let mid = 2.0 * PI * (i as f64 + 0.5) / self.segments as f64;
             let out = Vector3::new(mid.cos(), mid.sin(), 0.0);
             self.push(a0, a1, b1, out);
             self.push(a0, b1, b0, out);
@@ -109,8 +171,8 @@ impl Mesh {
         self.cylinder_side(r, h);
         for (z, n) in [(h, Vector3::z()), (-h, -Vector3::z())] {
             let centre = Point3::new(0.0, 0.0, z);
-            for i in 0..SEGMENTS {
-                self.push(centre, Self::ring(r, z, i), Self::ring(r, z, i + 1), n);
+            for i in 0..self.segments {
+                self.push(centre, self.ring(r, z, i), self.ring(r, z, i + 1), n);
             }
         }
     }
@@ -118,10 +180,11 @@ impl Mesh {
     /// Sphere (part) of radius `r` centred at height `z0`, polar angles `theta0..theta1`
     /// measured from +z.
     fn sphere_cap(&mut self, r: f64, z0: f64, theta0: f64, theta1: f64) {
-        let rings = SPHERE_RINGS.max(2) / if theta1 - theta0 < PI - 1e-9 { 2 } else { 1 };
+        let segments = self.segments;
+        let rings = (segments / 2).max(2) / if theta1 - theta0 < PI - 1e-9 { 2 } else { 1 };
         let point = |ring: usize, seg: usize| {
             let theta = theta0 + (theta1 - theta0) * ring as f64 / rings as f64;
-            let phi = 2.0 * PI * seg as f64 / SEGMENTS as f64;
+            let phi = 2.0 * PI * seg as f64 / segments as f64;
             Point3::new(
                 r * theta.sin() * phi.cos(),
                 r * theta.sin() * phi.sin(),
@@ -130,7 +193,7 @@ impl Mesh {
         };
         let centre = Point3::new(0.0, 0.0, z0);
         for ring in 0..rings {
-            for seg in 0..SEGMENTS {
+            for seg in 0..segments {
                 let (a, b) = (point(ring, seg), point(ring, seg + 1));
                 let (c, d) = (point(ring + 1, seg), point(ring + 1, seg + 1));
                 let out =
@@ -186,7 +249,7 @@ mod tests {
                 PI * r * r * 0.2 + 4.0 / 3.0 * PI * r.powi(3),
             ),
         ] {
-            let v = volume(&Mesh::of(&shape));
+            let v = volume(&Mesh::of(&shape, MAX_SEGMENTS));
             assert!(
                 v > 0.0 && (v - exact).abs() / exact < 0.03,
                 "{shape:?}: {v} vs {exact}"

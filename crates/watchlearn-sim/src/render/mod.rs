@@ -72,12 +72,14 @@ impl Frame {
         self.width = width;
         self.height = height;
         let bg = background.map(to_u8);
-        self.rgb.clear();
-        self.rgb.extend((0..width * height).flat_map(|_| bg));
-        self.depth_m.clear();
+        self.rgb.resize(width * height * 3, 0);
+        for pixel in self.rgb.chunks_exact_mut(3) {
+            pixel.copy_from_slice(&bg);
+        }
         self.depth_m.resize(width * height, 0.0);
-        self.labels.clear();
+        self.depth_m.fill(0.0);
         self.labels.resize(width * height, BACKGROUND_LABEL);
+        self.labels.fill(BACKGROUND_LABEL);
     }
 }
 

@@ -113,8 +113,14 @@ fn pose_to_isometry(pose: &urdf_rs::Pose) -> Isometry3<f64> {
 
 impl RobotModel {
     /// The Franka Panda shipped in `assets/panda.urdf`.
+    /// Parsed once per process (every episode reset and pour step needs it).
     pub fn panda() -> Self {
-        Self::from_urdf_str(PANDA_URDF).expect("the bundled Panda URDF is valid")
+        static PANDA: std::sync::OnceLock<RobotModel> = std::sync::OnceLock::new();
+        PANDA
+            .get_or_init(|| {
+                Self::from_urdf_str(PANDA_URDF).expect("the bundled Panda URDF is valid")
+            })
+            .clone()
     }
 
     pub fn from_urdf_str(text: &str) -> Result<Self, RobotError> {
