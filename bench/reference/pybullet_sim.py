@@ -4,7 +4,7 @@ for pouring), 12 physics steps at 240 Hz, then two 256x256 RGB-D renders (getCam
 the CPU TinyRenderer, as on a machine without a GPU). Prints one JSON line.
 
 Run: .venv/bin/python bench/reference/pybullet_sim.py --task place --steps 200 --size 256
-(pybullet comes from pip: `.venv/bin/pip install pybullet==3.2.7`; scripts/bench-reference does it)
+(pybullet comes from pip; `bash scripts/bench-sim` installs pybullet==3.2.7 into .venv and runs both)
 """
 
 import argparse
