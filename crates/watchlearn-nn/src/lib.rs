@@ -6,6 +6,7 @@
 //! physics or rendering: stages build on this crate, never the other way round.
 
 pub mod device;
+pub mod efficientnet;
 pub mod gradcheck;
 pub mod runtime;
 pub mod smoke;

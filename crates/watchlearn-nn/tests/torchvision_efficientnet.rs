@@ -1,0 +1,79 @@
+//! Our EfficientNet is torchvision's: load weights saved by torchvision and reproduce the
+//! output of every stage of `features` within 1e-4 (relative to the stage's largest value).
+//! Skipped, saying so, where the project venv has no torchvision (`scripts/setup` installs it).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use tch::{Device, Tensor, nn};
+use watchlearn_nn::efficientnet::{EfficientNet, EfficientNetVariant, load_torchvision_weights};
+
+fn venv_python() -> Option<PathBuf> {
+    let python = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../.venv/bin/python");
+    let ok = Command::new(&python)
+        .args(["-c", "import torchvision, safetensors"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    ok.then_some(python)
+}
+
+#[test]
+fn b2_reproduces_torchvision_stage_by_stage() {
+    let Some(python) = venv_python() else {
+        eprintln!("SKIPPED: .venv has no torchvision/safetensors; run scripts/setup");
+        return;
+    };
+    let out = tempfile::tempdir().unwrap();
+    let script = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../bench/reference/torchvision_efficientnet.py");
+    let status = Command::new(&python)
+        .arg(&script)
+        .arg(out.path())
+        .args(["--variant", "b2", "--size", "64"])
+        .status()
+        .unwrap();
+    assert!(status.success(), "reference script failed");
+    tch::manual_seed(1);
+    let mut vs = nn::VarStore::new(Device::Cpu);
+    let net = EfficientNet::new(&vs.root(), EfficientNetVariant::B2);
+    load_torchvision_weights(&mut vs, &out.path().join("weights.safetensors")).unwrap();
+    let reference: std::collections::HashMap<String, Tensor> =
+        Tensor::read_safetensors(out.path().join("features.safetensors"))
+            .unwrap()
+            .into_iter()
+            .collect();
+    let features = tch::no_grad(|| net.features(&reference["input"], false));
+    assert_eq!(features.len(), 9);
+    for (i, ours) in features.iter().enumerate() {
+        let theirs = &reference[&format!("stage{i}")];
+        assert_eq!(ours.size(), theirs.size(), "stage {i}");
+        let scale = theirs.abs().max().double_value(&[]).max(1.0);
+        let err = (ours - theirs).abs().max().double_value(&[]) / scale;
+        println!("stage {i}: {:?}, max relative error {err:.2e}", ours.size());
+        assert!(err < 1e-4, "stage {i}: {err}");
+    }
+}
+
+#[test]
+fn a_weights_file_for_another_variant_is_a_clear_error() {
+    let Some(python) = venv_python() else {
+        eprintln!("SKIPPED: .venv has no torchvision/safetensors; run scripts/setup");
+        return;
+    };
+    let out = tempfile::tempdir().unwrap();
+    let script = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../bench/reference/torchvision_efficientnet.py");
+    let status = Command::new(&python)
+        .arg(&script)
+        .arg(out.path())
+        .args(["--variant", "b0", "--size", "32"])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let mut vs = nn::VarStore::new(Device::Cpu);
+    let _net = EfficientNet::new(&vs.root(), EfficientNetVariant::B2);
+    let err = load_torchvision_weights(&mut vs, &out.path().join("weights.safetensors"))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("weights.safetensors"), "{err}");
+}
