@@ -333,8 +333,8 @@ impl EfficientNet {
     }
 }
 
-/// Loads torchvision-named weights (a `.safetensors` file) into `vs`, which must hold exactly
-/// the variables of the model built in it; tensors the model lacks (a classifier,
+/// Loads torchvision-named weights (a `.safetensors` file) into the `features.*` variables of
+/// `vs` (other variables, e.g. a head, are left alone); tensors the model lacks (a classifier,
 /// `num_batches_tracked`) are ignored. Errors name the file and the first missing or
 /// mis-shaped tensor.
 pub fn load_torchvision_weights(
@@ -345,6 +345,9 @@ pub fn load_torchvision_weights(
         Tensor::read_safetensors(path)?.into_iter().collect();
     let variables = vs.variables();
     for (name, mut var) in variables {
+        if !name.starts_with("features.") {
+            continue;
+        }
         let Some(src) = file.get(&name) else {
             return Err(TchError::TensorNameNotFound(
                 name,

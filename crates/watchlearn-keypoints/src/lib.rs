@@ -1,0 +1,13 @@
+//! Keypoint tracking (paper §2.1, §3.1): an EfficientNet backbone with a U-shaped head that
+//! regresses one Gaussian heat map per keypoint, soft-argmax to sub-pixel coordinates, and the
+//! lifting of those coordinates to 3D with depth and the intrinsics (Eq. 6).
+//!
+//! Owns the model, its targets and losses. Must not read episodes or know the simulator: the
+//! CLI feeds it tensors and writes its results.
+
+pub mod heatmap;
+pub mod lift;
+pub mod model;
+
+pub use heatmap::{gaussian_heatmaps, soft_argmax};
+pub use model::{KeypointModel, KeypointModelConfig};
