@@ -29,31 +29,33 @@ const FRAMES_FILE: &str = "frames.jsonl";
 const TEMP_PREFIX: &str = ".partial-";
 
 #[derive(Debug, thiserror::Error)]
+/// Field `cause` (not `source`) on purpose: the message already includes it, and a `source`
+/// would make `anyhow`'s `{:#}` print it twice.
 pub enum DataError {
-    #[error("{path}: {source}")]
+    #[error("{path}: {cause}")]
     Io {
         path: PathBuf,
-        source: std::io::Error,
+        cause: std::io::Error,
     },
-    #[error("{path}: line {line}: {source}")]
+    #[error("{path}: line {line}: {cause}")]
     Json {
         path: PathBuf,
         line: usize,
-        source: serde_json::Error,
+        cause: serde_json::Error,
     },
-    #[error("{path}: {source}")]
+    #[error("{path}: {cause}")]
     Image {
         path: PathBuf,
-        source: image::ImageError,
+        cause: image::ImageError,
     },
     #[error("{path}: {reason}")]
     Format { path: PathBuf, reason: String },
 }
 
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> DataError + '_ {
-    move |source| DataError::Io {
+    move |cause| DataError::Io {
         path: path.to_path_buf(),
-        source,
+        cause,
     }
 }
 
@@ -271,7 +273,7 @@ impl EpisodeWriter {
         if let Some(dir) = path.parent() {
             fs::create_dir_all(dir).map_err(io_err(dir))?;
         }
-        save(&path).map_err(|source| DataError::Image { path, source })
+        save(&path).map_err(|cause| DataError::Image { path, cause })
     }
 
     /// Writes one camera's images for the frame being built (call before `push_frame`).
@@ -294,10 +296,10 @@ impl EpisodeWriter {
     pub fn push_frame(&mut self, mut record: FrameRecord) -> Result<(), DataError> {
         record.index = self.frame_count;
         let path = self.temp.join(FRAMES_FILE);
-        serde_json::to_writer(&mut self.frames, &record).map_err(|source| DataError::Json {
+        serde_json::to_writer(&mut self.frames, &record).map_err(|cause| DataError::Json {
             path: path.clone(),
             line: self.frame_count + 1,
-            source,
+            cause,
         })?;
         self.frames.write_all(b"\n").map_err(io_err(&path))?;
         self.frame_count += 1;
@@ -310,10 +312,10 @@ impl EpisodeWriter {
         let frames_path = self.temp.join(FRAMES_FILE);
         self.frames.flush().map_err(io_err(&frames_path))?;
         let meta_path = self.temp.join(META_FILE);
-        let text = serde_json::to_string_pretty(&meta).map_err(|source| DataError::Json {
+        let text = serde_json::to_string_pretty(&meta).map_err(|cause| DataError::Json {
             path: meta_path.clone(),
             line: 0,
-            source,
+            cause,
         })?;
         fs::write(&meta_path, text + "\n").map_err(io_err(&meta_path))?;
         fs::rename(&self.temp, &self.destination).map_err(io_err(&self.destination))?;
@@ -346,10 +348,10 @@ impl Episode {
     pub fn open(dir: &Path) -> Result<Self, DataError> {
         let meta_path = dir.join(META_FILE);
         let text = fs::read_to_string(&meta_path).map_err(io_err(&meta_path))?;
-        let meta: EpisodeMeta = serde_json::from_str(&text).map_err(|source| DataError::Json {
+        let meta: EpisodeMeta = serde_json::from_str(&text).map_err(|cause| DataError::Json {
             path: meta_path.clone(),
-            line: source.line(),
-            source,
+            line: cause.line(),
+            cause,
         })?;
         if meta.format != FORMAT_NAME {
             return Err(format_err(
@@ -375,10 +377,10 @@ impl Episode {
                 continue;
             }
             let record: FrameRecord =
-                serde_json::from_str(&line).map_err(|source| DataError::Json {
+                serde_json::from_str(&line).map_err(|cause| DataError::Json {
                     path: frames_path.clone(),
                     line: i + 1,
-                    source,
+                    cause,
                 })?;
             if record.index != frames.len() {
                 return Err(format_err(
@@ -455,9 +457,9 @@ impl Episode {
             ));
         }
         let path = frame_file(&self.dir, camera, stream, index);
-        let image = image::open(&path).map_err(|source| DataError::Image {
+        let image = image::open(&path).map_err(|cause| DataError::Image {
             path: path.clone(),
-            source,
+            cause,
         })?;
         let k = &meta.intrinsics;
         if (image.width(), image.height()) != (k.width, k.height) {

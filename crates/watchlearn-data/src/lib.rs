@@ -6,8 +6,10 @@
 //! format names tasks, embodiments and cameras as plain strings.
 
 pub mod episode;
+pub mod labelled;
 
 pub use episode::{
     CameraMeta, DataError, Episode, EpisodeMeta, EpisodeWriter, FORMAT_NAME, FORMAT_VERSION,
     FrameRecord, Keypoint2dRecord, PoseRecord, list_episodes, remove_partial_episodes,
 };
+pub use labelled::{LabelledImage, LabelledKeypoint, read_labelled_images};

@@ -8,6 +8,15 @@
 pub mod heatmap;
 pub mod lift;
 pub mod model;
+pub mod train;
 
 pub use heatmap::{gaussian_heatmaps, soft_argmax};
 pub use model::{KeypointModel, KeypointModelConfig};
+
+/// The `[keypoints]` config section.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct KeypointsConfig {
+    pub model: KeypointModelConfig,
+    pub train: train::TrainConfig,
+}

@@ -79,6 +79,11 @@ pub enum Command {
         #[command(subcommand)]
         action: SimAction,
     },
+    /// Keypoint tracking: train the heat-map model.
+    Keypoints {
+        #[command(subcommand)]
+        action: KeypointsAction,
+    },
     /// Performance measurements against reference implementations.
     Bench {
         #[command(subcommand)]
@@ -231,5 +236,29 @@ pub enum BenchAction {
         reference: Option<PathBuf>,
         #[arg(long)]
         json: bool,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+pub enum KeypointsAction {
+    /// Train on labelled images (folders written by `sim images`); checkpoints every epoch.
+    Train {
+        /// Folder with labels.jsonl (repeatable).
+        #[arg(long, value_name = "DIR", required = true)]
+        data: Vec<PathBuf>,
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        /// Continue the run in --out from its last checkpoint.
+        #[arg(long)]
+        resume: bool,
+        /// Epochs in all (overrides [keypoints.train] epochs).
+        #[arg(long)]
+        epochs: Option<usize>,
+        /// Backbone: small, b0 … b7 (overrides [keypoints.model] backbone).
+        #[arg(long)]
+        backbone: Option<watchlearn_nn::efficientnet::EfficientNetVariant>,
+        /// Start the backbone from torchvision weights (.safetensors, e.g. ImageNet).
+        #[arg(long, value_name = "FILE")]
+        init_weights: Option<PathBuf>,
     },
 }

@@ -6,6 +6,7 @@ use std::path::Path;
 
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
+use watchlearn_keypoints::KeypointsConfig;
 use watchlearn_nn::RuntimeConfig;
 use watchlearn_nn::smoke::SmokeConfig;
 use watchlearn_sim::cameras::CameraConfig;
@@ -28,6 +29,7 @@ pub struct Config {
     pub depth_noise: DepthNoiseModel,
     /// How the simulated human demonstrator moves.
     pub human: HumanMotionConfig,
+    pub keypoints: KeypointsConfig,
 }
 
 impl Config {

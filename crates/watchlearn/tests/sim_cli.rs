@@ -195,3 +195,69 @@ fn bad_simulator_input_is_a_one_line_error() {
     ]));
     assert!(err.contains("cameras.size = 4"), "{err}");
 }
+
+#[test]
+fn keypoint_training_checkpoints_every_epoch_and_resumes() {
+    let root = tempfile::tempdir().unwrap();
+    let images = root.path().join("images");
+    ok(&watchlearn(&[
+        "-q",
+        "sim",
+        "images",
+        "--task",
+        "place",
+        "--count",
+        "8",
+        "--size",
+        "32",
+        "--out",
+        s(&images),
+    ]));
+    let run = root.path().join("run");
+    let train = |extra: &[&str]| {
+        let mut args = vec![
+            "-q",
+            "--threads",
+            "2",
+            "keypoints",
+            "train",
+            "--data",
+            s(&images),
+            "--out",
+            s(&run),
+            "--backbone",
+            "small",
+        ];
+        args.extend_from_slice(extra);
+        watchlearn(&args)
+    };
+    let stdout = ok(&train(&["--epochs", "2"]));
+    assert!(stdout.contains("trained 2 epochs (1 to 2)"), "{stdout}");
+    assert!(run.join("checkpoint.safetensors").is_file());
+    let err = one_line_error(&train(&["--epochs", "3"]));
+    assert!(
+        err.contains("already holds a trained model; use --resume"),
+        "{err}"
+    );
+    let stdout = ok(&train(&["--epochs", "3", "--resume"]));
+    assert!(stdout.contains("trained 1 epochs (3 to 3)"), "{stdout}");
+    let csv = std::fs::read_to_string(run.join("metrics.csv")).unwrap();
+    let epochs: Vec<&str> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap())
+        .collect();
+    assert_eq!(epochs, ["1", "2", "3"]);
+    let err = one_line_error(&watchlearn(&[
+        "keypoints",
+        "train",
+        "--data",
+        s(&root.path().join("none")),
+        "--out",
+        s(&root.path().join("run2")),
+    ]));
+    assert!(
+        err.ends_with("none/labels.jsonl: No such file or directory (os error 2)"),
+        "{err}"
+    );
+}

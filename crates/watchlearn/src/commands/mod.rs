@@ -4,6 +4,7 @@
 mod bench;
 pub mod demos;
 mod info;
+mod keypoints;
 mod robot;
 mod sim;
 mod smoke;
@@ -16,7 +17,8 @@ use watchlearn_sim::env::EnvConfig;
 use watchlearn_sim::task::TaskKind;
 
 use crate::cli::{
-    BenchAction, Cli, Command, ConfigAction, DemosAction, RenderArgs, RobotAction, SimAction,
+    BenchAction, Cli, Command, ConfigAction, DemosAction, KeypointsAction, RenderArgs, RobotAction,
+    SimAction,
 };
 use crate::config::Config;
 
@@ -38,6 +40,32 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Smoke => smoke::run(&config.smoke, &runtime()?, cli.global.quiet),
         Command::Demos { action } => demos_command(action, &config, cli.global.quiet),
         Command::Sim { action } => sim_command(action, &config, cli.global.quiet),
+        Command::Keypoints {
+            action:
+                KeypointsAction::Train {
+                    data,
+                    out,
+                    resume,
+                    epochs,
+                    backbone,
+                    init_weights,
+                },
+        } => {
+            let mut kp = config.keypoints.clone();
+            if let Some(e) = epochs {
+                kp.train.epochs = e;
+            }
+            if let Some(b) = backbone {
+                kp.model.backbone = b;
+            }
+            let request = keypoints::TrainRequest {
+                data,
+                out,
+                resume,
+                init_weights,
+            };
+            keypoints::train_command(&kp, &request, &runtime()?, cli.global.quiet)
+        }
         Command::Bench {
             action:
                 BenchAction::Sim {

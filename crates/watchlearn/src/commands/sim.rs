@@ -176,7 +176,7 @@ pub fn images(
     out: &Path,
     quiet: bool,
 ) -> anyhow::Result<()> {
-    for sub in ["rgb", "depth"] {
+    for sub in ["rgb", "depth", "labels"] {
         let dir = out.join(sub);
         std::fs::create_dir_all(&dir)
             .with_context(|| format!("cannot create {}", dir.display()))?;
@@ -205,9 +205,18 @@ pub fn images(
                     .expect("depth matches size");
             let depth_path = out.join("depth").join(&name);
             save(&depth_path, |p| depth.save(p))?;
+            let mask = GrayImage::from_raw(
+                view.width as u32,
+                view.height as u32,
+                view.labels.iter().map(|&l| l.min(255) as u8).collect(),
+            )
+            .expect("labels match size");
+            let mask_path = out.join("labels").join(&name);
+            save(&mask_path, |p| mask.save(p))?;
             let record = serde_json::json!({
                 "rgb": format!("rgb/{name}"),
                 "depth": format!("depth/{name}"),
+                "mask": format!("labels/{name}"),
                 "camera": view.name.name(),
                 "embodiment": base.embodiment.name(),
                 "task": base.task.name(),

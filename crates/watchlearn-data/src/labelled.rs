@@ -1,0 +1,98 @@
+//! Labelled keypoint images as `watchlearn sim images` writes them (`docs/formats.md`):
+//! `labels.jsonl` beside `rgb/`, `depth/` and optional `labels/` (object-id masks).
+
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+use crate::episode::DataError;
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct LabelledKeypoint {
+    pub uv: [f64; 2],
+    #[serde(default)]
+    pub depth_m: f64,
+    pub visible: bool,
+}
+
+/// One labelled image; paths are absolute (resolved against the folder).
+#[derive(Debug, Clone, PartialEq)]
+pub struct LabelledImage {
+    pub rgb: PathBuf,
+    pub depth: Option<PathBuf>,
+    /// Object ids (0 = background), when the folder has masks.
+    pub mask: Option<PathBuf>,
+    pub camera: String,
+    pub keypoint_names: Vec<String>,
+    pub keypoints: Vec<LabelledKeypoint>,
+}
+
+#[derive(Debug, Deserialize)]
+struct Line {
+    rgb: String,
+    #[serde(default)]
+    depth: Option<String>,
+    #[serde(default)]
+    mask: Option<String>,
+    #[serde(default)]
+    camera: String,
+    keypoint_names: Vec<String>,
+    keypoints: Vec<LabelledKeypoint>,
+}
+
+/// Reads `DIR/labels.jsonl`; every referenced image must exist.
+pub fn read_labelled_images(dir: &Path) -> Result<Vec<LabelledImage>, DataError> {
+    let path = dir.join("labels.jsonl");
+    let text = std::fs::read_to_string(&path).map_err(|cause| DataError::Io {
+        path: path.clone(),
+        cause,
+    })?;
+    let mut images = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        if line.trim().is_empty() {
+            continue;
+        }
+        let l: Line = serde_json::from_str(line).map_err(|cause| DataError::Json {
+            path: path.clone(),
+            line: i + 1,
+            cause,
+        })?;
+        if l.keypoints.len() != l.keypoint_names.len() {
+            return Err(DataError::Format {
+                path: path.clone(),
+                reason: format!(
+                    "line {}: {} keypoints for {} names",
+                    i + 1,
+                    l.keypoints.len(),
+                    l.keypoint_names.len()
+                ),
+            });
+        }
+        let resolve = |p: &str| -> Result<PathBuf, DataError> {
+            let full = dir.join(p);
+            if full.is_file() {
+                Ok(full)
+            } else {
+                Err(DataError::Format {
+                    path: full,
+                    reason: format!("missing (named on line {} of {})", i + 1, path.display()),
+                })
+            }
+        };
+        images.push(LabelledImage {
+            rgb: resolve(&l.rgb)?,
+            depth: l.depth.as_deref().map(resolve).transpose()?,
+            mask: l.mask.as_deref().map(resolve).transpose()?,
+            camera: l.camera,
+            keypoint_names: l.keypoint_names,
+            keypoints: l.keypoints,
+        });
+    }
+    if images.is_empty() {
+        return Err(DataError::Format {
+            path,
+            reason: "no labelled images".into(),
+        });
+    }
+    Ok(images)
+}

@@ -1,0 +1,387 @@
+//! Training the keypoint model: augmentation on whole batches (one affine warp that also
+//! moves the keypoints, flips, colour jitter, blur, background replacement), Adam, and per-epoch
+//! metrics on the training and held-out images: heat-map MSE, coordinate error, PCK.
+
+use serde::{Deserialize, Serialize};
+use tch::nn::{self, OptimizerConfig};
+use tch::{Device, Kind, Tensor};
+
+use crate::model::KeypointModel;
+
+/// Labelled images in memory.
+#[derive(Debug)]
+pub struct LabelledSet {
+    /// N×3×H×W, values in [0, 1].
+    pub images: Tensor,
+    /// N×K×2 pixel coordinates.
+    pub uv: Tensor,
+    /// N×K, 1 where the keypoint is labelled and visible.
+    pub visible: Tensor,
+    /// N×1×H×W, 1 on the foreground (what is not background), if known: enables background
+    /// replacement.
+    pub foreground: Option<Tensor>,
+}
+
+impl LabelledSet {
+    pub fn len(&self) -> i64 {
+        self.images.size()[0]
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    pub fn select(&self, index: &Tensor) -> LabelledSet {
+        LabelledSet {
+            images: self.images.index_select(0, index),
+            uv: self.uv.index_select(0, index),
+            visible: self.visible.index_select(0, index),
+            foreground: self.foreground.as_ref().map(|f| f.index_select(0, index)),
+        }
+    }
+
+    pub fn to_device(&self, device: Device) -> LabelledSet {
+        LabelledSet {
+            images: self.images.to_device(device),
+            uv: self.uv.to_device(device),
+            visible: self.visible.to_device(device),
+            foreground: self.foreground.as_ref().map(|f| f.to_device(device)),
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AugmentConfig {
+    pub enabled: bool,
+    /// Probability of a horizontal flip. The keypoints keep their names: a mirrored right hand
+    /// is a left hand whose thumb is still the thumb.
+    pub flip_probability: f64,
+    pub max_rotation_deg: f64,
+    /// Scale drawn from [lo, hi].
+    pub scale: [f64; 2],
+    /// Largest shift, fraction of the image size.
+    pub max_shift: f64,
+    /// Largest brightness / contrast / per-channel gain change (±).
+    pub colour_jitter: f64,
+    pub blur_probability: f64,
+    /// Probability that the background is replaced by random colour and noise (needs masks).
+    pub background_probability: f64,
+}
+
+impl Default for AugmentConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            flip_probability: 0.5,
+            max_rotation_deg: 20.0,
+            scale: [0.85, 1.15],
+            max_shift: 0.08,
+            colour_jitter: 0.2,
+            blur_probability: 0.2,
+            background_probability: 0.3,
+        }
+    }
+}
+
+/// The `[keypoints.train]` config.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    pub epochs: usize,
+    pub batch_size: i64,
+    pub learning_rate: f64,
+    /// Fraction of the images held out for testing.
+    pub test_fraction: f64,
+    /// PCK threshold: a keypoint is correct within this fraction of the image's larger side.
+    pub pck_fraction: f64,
+    pub augment: AugmentConfig,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            epochs: 30,
+            batch_size: 16,
+            learning_rate: 1e-3,
+            test_fraction: 0.1,
+            pck_fraction: 0.05,
+            augment: AugmentConfig::default(),
+        }
+    }
+}
+
+/// One epoch's figures.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EpochMetrics {
+    pub epoch: usize,
+    pub train_heatmap_mse: f64,
+    pub train_coordinate_rmse_px: f64,
+    pub train_pck: f64,
+    pub test_heatmap_mse: f64,
+    pub test_coordinate_rmse_px: f64,
+    pub test_pck: f64,
+    pub seconds: f64,
+}
+
+impl EpochMetrics {
+    pub const CSV_HEADER: &'static str = "epoch,train_heatmap_mse,train_coordinate_rmse_px,train_pck,test_heatmap_mse,test_coordinate_rmse_px,test_pck,seconds";
+
+    pub fn csv_row(&self) -> String {
+        format!(
+            "{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.2}",
+            self.epoch,
+            self.train_heatmap_mse,
+            self.train_coordinate_rmse_px,
+            self.train_pck,
+            self.test_heatmap_mse,
+            self.test_coordinate_rmse_px,
+            self.test_pck,
+            self.seconds
+        )
+    }
+}
+
+/// Splits `0..n` into (train, test) index tensors, reproducibly from the current torch seed.
+pub fn split(n: i64, test_fraction: f64) -> (Tensor, Tensor) {
+    let perm = Tensor::randperm(n, (Kind::Int64, Device::Cpu));
+    let test = ((n as f64 * test_fraction).round() as i64).clamp(i64::from(n > 1), n - 1);
+    (perm.narrow(0, test, n - test), perm.narrow(0, 0, test))
+}
+
+fn uniform(n: i64, lo: f64, hi: f64, device: Device) -> Tensor {
+    Tensor::rand([n], (Kind::Float, device)) * (hi - lo) + lo
+}
+
+/// Augments a batch; returns new images, keypoints and visibility.
+pub fn augment(batch: &LabelledSet, config: &AugmentConfig) -> (Tensor, Tensor, Tensor) {
+    let size = batch.images.size();
+    let (n, h, w) = (size[0], size[2], size[3]);
+    let device = batch.images.device();
+    let mut images = batch.images.shallow_clone();
+    if let Some(fg) = &batch.foreground {
+        // Background replacement: random colour plus smooth noise where the mask is 0.
+        let replace = uniform(n, 0.0, 1.0, device)
+            .lt(config.background_probability)
+            .to_kind(Kind::Float)
+            .view([n, 1, 1, 1]);
+        let colour = Tensor::rand([n, 3, 1, 1], (Kind::Float, device));
+        let noise = Tensor::rand([n, 3, h / 8 + 1, w / 8 + 1], (Kind::Float, device))
+            .upsample_bilinear2d([h, w], false, None, None);
+        let background = (colour * 0.7 + noise * 0.3).clamp(0.0, 1.0);
+        let keep = (replace.neg() + 1.0 + fg).clamp(0.0, 1.0);
+        images = &images * &keep + background * (1.0 - keep);
+    }
+    // One affine warp per image: output pixel ← input at A·p + t (normalised coordinates).
+    let angle = uniform(n, -1.0, 1.0, device) * config.max_rotation_deg.to_radians();
+    let scale = uniform(n, config.scale[0], config.scale[1], device);
+    let flip = uniform(n, 0.0, 1.0, device)
+        .lt(config.flip_probability)
+        .to_kind(Kind::Float)
+        * -2.0
+        + 1.0;
+    let tx = uniform(n, -1.0, 1.0, device) * (2.0 * config.max_shift);
+    let ty = uniform(n, -1.0, 1.0, device) * (2.0 * config.max_shift);
+    let (c, s) = (angle.cos() / &scale, angle.sin() / &scale);
+    // Inverse map (output → input) with the flip applied to the output x.
+    let a00 = &c * &flip;
+    let a01 = -&s;
+    let a10 = &s * &flip;
+    let a11 = c.shallow_clone();
+    let theta = Tensor::stack(
+        &[
+            Tensor::stack(&[&a00, &a01, &tx], -1),
+            Tensor::stack(&[&a10, &a11, &ty], -1),
+        ],
+        1,
+    );
+    let grid = Tensor::affine_grid_generator(&theta, [n, 3, h, w], false);
+    images = images.grid_sampler(&grid, 0, 1, false);
+    // Keypoints move the other way: p_out = A⁻¹ (p_in − t), in normalised coordinates.
+    let norm = Tensor::from_slice(&[2.0 / w as f32, 2.0 / h as f32]).to_device(device);
+    let p = &batch.uv * &norm - 1.0;
+    let (px, py) = (
+        p.select(2, 0) - tx.unsqueeze(1),
+        p.select(2, 1) - ty.unsqueeze(1),
+    );
+    let det = &a00 * &a11 - &a01 * &a10;
+    let (i00, i01, i10, i11) = (
+        (&a11 / &det).unsqueeze(1),
+        (-&a01 / &det).unsqueeze(1),
+        (-&a10 / &det).unsqueeze(1),
+        (&a00 / &det).unsqueeze(1),
+    );
+    let qx = &i00 * &px + &i01 * &py;
+    let qy = &i10 * &px + &i11 * &py;
+    let uv = Tensor::stack(
+        &[(qx + 1.0) / (2.0 / w as f64), (qy + 1.0) / (2.0 / h as f64)],
+        -1,
+    );
+    let inside = uv
+        .select(2, 0)
+        .ge(0.0)
+        .logical_and(&uv.select(2, 0).lt(w as f64))
+        .logical_and(&uv.select(2, 1).ge(0.0))
+        .logical_and(&uv.select(2, 1).lt(h as f64));
+    let visible = &batch.visible * inside.to_kind(Kind::Float);
+    // Colour: brightness, contrast, per-channel gain.
+    let j = config.colour_jitter;
+    let gain = (Tensor::rand([n, 3, 1, 1], (Kind::Float, device)) * 2.0 - 1.0) * j + 1.0;
+    let brightness = (Tensor::rand([n, 1, 1, 1], (Kind::Float, device)) * 2.0 - 1.0) * j;
+    let contrast = (Tensor::rand([n, 1, 1, 1], (Kind::Float, device)) * 2.0 - 1.0) * j + 1.0;
+    let mean = images.mean_dim([1i64, 2, 3].as_slice(), true, Kind::Float);
+    images = ((&images - &mean) * contrast + mean + brightness) * gain;
+    // Blur some images with a 3×3 box filter.
+    let blur = uniform(n, 0.0, 1.0, device)
+        .lt(config.blur_probability)
+        .to_kind(Kind::Float)
+        .view([n, 1, 1, 1]);
+    let blurred = images.avg_pool2d([3, 3], [1, 1], [1, 1], false, false, None::<i64>);
+    images = (&images * (blur.neg() + 1.0) + blurred * &blur).clamp(0.0, 1.0);
+    (images, uv, visible)
+}
+
+/// Sums over a data set, evaluated without augmentation.
+fn evaluate(model: &KeypointModel, data: &LabelledSet, batch: i64, pck_px: f64) -> (f64, f64, f64) {
+    let n = data.len();
+    if n == 0 {
+        return (f64::NAN, f64::NAN, f64::NAN);
+    }
+    let (mut heat, mut sq, mut correct, mut count) = (0.0, 0.0, 0.0, 0.0);
+    tch::no_grad(|| {
+        let mut start = 0;
+        while start < n {
+            let len = batch.min(n - start);
+            let images = data.images.narrow(0, start, len);
+            let (uv, vis) = (
+                data.uv.narrow(0, start, len),
+                data.visible.narrow(0, start, len),
+            );
+            let pred = model.forward_t(&images, false);
+            let losses = model.losses(&pred, &uv, &vis);
+            heat += losses.heatmap.double_value(&[]) * len as f64;
+            let d2 = (&losses.predicted_uv - &uv)
+                .square()
+                .sum_dim_intlist(-1, false, Kind::Float);
+            sq += (&d2 * &vis).sum(Kind::Float).double_value(&[]);
+            correct += (d2.le(pck_px * pck_px).to_kind(Kind::Float) * &vis)
+                .sum(Kind::Float)
+                .double_value(&[]);
+            count += vis.sum(Kind::Float).double_value(&[]);
+            start += len;
+        }
+    });
+    let count = count.max(1.0);
+    (heat / n as f64, (sq / count).sqrt(), correct / count)
+}
+
+/// Trains for epochs `first_epoch..config.epochs`, calling `on_epoch` after each (to write
+/// metrics and checkpoints; an error there stops training).
+pub fn train<E>(
+    model: &KeypointModel,
+    vs: &nn::VarStore,
+    train_set: &LabelledSet,
+    test_set: &LabelledSet,
+    config: &TrainConfig,
+    first_epoch: usize,
+    mut on_epoch: impl FnMut(&EpochMetrics) -> Result<(), E>,
+) -> Result<Vec<EpochMetrics>, E>
+where
+    E: From<tch::TchError>,
+{
+    let mut opt = nn::Adam::default().build(vs, config.learning_rate)?;
+    let size = train_set.images.size();
+    let pck_px = config.pck_fraction * size[2].max(size[3]) as f64;
+    let device = vs.device();
+    let train_set = train_set.to_device(device);
+    let test_set = test_set.to_device(device);
+    let mut history = Vec::new();
+    for epoch in first_epoch..config.epochs {
+        let start = std::time::Instant::now();
+        let n = train_set.len();
+        let order = Tensor::randperm(n, (Kind::Int64, device));
+        let mut i = 0;
+        while i < n {
+            let len = config.batch_size.min(n - i);
+            let batch = train_set.select(&order.narrow(0, i, len));
+            let (images, uv, visible) = if config.augment.enabled {
+                augment(&batch, &config.augment)
+            } else {
+                (batch.images, batch.uv, batch.visible)
+            };
+            let pred = model.forward_t(&images, true);
+            let losses = model.losses(&pred, &uv, &visible);
+            opt.backward_step(&losses.total);
+            i += len;
+        }
+        let (train_heatmap_mse, train_coordinate_rmse_px, train_pck) =
+            evaluate(model, &train_set, config.batch_size, pck_px);
+        let (test_heatmap_mse, test_coordinate_rmse_px, test_pck) =
+            evaluate(model, &test_set, config.batch_size, pck_px);
+        let metrics = EpochMetrics {
+            epoch: epoch + 1,
+            train_heatmap_mse,
+            train_coordinate_rmse_px,
+            train_pck,
+            test_heatmap_mse,
+            test_coordinate_rmse_px,
+            test_pck,
+            seconds: start.elapsed().as_secs_f64(),
+        };
+        on_epoch(&metrics)?;
+        history.push(metrics);
+    }
+    Ok(history)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn augmentation_moves_keypoints_with_the_image() {
+        tch::manual_seed(4);
+        // A single bright pixel per image, labelled where it is; after any warp the brightest
+        // pixel must still be (within interpolation) where the keypoint went.
+        let (n, h, w) = (16, 48, 48);
+        let images = Tensor::zeros([n, 3, h, w], (Kind::Float, Device::Cpu));
+        let mut uv = Vec::new();
+        for i in 0..n {
+            let (x, y) = (12 + i, 30 - i);
+            let _ = images.get(i).narrow(1, y, 3).narrow(2, x, 3).fill_(1.0);
+            uv.extend([x as f32 + 1.5, y as f32 + 1.5]);
+        }
+        let set = LabelledSet {
+            images,
+            uv: Tensor::from_slice(&uv).view([n, 1, 2]),
+            visible: Tensor::ones([n, 1], (Kind::Float, Device::Cpu)),
+            foreground: None,
+        };
+        let config = AugmentConfig {
+            colour_jitter: 0.0,
+            blur_probability: 0.0,
+            ..Default::default()
+        };
+        let (out, moved, vis) = augment(&set, &config);
+        for i in 0..n {
+            if vis.double_value(&[i, 0]) == 0.0 {
+                continue;
+            }
+            let flat = out
+                .get(i)
+                .sum_dim_intlist(0, false, Kind::Float)
+                .flatten(0, -1)
+                .argmax(0, false);
+            let idx = flat.int64_value(&[]);
+            let (bx, by) = ((idx % w) as f64 + 0.5, (idx / w) as f64 + 0.5);
+            let (kx, ky) = (
+                moved.double_value(&[i, 0, 0]),
+                moved.double_value(&[i, 0, 1]),
+            );
+            assert!(
+                (bx - kx).abs() <= 1.6 && (by - ky).abs() <= 1.6,
+                "image {i}: blob at ({bx}, {by}), keypoint at ({kx}, {ky})"
+            );
+        }
+    }
+}
