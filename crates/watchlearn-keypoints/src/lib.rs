@@ -5,9 +5,11 @@
 //! Owns the model, its targets and losses. Must not read episodes or know the simulator: the
 //! CLI feeds it tensors and writes its results.
 
+pub mod actions;
 pub mod heatmap;
 pub mod lift;
 pub mod model;
+pub mod track;
 pub mod train;
 
 pub use heatmap::{gaussian_heatmaps, soft_argmax};
@@ -19,4 +21,5 @@ pub use model::{KeypointModel, KeypointModelConfig};
 pub struct KeypointsConfig {
     pub model: KeypointModelConfig,
     pub train: train::TrainConfig,
+    pub track: track::TrackConfig,
 }

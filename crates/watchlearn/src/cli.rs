@@ -261,4 +261,28 @@ pub enum KeypointsAction {
         #[arg(long, value_name = "FILE")]
         init_weights: Option<PathBuf>,
     },
+    /// Track keypoints in an episode: writes keypoints_<camera>.jsonl and actions_<camera>.json.
+    Track {
+        episode: PathBuf,
+        /// A `keypoints train` run directory.
+        #[arg(long, value_name = "RUN")]
+        model: PathBuf,
+        #[arg(long, default_value = "front")]
+        camera: String,
+        /// Camera-to-robot frame: naive (camera as set up by eye) or calibrated (extrinsics).
+        #[arg(long, value_enum, default_value = "calibrated")]
+        mode: crate::commands::keypoints::FrameMode,
+    },
+    /// Tracking against the simulator's ground truth: 2D/3D errors and total motion recovered.
+    Eval {
+        /// Folder of simulated episodes.
+        #[arg(long, value_name = "DIR")]
+        episodes: PathBuf,
+        #[arg(long, value_name = "RUN")]
+        model: PathBuf,
+        #[arg(long, default_value = "front")]
+        camera: String,
+        #[arg(long)]
+        json: bool,
+    },
 }

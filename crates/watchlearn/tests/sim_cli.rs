@@ -248,6 +248,48 @@ fn keypoint_training_checkpoints_every_epoch_and_resumes() {
         .map(|l| l.split(',').next().unwrap())
         .collect();
     assert_eq!(epochs, ["1", "2", "3"]);
+    // Track a recorded episode with it: per-frame keypoints and one action per step.
+    let demos = root.path().join("demos");
+    ok(&watchlearn(&[
+        "-q",
+        "demos",
+        "record",
+        "--task",
+        "place",
+        "--episodes",
+        "1",
+        "--size",
+        "32",
+        "--out",
+        s(&demos),
+    ]));
+    let episode = demos.join("episode_0000");
+    // An untrained model is weak and jumpy: accept every detection so the track is complete.
+    let cfg = root.path().join("track.toml");
+    std::fs::write(
+        &cfg,
+        "[keypoints.track]\nmin_confidence = 0.0\nmax_deviation_m = 10.0\n",
+    )
+    .unwrap();
+    let stdout = ok(&watchlearn(&[
+        "--config",
+        s(&cfg),
+        "keypoints",
+        "track",
+        s(&episode),
+        "--model",
+        s(&run),
+        "--camera",
+        "front",
+    ]));
+    assert!(stdout.contains("tracked"), "{stdout}");
+    let frames = Episode::open(&episode).unwrap().len();
+    let tracked = std::fs::read_to_string(episode.join("keypoints_front.jsonl")).unwrap();
+    assert_eq!(tracked.lines().count(), frames);
+    let actions: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(episode.join("actions_front.json")).unwrap())
+            .unwrap();
+    assert_eq!(actions["actions"].as_array().unwrap().len(), frames - 1);
     let err = one_line_error(&watchlearn(&[
         "keypoints",
         "train",

@@ -253,3 +253,293 @@ pub fn train_command(
         out.join(CHECKPOINT).display()
     ))
 }
+
+/// How the camera's axes are turned into the robot's: `naive` takes the camera as set up by
+/// eye to be exactly where it was meant to be (the nominal pose, the paper's mode); `calibrated`
+/// uses the measured extrinsics in the episode's metadata.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FrameMode {
+    Naive,
+    Calibrated,
+}
+
+/// Rotation from the camera frame to the robot (world) frame for `mode`.
+fn robot_from_camera(
+    camera: &watchlearn_data::CameraMeta,
+    mode: FrameMode,
+) -> nalgebra::Matrix3<f64> {
+    let actual = camera.camera_to_world.to_isometry().rotation;
+    let rotation = match (mode, camera.jitter) {
+        // The perturbation was applied as nominal · exp(tilt); undo it to get the nominal pose.
+        (FrameMode::Naive, Some((tilt, _))) => {
+            actual
+                * nalgebra::UnitQuaternion::from_scaled_axis(nalgebra::Vector3::from(tilt))
+                    .inverse()
+        }
+        _ => actual,
+    };
+    rotation.to_rotation_matrix().into_inner()
+}
+
+/// A trained model from a `keypoints train` run directory.
+pub fn load_model(
+    run: &Path,
+    device: tch::Device,
+) -> anyhow::Result<(nn::VarStore, KeypointModel)> {
+    let state_path = run.join(STATE);
+    let text = std::fs::read_to_string(&state_path).with_context(|| {
+        format!(
+            "cannot read {} (is --model a `keypoints train` run?)",
+            state_path.display()
+        )
+    })?;
+    let state: RunState = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not a keypoint run state", state_path.display()))?;
+    let mut vs = nn::VarStore::new(device);
+    let model = KeypointModel::new(&vs.root(), state.model);
+    let checkpoint = run.join(CHECKPOINT);
+    vs.load(&checkpoint)
+        .with_context(|| format!("cannot load {}", checkpoint.display()))?;
+    Ok((vs, model))
+}
+
+/// Tracks one camera of an episode.
+pub fn track_episode(
+    model: &KeypointModel,
+    device: tch::Device,
+    episode: &watchlearn_data::Episode,
+    camera: &str,
+    config: &watchlearn_keypoints::track::TrackConfig,
+) -> anyhow::Result<Vec<Vec<watchlearn_keypoints::track::TrackedKeypoint>>> {
+    use watchlearn_keypoints::track::{detect, lift_and_filter, to_frames};
+    let meta = episode
+        .meta
+        .camera(camera)
+        .with_context(|| format!("{}: no camera '{camera}'", episode.dir.display()))?;
+    let k = meta.intrinsics;
+    if k.width % 32 != 0 || k.height % 32 != 0 {
+        bail!(
+            "{}: {}×{} frames; the model needs multiples of 32",
+            episode.dir.display(),
+            k.width,
+            k.height
+        );
+    }
+    let mut detections = Vec::with_capacity(episode.len());
+    let mut depths = Vec::with_capacity(episode.len());
+    let mut start = 0;
+    while start < episode.len() {
+        let end = (start + config.batch.max(1) as usize).min(episode.len());
+        let mut batch = Vec::new();
+        for i in start..end {
+            let rgb = episode.rgb(camera, i)?;
+            batch.push(
+                Tensor::from_slice(rgb.as_raw())
+                    .view([i64::from(k.height), i64::from(k.width), 3])
+                    .permute([2, 0, 1])
+                    .to_kind(Kind::Float)
+                    / 255.0,
+            );
+            depths.push(episode.depth_mm(camera, i)?.into_raw());
+        }
+        let (uv, conf) = detect(model, &Tensor::stack(&batch, 0).to_device(device));
+        detections.extend(to_frames(&uv, &conf));
+        start = end;
+    }
+    Ok(lift_and_filter(&detections, &depths, &k, config))
+}
+
+fn tracked_actions(
+    track: &[Vec<watchlearn_keypoints::track::TrackedKeypoint>],
+    robot_from_camera: &nalgebra::Matrix3<f64>,
+    with_rotation: bool,
+) -> anyhow::Result<Vec<Vec<f64>>> {
+    use watchlearn_keypoints::actions::{actions, finger_angle};
+    let wrist: Option<Vec<[f64; 3]>> = track.iter().map(|f| f[0].xyz_cam).collect();
+    let Some(wrist) = wrist else {
+        bail!("the wrist was never found in this camera's frames");
+    };
+    let angles: Vec<f64> = track
+        .iter()
+        .map(|f| finger_angle(f[1].uv, f[2].uv))
+        .collect();
+    Ok(actions(
+        &wrist,
+        with_rotation.then_some(angles.as_slice()),
+        robot_from_camera,
+        ROTATION_SIGN,
+    ))
+}
+
+/// The front camera faces the hand, so the image angle turns opposite to the wrist roll.
+const ROTATION_SIGN: f64 = -1.0;
+
+/// `watchlearn keypoints track EPISODE --model RUN`: writes `keypoints_<camera>.jsonl` and
+/// `actions_<camera>.json` into the episode.
+pub fn track_command(
+    episode_dir: &Path,
+    run: &Path,
+    camera: &str,
+    mode: FrameMode,
+    config: &KeypointsConfig,
+    runtime: &Runtime,
+) -> anyhow::Result<()> {
+    let episode = watchlearn_data::Episode::open(episode_dir)?;
+    let (_vs, model) = load_model(run, runtime.device)?;
+    let track = track_episode(&model, runtime.device, &episode, camera, &config.track)?;
+    // Actions first: if they cannot be made, nothing is written.
+    let meta = episode.meta.camera(camera).expect("checked while tracking");
+    let with_rotation = episode.meta.action_names.len() == 4;
+    let acts = tracked_actions(&track, &robot_from_camera(meta, mode), with_rotation)?;
+    let path = episode_dir.join(format!("keypoints_{camera}.jsonl"));
+    let mut text = String::new();
+    for (i, frame) in track.iter().enumerate() {
+        text += &serde_json::to_string(&serde_json::json!({ "index": i, "keypoints": frame }))?;
+        text.push('\n');
+    }
+    write_atomically(&path, |p| Ok(std::fs::write(p, &text)?))?;
+    let actions_path = episode_dir.join(format!("actions_{camera}.json"));
+    let json = serde_json::to_string_pretty(&serde_json::json!({
+        "mode": mode,
+        "camera": camera,
+        "action_names": episode.meta.action_names,
+        "actions": acts,
+    }))?;
+    write_atomically(&actions_path, |p| Ok(std::fs::write(p, &json)?))?;
+    let measured = track.iter().filter(|f| f[0].measured).count();
+    crate::output::println(&format!(
+        "tracked {} frames of camera {camera} (wrist measured in {measured}); wrote {} and {}",
+        track.len(),
+        path.display(),
+        actions_path.display()
+    ))
+}
+
+/// Total wrist motion of one episode, cm per axis: (truth, naive, calibrated).
+type Motion = ([f64; 3], [f64; 3], [f64; 3]);
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len().max(1) as f64
+}
+
+fn p95(v: &[f64]) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    s.get(((s.len() as f64 * 0.95).ceil() as usize).saturating_sub(1))
+        .copied()
+        .unwrap_or(f64::NAN)
+}
+
+/// `watchlearn keypoints eval --episodes DIR --model RUN`: tracking against the simulator's
+/// ground truth — 2D error (px), 3D error (cm) per keypoint, and the total wrist motion per axis
+/// recovered in naive and calibrated mode against the true one (the Table 1 experiment).
+pub fn eval_command(
+    episodes_dir: &Path,
+    run: &Path,
+    camera: &str,
+    config: &KeypointsConfig,
+    runtime: &Runtime,
+    json: bool,
+) -> anyhow::Result<()> {
+    let dirs = watchlearn_data::list_episodes(episodes_dir)?;
+    if dirs.is_empty() {
+        bail!("{}: no episodes", episodes_dir.display());
+    }
+    let (_vs, model) = load_model(run, runtime.device)?;
+    let mut err2d: [Vec<f64>; 3] = Default::default();
+    let mut err3d: [Vec<f64>; 3] = Default::default();
+    let mut motion: Vec<Motion> = Vec::new();
+    for dir in &dirs {
+        let episode = watchlearn_data::Episode::open(dir)?;
+        let track = track_episode(&model, runtime.device, &episode, camera, &config.track)?;
+        let meta = episode.meta.camera(camera).expect("checked while tracking");
+        let world_from_cam = meta.camera_to_world.to_isometry();
+        for (frame, record) in track.iter().zip(&episode.frames) {
+            let (Some(gt2d), Some(gtw)) =
+                (record.keypoints_2d.get(camera), &record.keypoints_world)
+            else {
+                bail!(
+                    "{}: no ground truth for camera {camera}: not a simulated episode",
+                    dir.display()
+                );
+            };
+            for k in 0..3 {
+                if gt2d[k].visible {
+                    let d = ((frame[k].uv[0] - gt2d[k].uv[0]).powi(2)
+                        + (frame[k].uv[1] - gt2d[k].uv[1]).powi(2))
+                    .sqrt();
+                    err2d[k].push(d);
+                    if let (Some(p), true) = (frame[k].xyz_cam, frame[k].measured) {
+                        let truth =
+                            world_from_cam.inverse_transform_point(&nalgebra::Point3::from(gtw[k]));
+                        err3d[k].push((nalgebra::Point3::from(p) - truth).norm() * 100.0);
+                    }
+                }
+            }
+        }
+        let (Some(first), Some(last)) = (episode.frames.first(), episode.frames.last()) else {
+            continue;
+        };
+        let (a, b) = (
+            first.keypoints_world.as_ref().map(|k| k[0]),
+            last.keypoints_world.as_ref().map(|k| k[0]),
+        );
+        if let (Some(a), Some(b)) = (a, b) {
+            let truth: [f64; 3] = std::array::from_fn(|i| (b[i] - a[i]) * 100.0);
+            let total = |mode| -> anyhow::Result<[f64; 3]> {
+                let acts = tracked_actions(&track, &robot_from_camera(meta, mode), false)?;
+                Ok(std::array::from_fn(|i| {
+                    acts.iter().map(|x| x[i]).sum::<f64>() * 100.0
+                }))
+            };
+            motion.push((
+                truth,
+                total(FrameMode::Naive)?,
+                total(FrameMode::Calibrated)?,
+            ));
+        }
+    }
+    let names = ["wrist", "thumb_tip", "index_tip"];
+    let axis_mean = |f: &dyn Fn(&Motion) -> [f64; 3]| -> [f64; 3] {
+        std::array::from_fn(|i| mean(&motion.iter().map(|m| f(m)[i]).collect::<Vec<_>>()))
+    };
+    let truth = axis_mean(&|m| m.0);
+    let naive = axis_mean(&|m| m.1);
+    let calibrated = axis_mean(&|m| m.2);
+    if json {
+        return crate::output::println(&serde_json::to_string_pretty(&serde_json::json!({
+            "episodes": dirs.len(),
+            "camera": camera,
+            "keypoints": names.iter().enumerate().map(|(k, n)| serde_json::json!({
+                "name": n, "error_2d_px_mean": mean(&err2d[k]), "error_2d_px_p95": p95(&err2d[k]),
+                "error_3d_cm_mean": mean(&err3d[k]), "error_3d_cm_p95": p95(&err3d[k]),
+                "frames_2d": err2d[k].len(), "frames_3d": err3d[k].len(),
+            })).collect::<Vec<_>>(),
+            "total_motion_cm": {"truth": truth, "naive": naive, "calibrated": calibrated},
+        }))?);
+    }
+    let mut text = format!(
+        "{} episodes, camera {camera}\n| keypoint | 2D error px (mean / p95) | 3D error cm (mean / p95) | frames |\n|---|---|---|---|\n",
+        dirs.len()
+    );
+    for (k, n) in names.iter().enumerate() {
+        text += &format!(
+            "| {n} | {:.2} / {:.2} | {:.2} / {:.2} | {} |\n",
+            mean(&err2d[k]),
+            p95(&err2d[k]),
+            mean(&err3d[k]),
+            p95(&err3d[k]),
+            err3d[k].len()
+        );
+    }
+    text += "\nmean total wrist motion per axis (cm): x / y / z\n";
+    for (label, v) in [
+        ("truth", truth),
+        ("naive", naive),
+        ("calibrated", calibrated),
+    ] {
+        text += &format!("| {label} | {:.2} | {:.2} | {:.2} |\n", v[0], v[1], v[2]);
+    }
+    crate::output::print(&text)
+}

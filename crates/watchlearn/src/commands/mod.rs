@@ -4,7 +4,7 @@
 mod bench;
 pub mod demos;
 mod info;
-mod keypoints;
+pub mod keypoints;
 mod robot;
 mod sim;
 mod smoke;
@@ -66,6 +66,38 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             };
             keypoints::train_command(&kp, &request, &runtime()?, cli.global.quiet)
         }
+        Command::Keypoints {
+            action:
+                KeypointsAction::Track {
+                    episode,
+                    model,
+                    camera,
+                    mode,
+                },
+        } => keypoints::track_command(
+            &episode,
+            &model,
+            &camera,
+            mode,
+            &config.keypoints,
+            &runtime()?,
+        ),
+        Command::Keypoints {
+            action:
+                KeypointsAction::Eval {
+                    episodes,
+                    model,
+                    camera,
+                    json,
+                },
+        } => keypoints::eval_command(
+            &episodes,
+            &model,
+            &camera,
+            &config.keypoints,
+            &runtime()?,
+            json,
+        ),
         Command::Bench {
             action:
                 BenchAction::Sim {

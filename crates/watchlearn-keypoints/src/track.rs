@@ -1,0 +1,226 @@
+//! Tracking a recorded demonstration: per frame, 2D keypoints with a confidence (the heat-map
+//! peak), depth from a robust window, camera-frame 3D by Eq. 6; then, per keypoint over time,
+//! outlier rejection (a point far from the median of its neighbours is dropped), gap filling by
+//! linear interpolation, and optional moving-average smoothing.
+
+use serde::{Deserialize, Serialize};
+use tch::{Kind, Tensor};
+use watchlearn_geometry::CameraIntrinsics;
+
+use crate::heatmap::{AMPLITUDE, peak_confidence, soft_argmax};
+use crate::lift::{DepthWindow, lift, robust_depth_m};
+use crate::model::KeypointModel;
+
+/// The `[keypoints.track]` config.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrackConfig {
+    pub depth_window: DepthWindow,
+    /// Detections with a lower heat-map peak (fraction of the amplitude) count as missing.
+    pub min_confidence: f64,
+    /// A 3D point farther than this from the median of its ±`outlier_window` neighbours is an
+    /// outlier, metres.
+    pub max_deviation_m: f64,
+    pub outlier_window: usize,
+    /// Moving-average half window in frames (0 = no smoothing).
+    pub smoothing: usize,
+    /// Frames per inference batch.
+    pub batch: i64,
+}
+
+impl Default for TrackConfig {
+    fn default() -> Self {
+        Self {
+            depth_window: DepthWindow::default(),
+            min_confidence: 0.2,
+            max_deviation_m: 0.04,
+            outlier_window: 2,
+            smoothing: 0,
+            batch: 16,
+        }
+    }
+}
+
+/// One keypoint in one frame.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TrackedKeypoint {
+    pub uv: [f64; 2],
+    pub confidence: f64,
+    /// Camera-frame position after filtering (None where nothing usable was found nearby).
+    pub xyz_cam: Option<[f64; 3]>,
+    /// Whether `xyz_cam` was measured in this frame (false: interpolated or missing).
+    pub measured: bool,
+}
+
+/// 2D detections for a batch of images (N×3×H×W in [0, 1]): uv (N×K×2) and confidence (N×K).
+pub fn detect(model: &KeypointModel, images: &Tensor) -> (Tensor, Tensor) {
+    tch::no_grad(|| {
+        let maps = model.forward_t(images, false);
+        let c = &model.config;
+        let uv = soft_argmax(&maps, c.soft_argmax_window_sigmas * c.sigma_px);
+        (uv, peak_confidence(&maps, AMPLITUDE).clamp(0.0, 1.0))
+    })
+}
+
+/// Reads uv/confidence tensors into per-frame arrays.
+pub fn to_frames(uv: &Tensor, confidence: &Tensor) -> Vec<Vec<([f64; 2], f64)>> {
+    let uv = uv.to_kind(Kind::Double).to_device(tch::Device::Cpu);
+    let conf = confidence.to_kind(Kind::Double).to_device(tch::Device::Cpu);
+    let size = uv.size();
+    (0..size[0])
+        .map(|i| {
+            (0..size[1])
+                .map(|k| {
+                    (
+                        [uv.double_value(&[i, k, 0]), uv.double_value(&[i, k, 1])],
+                        conf.double_value(&[i, k]),
+                    )
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// Lifts per-frame detections with their depth images (mm, row-major) and filters each
+/// keypoint's track over time.
+pub fn lift_and_filter(
+    detections: &[Vec<([f64; 2], f64)>],
+    depth_mm: &[Vec<u16>],
+    intrinsics: &CameraIntrinsics,
+    config: &TrackConfig,
+) -> Vec<Vec<TrackedKeypoint>> {
+    let (w, h) = (intrinsics.width as usize, intrinsics.height as usize);
+    let keypoints = detections.first().map_or(0, Vec::len);
+    let mut frames: Vec<Vec<TrackedKeypoint>> = detections
+        .iter()
+        .zip(depth_mm)
+        .map(|(dets, depth)| {
+            dets.iter()
+                .map(|&(uv, confidence)| {
+                    let xyz = (confidence >= config.min_confidence)
+                        .then(|| robust_depth_m(depth, w, h, uv, &config.depth_window))
+                        .flatten()
+                        .map(|z| lift(intrinsics, uv, z));
+                    TrackedKeypoint {
+                        uv,
+                        confidence,
+                        xyz_cam: xyz,
+                        measured: xyz.is_some(),
+                    }
+                })
+                .collect()
+        })
+        .collect();
+    for k in 0..keypoints {
+        let mut series: Vec<Option<[f64; 3]>> = frames.iter().map(|f| f[k].xyz_cam).collect();
+        reject_outliers(&mut series, config.outlier_window, config.max_deviation_m);
+        let filled = interpolate_gaps(&series);
+        let smoothed = smooth(&filled, config.smoothing);
+        for (t, frame) in frames.iter_mut().enumerate() {
+            frame[k].measured &= series[t].is_some();
+            frame[k].xyz_cam = smoothed[t];
+        }
+    }
+    frames
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let m = v.len() / 2;
+    if v.len() % 2 == 1 {
+        v[m]
+    } else {
+        (v[m - 1] + v[m]) / 2.0
+    }
+}
+
+/// Drops points farther than `max_dev` from the per-axis median of their neighbours.
+pub fn reject_outliers(series: &mut [Option<[f64; 3]>], window: usize, max_dev: f64) {
+    let original = series.to_vec();
+    for t in 0..series.len() {
+        let Some(p) = original[t] else { continue };
+        let lo = t.saturating_sub(window);
+        let hi = (t + window + 1).min(original.len());
+        let neighbours: Vec<[f64; 3]> = (lo..hi)
+            .filter(|&i| i != t)
+            .filter_map(|i| original[i])
+            .collect();
+        if neighbours.len() < 2 {
+            continue;
+        }
+        let m: [f64; 3] =
+            std::array::from_fn(|a| median(neighbours.iter().map(|n| n[a]).collect()));
+        let d = ((p[0] - m[0]).powi(2) + (p[1] - m[1]).powi(2) + (p[2] - m[2]).powi(2)).sqrt();
+        if d > max_dev {
+            series[t] = None;
+        }
+    }
+}
+
+/// Fills gaps linearly between measured points; leading/trailing gaps take the nearest one.
+pub fn interpolate_gaps(series: &[Option<[f64; 3]>]) -> Vec<Option<[f64; 3]>> {
+    let known: Vec<usize> = (0..series.len()).filter(|&i| series[i].is_some()).collect();
+    if known.is_empty() {
+        return series.to_vec();
+    }
+    (0..series.len())
+        .map(|t| {
+            if series[t].is_some() {
+                return series[t];
+            }
+            let next = known.iter().position(|&i| i > t);
+            match next {
+                None => series[*known.last().expect("non-empty")],
+                Some(0) => series[known[0]],
+                Some(j) => {
+                    let (a, b) = (known[j - 1], known[j]);
+                    let (pa, pb) = (series[a].expect("known"), series[b].expect("known"));
+                    let s = (t - a) as f64 / (b - a) as f64;
+                    Some(std::array::from_fn(|i| pa[i] + (pb[i] - pa[i]) * s))
+                }
+            }
+        })
+        .collect()
+}
+
+/// Centred moving average over ±`half` frames (0 = unchanged).
+pub fn smooth(series: &[Option<[f64; 3]>], half: usize) -> Vec<Option<[f64; 3]>> {
+    if half == 0 {
+        return series.to_vec();
+    }
+    (0..series.len())
+        .map(|t| {
+            let lo = t.saturating_sub(half);
+            let hi = (t + half + 1).min(series.len());
+            let pts: Vec<[f64; 3]> = series[lo..hi].iter().flatten().copied().collect();
+            (!pts.is_empty()).then(|| {
+                std::array::from_fn(|a| pts.iter().map(|p| p[a]).sum::<f64>() / pts.len() as f64)
+            })
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_outlier_is_dropped_and_the_gap_interpolated() {
+        let mut s: Vec<Option<[f64; 3]>> =
+            (0..9).map(|t| Some([t as f64 * 0.01, 0.0, 0.8])).collect();
+        s[4] = Some([0.04, 0.3, 0.8]); // a 30 cm jump for one frame
+        s[6] = None; // a hole
+        reject_outliers(&mut s, 2, 0.04);
+        assert_eq!(s[4], None);
+        let f = interpolate_gaps(&s);
+        for (t, p) in f.iter().enumerate() {
+            let p = p.unwrap();
+            assert!(
+                (p[0] - t as f64 * 0.01).abs() < 1e-12 && p[1] == 0.0,
+                "{t}: {p:?}"
+            );
+        }
+        let sm = smooth(&f, 1);
+        assert!((sm[4].unwrap()[0] - 0.04).abs() < 1e-12);
+    }
+}
