@@ -237,6 +237,24 @@ pub enum BenchAction {
         #[arg(long)]
         json: bool,
     },
+    /// Keypoint network: inference (batch 1) and training-step time, with the same network in
+    /// PyTorch (bench/reference/keypoint_model.py) run beside it.
+    Keypoints {
+        #[arg(long, default_value_t = 256)]
+        size: i64,
+        #[arg(long, default_value_t = 128)]
+        train_size: i64,
+        #[arg(long, default_value_t = 8)]
+        train_batch: i64,
+        #[arg(long, default_value_t = 20)]
+        iters: usize,
+        /// Backbone (overrides [keypoints.model] backbone).
+        #[arg(long)]
+        backbone: Option<watchlearn_nn::efficientnet::EfficientNetVariant>,
+        /// Also run the PyTorch reference with this Python (e.g. .venv/bin/python).
+        #[arg(long, value_name = "PYTHON")]
+        reference: Option<PathBuf>,
+    },
 }
 
 #[derive(Debug, Subcommand)]

@@ -140,3 +140,113 @@ pub fn sim(
     }
     crate::output::print(&text)
 }
+
+/// `watchlearn bench keypoints`: inference (batch 1, eval) and training-step time of the
+/// keypoint network, beside the same network in PyTorch (bench/reference/keypoint_model.py).
+pub fn keypoints(
+    model_config: &watchlearn_keypoints::KeypointModelConfig,
+    size: i64,
+    train_size: i64,
+    train_batch: i64,
+    iters: usize,
+    threads: usize,
+    python: Option<&Path>,
+) -> anyhow::Result<()> {
+    use tch::nn::OptimizerConfig;
+    use tch::{Kind, Tensor, nn};
+    tch::set_num_threads(threads as i32);
+    tch::manual_seed(0);
+    let vs = nn::VarStore::new(tch::Device::Cpu);
+    let model = watchlearn_keypoints::KeypointModel::new(&vs.root(), model_config.clone());
+    let x = Tensor::rand([1, 3, size, size], (Kind::Float, tch::Device::Cpu));
+    let infer_ms = tch::no_grad(|| {
+        for _ in 0..3 {
+            let _ = model.forward_t(&x, false);
+        }
+        let start = Instant::now();
+        for _ in 0..iters {
+            let _ = model.forward_t(&x, false);
+        }
+        start.elapsed().as_secs_f64() * 1000.0 / iters as f64
+    });
+    let mut opt = nn::Adam::default().build(&vs, 1e-3)?;
+    let xb = Tensor::rand(
+        [train_batch, 3, train_size, train_size],
+        (Kind::Float, tch::Device::Cpu),
+    );
+    let target = Tensor::rand(
+        [train_batch, 3, train_size, train_size],
+        (Kind::Float, tch::Device::Cpu),
+    ) * 255.0;
+    let mut step = || {
+        let loss = model
+            .forward_t(&xb, true)
+            .mse_loss(&target, tch::Reduction::Mean);
+        opt.backward_step(&loss);
+    };
+    for _ in 0..2 {
+        step();
+    }
+    let n = (iters / 4).max(3);
+    let start = Instant::now();
+    for _ in 0..n {
+        step();
+    }
+    let train_ms = start.elapsed().as_secs_f64() * 1000.0 / n as f64;
+    let reference = python
+        .map(|py| -> anyhow::Result<serde_json::Value> {
+            let script = Path::new("bench/reference/keypoint_model.py");
+            let variant = serde_json::to_value(model_config.backbone)?;
+            let output = Command::new(py)
+                .arg(script)
+                .args([
+                    "--variant",
+                    variant.as_str().unwrap_or("b2"),
+                    "--size",
+                    &size.to_string(),
+                    "--train-size",
+                    &train_size.to_string(),
+                    "--train-batch",
+                    &train_batch.to_string(),
+                    "--threads",
+                    &threads.to_string(),
+                    "--iters",
+                    &iters.to_string(),
+                ])
+                .output()
+                .with_context(|| format!("cannot run {} {}", py.display(), script.display()))?;
+            if !output.status.success() {
+                let stderr = String::from_utf8_lossy(&output.stderr);
+                anyhow::bail!(
+                    "{} failed: {}",
+                    script.display(),
+                    stderr.lines().last().unwrap_or("")
+                );
+            }
+            Ok(serde_json::from_slice(&output.stdout)?)
+        })
+        .transpose()?;
+    let mut text = format!(
+        "keypoint model {:?}, {threads} threads\n| | watchlearn (tch) | PyTorch | ratio |\n|---|---|---|---|\n",
+        model_config.backbone
+    );
+    let row = |name: &str, ours: f64, key: &str| {
+        let theirs = reference.as_ref().and_then(|r| r[key].as_f64());
+        format!(
+            "| {name} | {ours:.1} ms | {} | {} |\n",
+            theirs.map_or("not run".into(), |t| format!("{t:.1} ms")),
+            theirs.map_or("-".into(), |t| format!("{:.2}", ours / t))
+        )
+    };
+    text += &row(
+        &format!("inference {size}², batch 1"),
+        infer_ms,
+        "inference_ms",
+    );
+    text += &row(
+        &format!("training step {train_size}², batch {train_batch}"),
+        train_ms,
+        "train_step_ms",
+    );
+    crate::output::print(&text)
+}

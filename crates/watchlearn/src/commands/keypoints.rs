@@ -33,6 +33,56 @@ fn load_image_rgb(path: &Path) -> anyhow::Result<image::RgbImage> {
         .to_rgb8())
 }
 
+/// Labelled images of a folder: `labels.jsonl` (from `sim images`), a simulated episode (every
+/// other frame of every camera, ground-truth keypoints), or a folder of such episodes.
+fn labelled_items(dir: &Path) -> anyhow::Result<Vec<watchlearn_data::LabelledImage>> {
+    if dir.join("labels.jsonl").is_file() {
+        return Ok(read_labelled_images(dir)?);
+    }
+    let episodes = if dir.join("meta.json").is_file() {
+        vec![dir.to_path_buf()]
+    } else {
+        watchlearn_data::list_episodes(dir)?
+    };
+    if episodes.is_empty() {
+        bail!("{}: neither labels.jsonl nor episodes", dir.display());
+    }
+    let mut items = Vec::new();
+    for path in episodes {
+        let ep = watchlearn_data::Episode::open(&path)?;
+        for camera in &ep.meta.cameras {
+            for (i, frame) in ep.frames.iter().enumerate().step_by(2) {
+                let Some(kps) = frame.keypoints_2d.get(&camera.name) else {
+                    bail!(
+                        "{}: frame {i} has no keypoints for camera {}",
+                        path.display(),
+                        camera.name
+                    );
+                };
+                let file = format!("{i:06}.png");
+                items.push(watchlearn_data::LabelledImage {
+                    rgb: path.join(&camera.name).join("rgb").join(&file),
+                    depth: None,
+                    mask: camera
+                        .has_labels
+                        .then(|| path.join(&camera.name).join("labels").join(&file)),
+                    camera: camera.name.clone(),
+                    keypoint_names: ep.meta.keypoint_names.clone(),
+                    keypoints: kps
+                        .iter()
+                        .map(|k| watchlearn_data::LabelledKeypoint {
+                            uv: k.uv,
+                            depth_m: k.depth_m,
+                            visible: k.visible,
+                        })
+                        .collect(),
+                });
+            }
+        }
+    }
+    Ok(items)
+}
+
 /// Loads every labelled image of `dirs` into one set; all images must share one size that is
 /// a multiple of 32 (five stride-2 stages in the backbone).
 fn load_sets(dirs: &[PathBuf], keypoints: i64) -> anyhow::Result<LabelledSet> {
@@ -43,11 +93,11 @@ fn load_sets(dirs: &[PathBuf], keypoints: i64) -> anyhow::Result<LabelledSet> {
     let mut all_masks = true;
     let mut size = None;
     for dir in dirs {
-        for item in read_labelled_images(dir)? {
+        for item in labelled_items(dir)? {
             if item.keypoints.len() as i64 != keypoints {
                 bail!(
                     "{}: {} keypoints per image, the model has {keypoints}",
-                    dir.join("labels.jsonl").display(),
+                    dir.display(),
                     item.keypoints.len()
                 );
             }

@@ -113,6 +113,35 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             }
             bench::sim(&env, steps, reference.as_deref(), json)
         }
+        Command::Bench {
+            action:
+                BenchAction::Keypoints {
+                    size,
+                    train_size,
+                    train_batch,
+                    iters,
+                    backbone,
+                    reference,
+                },
+        } => {
+            let mut model = config.keypoints.model.clone();
+            if let Some(b) = backbone {
+                model.backbone = b;
+            }
+            let threads = match config.runtime.threads {
+                0 => 2,
+                n => n,
+            };
+            bench::keypoints(
+                &model,
+                size,
+                train_size,
+                train_batch,
+                iters,
+                threads,
+                reference.as_deref(),
+            )
+        }
     }
 }
 
