@@ -299,7 +299,7 @@ fn keypoint_training_checkpoints_every_epoch_and_resumes() {
         s(&root.path().join("run2")),
     ]));
     assert!(
-        err.ends_with("none/labels.jsonl: No such file or directory (os error 2)"),
+        err.ends_with("none: no such directory"),
         "{err}"
     );
 }

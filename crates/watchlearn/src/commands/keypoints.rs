@@ -36,6 +36,9 @@ fn load_image_rgb(path: &Path) -> anyhow::Result<image::RgbImage> {
 /// Labelled images of a folder: `labels.jsonl` (from `sim images`), a simulated episode (every
 /// other frame of every camera, ground-truth keypoints), or a folder of such episodes.
 fn labelled_items(dir: &Path) -> anyhow::Result<Vec<watchlearn_data::LabelledImage>> {
+    if !dir.is_dir() {
+        bail!("{}: no such directory", dir.display());
+    }
     if dir.join("labels.jsonl").is_file() {
         return Ok(read_labelled_images(dir)?);
     }
