@@ -6,6 +6,7 @@ mod cli;
 mod commands;
 mod config;
 mod output;
+mod plots;
 mod progress;
 
 use std::io::IsTerminal;

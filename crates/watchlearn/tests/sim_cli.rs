@@ -298,8 +298,5 @@ fn keypoint_training_checkpoints_every_epoch_and_resumes() {
         "--out",
         s(&root.path().join("run2")),
     ]));
-    assert!(
-        err.ends_with("none: no such directory"),
-        "{err}"
-    );
+    assert!(err.ends_with("none: no such directory"), "{err}");
 }

@@ -171,6 +171,45 @@ fn write_atomically(
     std::fs::rename(&temp, path).with_context(|| format!("cannot write {}", path.display()))
 }
 
+/// Training curves from `metrics.csv` (like the paper's Figs. 4–5): heat-map MSE, coordinate
+/// error and PCK, train and test, per epoch.
+fn plot_curves(csv: &Path, png: &Path) -> anyhow::Result<()> {
+    use crate::plots::{Series, line_panels};
+    let text =
+        std::fs::read_to_string(csv).with_context(|| format!("cannot read {}", csv.display()))?;
+    let rows: Vec<Vec<f64>> = text
+        .lines()
+        .skip(1)
+        .map(|l| {
+            l.split(',')
+                .map(|v| v.parse().unwrap_or(f64::NAN))
+                .collect()
+        })
+        .collect();
+    let col = |i: usize| rows.iter().map(|r| (r[0], r[i])).collect::<Vec<_>>();
+    let pair = |train: usize, test: usize| {
+        vec![
+            Series {
+                label: "train",
+                points: col(train),
+            },
+            Series {
+                label: "test",
+                points: col(test),
+            },
+        ]
+    };
+    line_panels(
+        png,
+        "epoch",
+        &[
+            ("heat-map MSE", "MSE", pair(1, 4)),
+            ("coordinate error", "RMSE (px)", pair(2, 5)),
+            ("accuracy", "PCK", pair(3, 6)),
+        ],
+    )
+}
+
 /// Options of `keypoints train` that are not in the config file.
 #[derive(Debug, Clone)]
 pub struct TrainRequest {
@@ -271,6 +310,8 @@ pub fn train_command(
                 .open(&metrics_path)
                 .with_context(|| format!("cannot write {}", metrics_path.display()))?;
             writeln!(csv, "{}", m.csv_row())?;
+            drop(csv);
+            plot_curves(&metrics_path, &out.join("curves.png"))?;
             state.epochs_done = m.epoch;
             let text = serde_json::to_string_pretty(&state)?;
             write_atomically(&state_path, |p| Ok(std::fs::write(p, &text)?))?;
@@ -428,6 +469,77 @@ fn tracked_actions(
 /// The front camera faces the hand, so the image angle turns opposite to the wrist roll.
 const ROTATION_SIGN: f64 = -1.0;
 
+/// The frames with the tracked keypoints drawn on them, as an animated GIF.
+fn write_overlay_gif(
+    episode: &watchlearn_data::Episode,
+    camera: &str,
+    track: &[Vec<watchlearn_keypoints::track::TrackedKeypoint>],
+    path: &Path,
+) -> anyhow::Result<()> {
+    use image::codecs::gif::{GifEncoder, Repeat};
+    write_atomically(path, |temp| {
+        let file = std::fs::File::create(temp)
+            .with_context(|| format!("cannot write {}", temp.display()))?;
+        let mut gif = GifEncoder::new_with_speed(std::io::BufWriter::new(file), 10);
+        gif.set_repeat(Repeat::Infinite)?;
+        let delay = image::Delay::from_numer_denom_ms((1000.0 / episode.meta.fps) as u32, 1);
+        for (i, frame) in track.iter().enumerate() {
+            let mut rgb = episode.rgb(camera, i)?;
+            let uv: Vec<[f64; 2]> = frame.iter().map(|k| k.uv).collect();
+            crate::plots::draw_keypoints(&mut rgb, &uv);
+            let rgba = image::DynamicImage::ImageRgb8(rgb).to_rgba8();
+            gif.encode_frame(image::Frame::from_parts(rgba, 0, 0, delay))?;
+        }
+        Ok(())
+    })
+}
+
+/// The wrist trajectory recovered from the actions (robot frame, from the first frame), beside
+/// the ground truth where the episode has it.
+fn plot_trajectory(
+    episode: &watchlearn_data::Episode,
+    actions: &[Vec<f64>],
+    path: &Path,
+) -> anyhow::Result<()> {
+    use crate::plots::{Series, line_panels};
+    let dt = 1.0 / episode.meta.fps;
+    let mut tracked: [Vec<(f64, f64)>; 3] = Default::default();
+    let mut p = [0.0; 3];
+    for (t, a) in std::iter::once(&vec![0.0; 3]).chain(actions).enumerate() {
+        for i in 0..3 {
+            p[i] += a[i];
+            tracked[i].push((t as f64 * dt, p[i] * 100.0));
+        }
+    }
+    let truth: Option<Vec<[f64; 3]>> = episode
+        .frames
+        .iter()
+        .map(|f| f.keypoints_world.as_ref().map(|k| k[0]))
+        .collect();
+    let axes = ["x", "y", "z"];
+    let panels: Vec<(&str, &str, Vec<Series>)> = (0..3)
+        .map(|i| {
+            let mut series = vec![Series {
+                label: "tracked",
+                points: tracked[i].clone(),
+            }];
+            if let Some(truth) = &truth {
+                let first = truth[0][i];
+                series.push(Series {
+                    label: "ground truth",
+                    points: truth
+                        .iter()
+                        .enumerate()
+                        .map(|(t, k)| (t as f64 * dt, (k[i] - first) * 100.0))
+                        .collect(),
+                });
+            }
+            (axes[i], "wrist displacement (cm)", series)
+        })
+        .collect();
+    line_panels(path, "time (s)", &panels)
+}
+
 /// `watchlearn keypoints track EPISODE --model RUN`: writes `keypoints_<camera>.jsonl` and
 /// `actions_<camera>.json` into the episode.
 pub fn track_command(
@@ -460,6 +572,17 @@ pub fn track_command(
         "actions": acts,
     }))?;
     write_atomically(&actions_path, |p| Ok(std::fs::write(p, &json)?))?;
+    write_overlay_gif(
+        &episode,
+        camera,
+        &track,
+        &episode_dir.join(format!("keypoints_{camera}.gif")),
+    )?;
+    plot_trajectory(
+        &episode,
+        &acts,
+        &episode_dir.join(format!("trajectory_{camera}.png")),
+    )?;
     let measured = track.iter().filter(|f| f[0].measured).count();
     crate::output::println(&format!(
         "tracked {} frames of camera {camera} (wrist measured in {measured}); wrote {} and {}",
