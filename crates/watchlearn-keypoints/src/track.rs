@@ -26,6 +26,9 @@ pub struct TrackConfig {
     pub smoothing: usize,
     /// Frames per inference batch.
     pub batch: i64,
+    /// How far behind the visible surface each keypoint lies, metres: depth cameras see the
+    /// skin, the keypoint is the joint or fingertip centre (half a wrist, half a finger).
+    pub surface_to_keypoint_m: [f64; 3],
 }
 
 impl Default for TrackConfig {
@@ -37,6 +40,7 @@ impl Default for TrackConfig {
             outlier_window: 2,
             smoothing: 0,
             batch: 16,
+            surface_to_keypoint_m: [0.025, 0.009, 0.008],
         }
     }
 }
@@ -96,11 +100,13 @@ pub fn lift_and_filter(
         .zip(depth_mm)
         .map(|(dets, depth)| {
             dets.iter()
-                .map(|&(uv, confidence)| {
+                .enumerate()
+                .map(|(k, &(uv, confidence))| {
+                    let behind = config.surface_to_keypoint_m.get(k).copied().unwrap_or(0.0);
                     let xyz = (confidence >= config.min_confidence)
                         .then(|| robust_depth_m(depth, w, h, uv, &config.depth_window))
                         .flatten()
-                        .map(|z| lift(intrinsics, uv, z));
+                        .map(|z| lift(intrinsics, uv, z + behind));
                     TrackedKeypoint {
                         uv,
                         confidence,

@@ -237,6 +237,12 @@ pub fn train_command(
         })?;
         let state: RunState = serde_json::from_str(&text)
             .with_context(|| format!("{}: not a keypoint run state", state_path.display()))?;
+        if state.data != request.data {
+            tracing::warn!(
+                "resuming on the run's own data ({} folders), not the --data given now",
+                state.data.len()
+            );
+        }
         if state.model != config.model {
             tracing::info!(
                 "resuming with the run's own model config ({:?} backbone)",
@@ -329,6 +335,7 @@ pub fn train_command(
         },
     )?;
     bar.finish_and_clear();
+    plot_curves(&metrics_path, &out.join("curves.png"))?;
     let Some(last) = history.last() else {
         return crate::output::println(&format!(
             "{}: already trained for {} epochs",
