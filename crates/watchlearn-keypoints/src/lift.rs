@@ -8,8 +8,11 @@ use watchlearn_geometry::CameraIntrinsics;
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DepthWindow {
-    /// Half side of the square window, pixels (3 → 7×7).
+    /// Half side of the square window, pixels (3 → 7×7), for a 256-pixel-wide image.
     pub radius_px: usize,
+    /// Scale the window with the image width (radius_px × width / 256, at least 1): at 64² a
+    /// 7×7 window is wider than a fingertip, and the fingertips' 3D error doubled with it.
+    pub scale_with_image: bool,
     /// Fewer valid readings than this: no depth.
     pub min_valid: usize,
     /// A jump larger than this between sorted readings separates the near surface (the hand)
@@ -21,6 +24,7 @@ impl Default for DepthWindow {
     fn default() -> Self {
         Self {
             radius_px: 3,
+            scale_with_image: true,
             min_valid: 3,
             edge_gap_m: 0.02,
         }
@@ -42,7 +46,11 @@ pub fn robust_depth_m(
         return None;
     }
     let (cx, cy) = (uv[0].floor() as i64, uv[1].floor() as i64);
-    let r = window.radius_px as i64;
+    let r = if window.scale_with_image {
+        ((window.radius_px * width) as f64 / 256.0).round().max(1.0) as i64
+    } else {
+        window.radius_px as i64
+    };
     let mut values: Vec<u16> = Vec::with_capacity((2 * r as usize + 1).pow(2));
     for y in (cy - r).max(0)..=(cy + r).min(height as i64 - 1) {
         for x in (cx - r).max(0)..=(cx + r).min(width as i64 - 1) {
@@ -116,7 +124,11 @@ mod tests {
                 }
             })
             .collect();
-        let z = robust_depth_m(&depth, w, h, [4.9, 4.5], &DepthWindow::default()).unwrap();
+        let fixed = DepthWindow {
+            scale_with_image: false,
+            ..Default::default()
+        };
+        let z = robust_depth_m(&depth, w, h, [4.9, 4.5], &fixed).unwrap();
         assert!((z - 0.601).abs() < 0.0015, "{z}");
         let none = robust_depth_m(&vec![0; w * h], w, h, [4.0, 4.0], &DepthWindow::default());
         assert_eq!(none, None);
