@@ -117,6 +117,8 @@ enum Phase {
     Plan,
     /// Placement: the object has left the fingers; lift the hand away.
     Lifting,
+    /// A plain displacement of the held object (`translation`), no task strategy.
+    Translating,
 }
 
 /// A simulated person demonstrating a task.
@@ -263,6 +265,38 @@ impl HumanDemonstrator {
         }
     }
 
+    /// A person moving the held object by `displacement` (metres, world frame) and holding it
+    /// there: the paper's Table 1 experiment ((20, 20, 0) cm). The object is not put down.
+    pub fn translation(
+        task: &Task,
+        displacement: [f64; 3],
+        config: HumanMotionConfig,
+        seed: u64,
+    ) -> Self {
+        let mut demo = Self::new(task, config, seed);
+        demo.segments.clear();
+        demo.phase = Phase::Translating;
+        let start = demo.intended;
+        let reaction = demo.rng.random_range(0.0..0.3);
+        demo.segments.push_back(Segment::hold(start, reaction));
+        let [dx, dy, dz] = displacement;
+        let end = start + Vector4::new(dx, dy, dz, 0.0);
+        demo.transfer(start, end);
+        demo.segments.push_back(Segment::hold(end, 0.5));
+        demo
+    }
+
+    /// Whether the plan has run out (only translations end; task demonstrations run until the
+    /// task says done).
+    pub fn finished(&self) -> bool {
+        self.phase == Phase::Translating
+            && self.segments.len() == 1
+            && self
+                .segments
+                .front()
+                .is_some_and(|s| self.segment_time >= s.duration)
+    }
+
     /// The action for the current control step.
     pub fn act(&mut self, task: &Task) -> Vec<f64> {
         let state = task.state();
@@ -322,6 +356,13 @@ impl Demonstrator {
             Self::Human(h) => h.act(task),
         }
     }
+
+    pub fn finished(&self) -> bool {
+        match self {
+            Self::Oracle => false,
+            Self::Human(h) => h.finished(),
+        }
+    }
 }
 
 #[cfg(test)]
@@ -344,6 +385,35 @@ mod tests {
         let v_end = (s.at(2.0) - s.at(2.0 - h)) / h;
         assert!((v_start - s.v0).norm() < 1e-5, "{v_start}");
         assert!((v_end - s.v1).norm() < 1e-5, "{v_end}");
+    }
+
+    #[test]
+    fn a_translation_moves_the_hand_by_the_displacement_and_ends() {
+        use crate::embodiment::Embodiment;
+        use crate::task::{TaskKind, TasksConfig};
+        let mut task = Task::reset(
+            TaskKind::Place,
+            &TasksConfig::default(),
+            Embodiment::Human,
+            3,
+        )
+        .unwrap();
+        let start = task.state().tcp.translation.vector;
+        let mut demo =
+            HumanDemonstrator::translation(&task, [0.2, 0.2, 0.0], HumanMotionConfig::default(), 3);
+        let mut steps = 0;
+        while !demo.finished() {
+            let a = demo.act(&task);
+            task.step(&a).unwrap();
+            steps += 1;
+            assert!(steps < 400, "never finished");
+        }
+        let moved = task.state().tcp.translation.vector - start;
+        // Within the tremor (1 mm) and the clamp's lag of the final step.
+        assert!(
+            (moved - Vector3::new(0.2, 0.2, 0.0)).norm() < 0.005,
+            "{moved}"
+        );
     }
 
     #[test]

@@ -158,6 +158,15 @@ pub enum DemosAction {
         /// Start perturbation d: U(±d, ±d, +d) cm.
         #[arg(long, default_value_t = 0.0, value_name = "D")]
         offset_cm: f64,
+        /// Instead of the task, the human moves the held object by DX,DY,DZ cm and stops
+        /// (the paper's Table 1 experiment uses 20,20,0).
+        #[arg(
+            long,
+            value_name = "DX,DY,DZ",
+            value_delimiter = ',',
+            allow_negative_numbers = true
+        )]
+        translate_cm: Option<Vec<f64>>,
         #[command(flatten)]
         render: RenderArgs,
     },

@@ -194,6 +194,19 @@ fn bad_simulator_input_is_a_one_line_error() {
         s(&out),
     ]));
     assert!(err.contains("cameras.size = 4"), "{err}");
+    let err = one_line_error(&watchlearn(&[
+        "demos",
+        "record",
+        "--task",
+        "place",
+        "--embodiment",
+        "human",
+        "--translate-cm",
+        "20,20",
+        "--out",
+        s(&out),
+    ]));
+    assert!(err.contains("--translate-cm takes three numbers"), "{err}");
 }
 
 #[test]

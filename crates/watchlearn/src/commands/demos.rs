@@ -10,7 +10,9 @@ use watchlearn_data::{
     Keypoint2dRecord, PoseRecord, list_episodes, remove_partial_episodes,
 };
 use watchlearn_sim::arm::clamp_action;
-use watchlearn_sim::demonstrator::{Demonstrator, DemonstratorKind, HumanMotionConfig};
+use watchlearn_sim::demonstrator::{
+    Demonstrator, DemonstratorKind, HumanDemonstrator, HumanMotionConfig,
+};
 use watchlearn_sim::embodiment::{Embodiment, KEYPOINT_NAMES};
 use watchlearn_sim::env::{Env, EnvConfig, Obs};
 use watchlearn_sim::scene::labels;
@@ -27,6 +29,8 @@ pub struct RecordRequest {
     pub episodes: usize,
     pub first_seed: u64,
     pub out: PathBuf,
+    /// Instead of the task: move the held object by this much (metres) and stop (Table 1).
+    pub translate_m: Option<[f64; 3]>,
 }
 
 /// The demonstrator that normally drives an embodiment: the simulated person drives the hand,
@@ -147,6 +151,7 @@ fn episode_meta(
             "env": config,
             "demonstrator": request.demonstrator,
             "human_motion": request.motion,
+            "translate_m": request.translate_m,
         }),
         created_by: format!("watchlearn {}", env!("CARGO_PKG_VERSION")),
     }
@@ -160,14 +165,22 @@ pub fn record_episode(
     dir: &Path,
 ) -> anyhow::Result<(usize, bool)> {
     let mut obs = env.reset(seed);
-    let mut demo = Demonstrator::new(request.demonstrator, env.task(), request.motion, seed);
+    let mut demo = match request.translate_m {
+        Some(d) => Demonstrator::Human(Box::new(HumanDemonstrator::translation(
+            env.task(),
+            d,
+            request.motion,
+            seed,
+        ))),
+        None => Demonstrator::new(request.demonstrator, env.task(), request.motion, seed),
+    };
     let mut writer = EpisodeWriter::create(dir)?;
     loop {
         for view in &obs.views {
             let (rgb, depth, labels) = images(view);
             writer.write_images(view.name.name(), &rgb, &depth, Some(&labels))?;
         }
-        if obs.state.done {
+        if obs.state.done || demo.finished() {
             writer.push_frame(frame_record(&obs, None))?;
             break;
         }

@@ -189,8 +189,20 @@ fn demos_command(action: DemosAction, config: &Config, quiet: bool) -> anyhow::R
             episodes,
             out,
             offset_cm,
+            translate_cm,
             render,
         } => {
+            if translate_cm.is_some() && embodiment != Embodiment::Human {
+                bail!("--translate-cm is a human demonstration: use --embodiment human");
+            }
+            if let Some(v) = &translate_cm
+                && v.len() != 3
+            {
+                bail!(
+                    "--translate-cm takes three numbers DX,DY,DZ (cm), got {}",
+                    v.len()
+                );
+            }
             let mut env = env_config(config, task, embodiment, Some(&render));
             env.tasks = env.tasks.with_offset_cm(offset_cm);
             let request = demos::RecordRequest {
@@ -200,6 +212,7 @@ fn demos_command(action: DemosAction, config: &Config, quiet: bool) -> anyhow::R
                 episodes,
                 first_seed: config.runtime.seed,
                 out,
+                translate_m: translate_cm.map(|v| [v[0] / 100.0, v[1] / 100.0, v[2] / 100.0]),
             };
             demos::record(&request, quiet)
         }
