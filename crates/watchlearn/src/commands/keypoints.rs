@@ -27,6 +27,16 @@ const CHECKPOINT: &str = "checkpoint.safetensors";
 const STATE: &str = "state.json";
 const METRICS: &str = "metrics.csv";
 
+/// An RGB8 image as a 3×H×W float tensor in [0, 1], the model's input.
+fn rgb_tensor(rgb: &image::RgbImage) -> Tensor {
+    let (w, h) = rgb.dimensions();
+    Tensor::from_slice(rgb.as_raw())
+        .view([i64::from(h), i64::from(w), 3])
+        .permute([2, 0, 1])
+        .to_kind(Kind::Float)
+        / 255.0
+}
+
 fn load_image_rgb(path: &Path) -> anyhow::Result<image::RgbImage> {
     Ok(image::open(path)
         .with_context(|| format!("cannot read image {}", path.display()))?
@@ -124,12 +134,7 @@ fn load_sets(dirs: &[PathBuf], keypoints: i64) -> anyhow::Result<LabelledSet> {
                 ),
                 Some(_) => {}
             }
-            let t = Tensor::from_slice(rgb.as_raw())
-                .view([h as i64, w as i64, 3])
-                .permute([2, 0, 1])
-                .to_kind(Kind::Float)
-                / 255.0;
-            images.push(t);
+            images.push(rgb_tensor(&rgb));
             for k in &item.keypoints {
                 uv.extend([k.uv[0] as f32, k.uv[1] as f32]);
                 let ok = k.visible && k.uv.iter().all(|v| v.is_finite());
@@ -435,13 +440,7 @@ pub fn track_episode(
         let mut batch = Vec::new();
         for i in start..end {
             let rgb = episode.rgb(camera, i)?;
-            batch.push(
-                Tensor::from_slice(rgb.as_raw())
-                    .view([i64::from(k.height), i64::from(k.width), 3])
-                    .permute([2, 0, 1])
-                    .to_kind(Kind::Float)
-                    / 255.0,
-            );
+            batch.push(rgb_tensor(&rgb));
             depths.push(episode.depth_mm(camera, i)?.into_raw());
         }
         let (uv, conf) = detect(model, &Tensor::stack(&batch, 0).to_device(device));
