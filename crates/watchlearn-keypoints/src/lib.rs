@@ -7,6 +7,7 @@
 
 pub mod actions;
 pub mod heatmap;
+pub mod level;
 pub mod lift;
 pub mod model;
 pub mod track;

@@ -296,7 +296,8 @@ pub enum KeypointsAction {
         model: PathBuf,
         #[arg(long, default_value = "front")]
         camera: String,
-        /// Camera-to-robot frame: naive (camera as set up by eye) or calibrated (extrinsics).
+        /// Camera-to-robot frame: naive (camera as set up by eye), calibrated (extrinsics) or
+        /// levelled (naive, tilt corrected by the table plane in the depth).
         #[arg(long, value_enum, default_value = "calibrated")]
         mode: crate::commands::keypoints::FrameMode,
     },

@@ -368,24 +368,44 @@ pub fn train_command(
 pub enum FrameMode {
     Naive,
     Calibrated,
+    /// Naive, levelled by the table plane fitted (RANSAC) in the first depth frame: corrects the
+    /// by-eye tilt without any calibration, not the heading.
+    Levelled,
 }
 
 /// Rotation from the camera frame to the robot (world) frame for `mode`.
 fn robot_from_camera(
+    episode: &watchlearn_data::Episode,
     camera: &watchlearn_data::CameraMeta,
     mode: FrameMode,
-) -> nalgebra::Matrix3<f64> {
+) -> anyhow::Result<nalgebra::Matrix3<f64>> {
     let actual = camera.camera_to_world.to_isometry().rotation;
-    let rotation = match (mode, camera.jitter) {
-        // The perturbation was applied as nominal · exp(tilt); undo it to get the nominal pose.
-        (FrameMode::Naive, Some((tilt, _))) => {
+    // The perturbation was applied as nominal · exp(tilt); undo it to get the nominal pose.
+    let nominal = match camera.jitter {
+        Some((tilt, _)) => {
             actual
                 * nalgebra::UnitQuaternion::from_scaled_axis(nalgebra::Vector3::from(tilt))
                     .inverse()
         }
-        _ => actual,
+        None => actual,
     };
-    rotation.to_rotation_matrix().into_inner()
+    let rotation = match mode {
+        FrameMode::Naive => nominal,
+        FrameMode::Calibrated => actual,
+        FrameMode::Levelled => {
+            let depth = episode.depth_mm(&camera.name, 0)?.into_raw();
+            let plane =
+                watchlearn_keypoints::level::fit_plane(&depth, &camera.intrinsics, 300, 0.01)
+                    .with_context(|| {
+                        format!(
+                            "{}: too little depth in frame 0 to find the table",
+                            episode.dir.display()
+                        )
+                    })?;
+            watchlearn_keypoints::level::level(&nominal, &plane.normal)
+        }
+    };
+    Ok(rotation.to_rotation_matrix().into_inner())
 }
 
 /// A trained model from a `keypoints train` run directory.
@@ -562,7 +582,11 @@ pub fn track_command(
     // Actions first: if they cannot be made, nothing is written.
     let meta = episode.meta.camera(camera).expect("checked while tracking");
     let with_rotation = episode.meta.action_names.len() == 4;
-    let acts = tracked_actions(&track, &robot_from_camera(meta, mode), with_rotation)?;
+    let acts = tracked_actions(
+        &track,
+        &robot_from_camera(&episode, meta, mode)?,
+        with_rotation,
+    )?;
     let path = episode_dir.join(format!("keypoints_{camera}.jsonl"));
     let mut text = String::new();
     for (i, frame) in track.iter().enumerate() {
@@ -598,8 +622,8 @@ pub fn track_command(
     ))
 }
 
-/// Total wrist motion of one episode, cm per axis: (truth, naive, calibrated).
-type Motion = ([f64; 3], [f64; 3], [f64; 3]);
+/// Total wrist motion of one episode, cm per axis: (truth, naive, calibrated, levelled).
+type Motion = ([f64; 3], [f64; 3], [f64; 3], [f64; 3]);
 
 fn mean(v: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len().max(1) as f64
@@ -670,7 +694,8 @@ pub fn eval_command(
         if let (Some(a), Some(b)) = (a, b) {
             let truth: [f64; 3] = std::array::from_fn(|i| (b[i] - a[i]) * 100.0);
             let total = |mode| -> anyhow::Result<[f64; 3]> {
-                let acts = tracked_actions(&track, &robot_from_camera(meta, mode), false)?;
+                let rotation = robot_from_camera(&episode, meta, mode)?;
+                let acts = tracked_actions(&track, &rotation, false)?;
                 Ok(std::array::from_fn(|i| {
                     acts.iter().map(|x| x[i]).sum::<f64>() * 100.0
                 }))
@@ -679,6 +704,7 @@ pub fn eval_command(
                 truth,
                 total(FrameMode::Naive)?,
                 total(FrameMode::Calibrated)?,
+                total(FrameMode::Levelled)?,
             ));
         }
     }
@@ -689,6 +715,7 @@ pub fn eval_command(
     let truth = axis_mean(&|m| m.0);
     let naive = axis_mean(&|m| m.1);
     let calibrated = axis_mean(&|m| m.2);
+    let levelled = axis_mean(&|m| m.3);
     if json {
         return crate::output::println(&serde_json::to_string_pretty(&serde_json::json!({
             "episodes": dirs.len(),
@@ -698,7 +725,7 @@ pub fn eval_command(
                 "error_3d_cm_mean": mean(&err3d[k]), "error_3d_cm_p95": p95(&err3d[k]),
                 "frames_2d": err2d[k].len(), "frames_3d": err3d[k].len(),
             })).collect::<Vec<_>>(),
-            "total_motion_cm": {"truth": truth, "naive": naive, "calibrated": calibrated},
+            "total_motion_cm": {"truth": truth, "naive": naive, "calibrated": calibrated, "levelled": levelled},
         }))?);
     }
     let mut text = format!(
@@ -720,6 +747,7 @@ pub fn eval_command(
         ("truth", truth),
         ("naive", naive),
         ("calibrated", calibrated),
+        ("levelled", levelled),
     ] {
         text += &format!("| {label} | {:.2} | {:.2} | {:.2} |\n", v[0], v[1], v[2]);
     }
