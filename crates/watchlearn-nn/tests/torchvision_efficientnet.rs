@@ -17,11 +17,11 @@ fn venv_python() -> Option<PathBuf> {
     ok.then_some(python)
 }
 
-#[test]
-fn b2_reproduces_torchvision_stage_by_stage() {
+/// Runs the reference script for `variant` at `size`; its output folder (None: skipped).
+fn torchvision_reference(variant: &str, size: u32) -> Option<tempfile::TempDir> {
     let Some(python) = venv_python() else {
         eprintln!("SKIPPED: .venv has no torchvision/safetensors; run scripts/setup");
-        return;
+        return None;
     };
     let out = tempfile::tempdir().unwrap();
     let script = Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -29,10 +29,18 @@ fn b2_reproduces_torchvision_stage_by_stage() {
     let status = Command::new(&python)
         .arg(&script)
         .arg(out.path())
-        .args(["--variant", "b2", "--size", "64"])
+        .args(["--variant", variant, "--size", &size.to_string()])
         .status()
         .unwrap();
     assert!(status.success(), "reference script failed");
+    Some(out)
+}
+
+#[test]
+fn b2_reproduces_torchvision_stage_by_stage() {
+    let Some(out) = torchvision_reference("b2", 64) else {
+        return;
+    };
     tch::manual_seed(1);
     let mut vs = nn::VarStore::new(Device::Cpu);
     let net = EfficientNet::new(&vs.root(), EfficientNetVariant::B2);
@@ -56,20 +64,9 @@ fn b2_reproduces_torchvision_stage_by_stage() {
 
 #[test]
 fn a_weights_file_for_another_variant_is_a_clear_error() {
-    let Some(python) = venv_python() else {
-        eprintln!("SKIPPED: .venv has no torchvision/safetensors; run scripts/setup");
+    let Some(out) = torchvision_reference("b0", 32) else {
         return;
     };
-    let out = tempfile::tempdir().unwrap();
-    let script = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../bench/reference/torchvision_efficientnet.py");
-    let status = Command::new(&python)
-        .arg(&script)
-        .arg(out.path())
-        .args(["--variant", "b0", "--size", "32"])
-        .status()
-        .unwrap();
-    assert!(status.success());
     let mut vs = nn::VarStore::new(Device::Cpu);
     let _net = EfficientNet::new(&vs.root(), EfficientNetVariant::B2);
     let err = load_torchvision_weights(&mut vs, &out.path().join("weights.safetensors"))

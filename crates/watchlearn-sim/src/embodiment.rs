@@ -12,7 +12,7 @@ use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::arm::ArmController;
-use crate::physics::{PartShapes, SUBSTEPS};
+use crate::physics::{HeldObjectSpec, PartShapes, ParticleSpec, SUBSTEPS, Workcell};
 use crate::robot::ShapeKind;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -379,6 +379,28 @@ impl Effector {
                 *target = pose;
             }
         }
+    }
+
+    /// The rapier workcell with this effector's parts at their current poses, holding `object`;
+    /// also returns the part poses (a buffer for `command`).
+    pub fn workcell(
+        &self,
+        opening: f64,
+        scenery: &[(ShapeKind, Isometry3<f64>)],
+        object: &HeldObjectSpec,
+        particles: Option<&ParticleSpec>,
+    ) -> (Workcell, Vec<Isometry3<f64>>) {
+        let mut poses = Vec::new();
+        self.part_poses_into(opening, &mut poses);
+        let workcell = Workcell::new(
+            &self.collision_parts(),
+            &poses,
+            &self.tcp_pose(),
+            scenery,
+            object,
+            particles,
+        );
+        (workcell, poses)
     }
 
     /// Sets a new TCP target and calls `substep(part_poses, tcp)` for each of the `SUBSTEPS`

@@ -79,6 +79,16 @@ impl std::fmt::Debug for Workcell {
     }
 }
 
+/// The table: a 2 m × 2 m slab whose top is z = 0, shared by every task's physics and renders.
+pub fn table() -> (ShapeKind, Isometry3<f64>) {
+    (
+        ShapeKind::Cuboid {
+            half_extents: [1.0, 1.0, 0.02],
+        },
+        Isometry3::translation(0.3, 0.0, -0.02),
+    )
+}
+
 /// Shapes of one rigid kinematic part (a robot link, a hand segment), in the part's frame.
 pub type PartShapes = Vec<(ShapeKind, Isometry3<f64>)>;
 

@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::arm::{ArmController, CONTROL_DT, clamp_action, keep_above_table, start_offset};
 use crate::embodiment::{Effector, Embodiment, HumanAppearance};
-use crate::physics::{HeldObjectSpec, Workcell};
+use crate::physics::{HeldObjectSpec, Workcell, table};
 use crate::robot::ShapeKind;
 
 /// Dimensions and limits of the placement task; the `[place]` config section.
@@ -193,13 +193,7 @@ impl PlaceTask {
         let [hx, hy] = config.platform_half_extents_m;
         let h = config.platform_height_m;
         let scenery = [
-            // Table top at z = 0.
-            (
-                ShapeKind::Cuboid {
-                    half_extents: [1.0, 1.0, 0.02],
-                },
-                Isometry3::translation(0.3, 0.0, -0.02),
-            ),
+            table(),
             (
                 ShapeKind::Cuboid {
                     half_extents: [hx, hy, h / 2.0],
@@ -219,16 +213,7 @@ impl PlaceTask {
             grasp: Isometry3::identity(),
             release_on_contact: true,
         };
-        let mut poses = Vec::new();
-        effector.part_poses_into(finger_opening, &mut poses);
-        let workcell = Workcell::new(
-            &effector.collision_parts(),
-            &poses,
-            &effector.tcp_pose(),
-            &scenery,
-            &object,
-            None,
-        );
+        let (workcell, poses) = effector.workcell(finger_opening, &scenery, &object, None);
         Ok(Self {
             config: config.clone(),
             effector,

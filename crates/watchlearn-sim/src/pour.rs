@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::arm::{ArmController, CONTROL_DT, clamp_action, keep_above_table, start_offset};
 use crate::embodiment::{Effector, Embodiment, HumanAppearance};
-use crate::physics::{HeldObjectSpec, ParticleSpec, Workcell};
+use crate::physics::{HeldObjectSpec, ParticleSpec, Workcell, table};
 use crate::place::TaskConfigError;
 use crate::robot::ShapeKind;
 
@@ -326,12 +326,7 @@ impl PourTask {
             Isometry3::from_parts(Translation3::from(start), pour_orientation(0.0)),
             HumanAppearance::default(),
         );
-        let mut scenery = vec![(
-            ShapeKind::Cuboid {
-                half_extents: [1.0, 1.0, 0.02],
-            },
-            Isometry3::translation(0.3, 0.0, -0.02),
-        )];
+        let mut scenery = vec![table()];
         scenery.extend(config.tray_shapes());
         let cup = HeldObjectSpec {
             shapes: config.cup_shapes(),
@@ -351,16 +346,8 @@ impl PourTask {
                 .map(|p| (cup_pose * nalgebra::Point3::from(*p)).coords)
                 .collect(),
         };
-        let mut poses = Vec::new();
-        effector.part_poses_into(config.finger_opening(), &mut poses);
-        let workcell = Workcell::new(
-            &effector.collision_parts(),
-            &poses,
-            &effector.tcp_pose(),
-            &scenery,
-            &cup,
-            Some(&particles),
-        );
+        let (workcell, poses) =
+            effector.workcell(config.finger_opening(), &scenery, &cup, Some(&particles));
         Ok(Self {
             config: config.clone(),
             effector,

@@ -249,14 +249,8 @@ impl Task {
 
     /// The fixed scenery as (role, shape, pose) for rendering.
     pub fn scenery(&self) -> Vec<(SceneryRole, ShapeKind, Isometry3<f64>)> {
-        let table = (
-            SceneryRole::Table,
-            ShapeKind::Cuboid {
-                half_extents: [1.0, 1.0, 0.02],
-            },
-            Isometry3::translation(0.3, 0.0, -0.02),
-        );
-        let mut items = vec![table];
+        let (shape, pose) = crate::physics::table();
+        let mut items = vec![(SceneryRole::Table, shape, pose)];
         match self {
             Self::Place(t) => {
                 let c = &t.config;

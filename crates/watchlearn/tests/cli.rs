@@ -1,26 +1,9 @@
 //! The binary's contract with its user: one-line errors and non-zero exits on bad input,
 //! machine-readable output where promised.
 
-use std::process::{Command, Output};
+mod common;
 
-fn watchlearn(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_watchlearn"))
-        .args(args)
-        .env_remove("WATCHLEARN_CONFIG")
-        .output()
-        .unwrap()
-}
-
-fn stderr_line(out: &Output) -> String {
-    let text = String::from_utf8_lossy(&out.stderr).trim().to_string();
-    assert_eq!(
-        text.lines().count(),
-        1,
-        "expected one line on stderr, got:\n{text}"
-    );
-    assert!(!text.contains("panicked"), "{text}");
-    text
-}
+use common::{stderr_line, watchlearn};
 
 #[test]
 fn unavailable_cuda_device_is_a_one_line_error() {

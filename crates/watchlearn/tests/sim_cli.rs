@@ -1,18 +1,13 @@
 //! Simulator commands end to end: record episodes, read them back, make a GIF and renders;
 //! bad input fails with one line naming the problem.
 
+mod common;
+
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Output;
 
+use common::{stderr_line, watchlearn};
 use watchlearn_data::{Episode, list_episodes};
-
-fn watchlearn(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_watchlearn"))
-        .args(args)
-        .env_remove("WATCHLEARN_CONFIG")
-        .output()
-        .unwrap()
-}
 
 fn ok(out: &Output) -> String {
     assert!(
@@ -25,10 +20,7 @@ fn ok(out: &Output) -> String {
 
 fn one_line_error(out: &Output) -> String {
     assert!(!out.status.success());
-    let text = String::from_utf8_lossy(&out.stderr).trim().to_string();
-    assert_eq!(text.lines().count(), 1, "{text}");
-    assert!(!text.contains("panicked"), "{text}");
-    text
+    stderr_line(out)
 }
 
 fn s(p: &Path) -> &str {

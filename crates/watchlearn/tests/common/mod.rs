@@ -1,0 +1,25 @@
+//! Helpers shared by the CLI test binaries (each uses a subset).
+#![allow(dead_code)]
+
+use std::process::{Command, Output};
+
+/// Runs the built binary with `args`, ignoring any WATCHLEARN_CONFIG of the caller.
+pub fn watchlearn(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_watchlearn"))
+        .args(args)
+        .env_remove("WATCHLEARN_CONFIG")
+        .output()
+        .unwrap()
+}
+
+/// Stderr, asserted to be exactly one line and not a panic.
+pub fn stderr_line(out: &Output) -> String {
+    let text = String::from_utf8_lossy(&out.stderr).trim().to_string();
+    assert_eq!(
+        text.lines().count(),
+        1,
+        "expected one line on stderr, got:\n{text}"
+    );
+    assert!(!text.contains("panicked"), "{text}");
+    text
+}
