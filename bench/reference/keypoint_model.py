@@ -2,7 +2,8 @@
 torchvision's efficientnet_<variant> features plus a head identical to watchlearn's
 (crates/watchlearn-keypoints/src/model.rs): two depthwise-separable blocks at stride 32,
 dropout, four (bilinear up, concat skip, 3x3 conv+BN+SiLU) stages with skips from features
-5, 3, 2, 1, a bilinear up to the input size, 3x3 conv+BN+SiLU, 1x1 conv to K maps, x255.
+5, 3, 2, 1, a bilinear up to the input size, 3x3 conv+BN+SiLU, 1x1 conv to K maps, x255
+(--last-block half: the last conv block and the 1x1 at half resolution, then the K maps up).
 Times inference (batch 1, eval) and a training step (heat-map MSE, Adam). Prints one JSON line.
 
 Usage: .venv/bin/python bench/reference/keypoint_model.py --size 256 --threads 2
@@ -44,8 +45,10 @@ class ConvBlock(nn.Module):
 
 
 class KeypointNet(nn.Module):
-    def __init__(self, variant="b2", keypoints=3, ch=(192, 128, 64, 48, 32, 24), dropout=0.2):
+    def __init__(self, variant="b2", keypoints=3, ch=(192, 128, 64, 48, 32, 24), dropout=0.2,
+                 last_block="full"):
         super().__init__()
+        self.last_block = last_block
         self.features = getattr(torchvision.models, f"efficientnet_{variant}")(weights=None).features
         x = torch.zeros(1, 3, 64, 64)
         chans = []
@@ -74,6 +77,10 @@ class KeypointNet(nn.Module):
             skip = feats[SKIPS[i + 1]]
             x = F.interpolate(x, size=skip.shape[2:], mode="bilinear", align_corners=False)
             x = block(torch.cat([x, skip], 1))
+        if self.last_block == "half":
+            x = F.interpolate(self.out(self.full(x)), size=(h, w), mode="bilinear",
+                              align_corners=False)
+            return x * 255.0
         x = F.interpolate(x, size=(h, w), mode="bilinear", align_corners=False)
         return self.out(self.full(x)) * 255.0
 
@@ -81,6 +88,7 @@ class KeypointNet(nn.Module):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--variant", default="b2")
+    ap.add_argument("--last-block", choices=["full", "half"], default="full")
     ap.add_argument("--size", type=int, default=256)
     ap.add_argument("--train-size", type=int, default=128)
     ap.add_argument("--train-batch", type=int, default=8)
@@ -89,7 +97,7 @@ def main():
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
-    model = KeypointNet(args.variant)
+    model = KeypointNet(args.variant, last_block=args.last_block)
     model.eval()
     x = torch.rand(1, 3, args.size, args.size)
     with torch.no_grad():
@@ -99,6 +107,14 @@ def main():
         for _ in range(args.iters):
             model(x)
         infer_ms = (time.perf_counter() - t0) / args.iters * 1000
+        def backbone():
+            model.features((x - model.mean) / model.std)
+        for _ in range(3):
+            backbone()
+        t0 = time.perf_counter()
+        for _ in range(args.iters):
+            backbone()
+        backbone_ms = (time.perf_counter() - t0) / args.iters * 1000
     model.train()
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)
     xb = torch.rand(args.train_batch, 3, args.train_size, args.train_size)
@@ -116,7 +132,7 @@ def main():
         step()
     train_ms = (time.perf_counter() - t0) / n * 1000
     print(json.dumps({"variant": args.variant, "size": args.size, "threads": args.threads,
-                      "inference_ms": infer_ms, "train_size": args.train_size,
+                      "inference_ms": infer_ms, "backbone_ms": backbone_ms, "train_size": args.train_size,
                       "train_batch": args.train_batch, "train_step_ms": train_ms,
                       "torch": torch.__version__}))
 

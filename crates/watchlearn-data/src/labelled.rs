@@ -23,6 +23,9 @@ pub struct LabelledImage {
     /// Object ids (0 = background), when the folder has masks.
     pub mask: Option<PathBuf>,
     pub camera: String,
+    /// Images of one group (one scene seen by several cameras, one episode) are never split
+    /// between training and test: near-duplicates on both sides would flatter the test score.
+    pub group: String,
     pub keypoint_names: Vec<String>,
     pub keypoints: Vec<LabelledKeypoint>,
 }
@@ -36,6 +39,9 @@ struct Line {
     mask: Option<String>,
     #[serde(default)]
     camera: String,
+    /// The scene the image shows; absent, every line is its own group.
+    #[serde(default)]
+    scene: Option<u64>,
     keypoint_names: Vec<String>,
     keypoints: Vec<LabelledKeypoint>,
 }
@@ -84,6 +90,10 @@ pub fn read_labelled_images(dir: &Path) -> Result<Vec<LabelledImage>, DataError>
             depth: l.depth.as_deref().map(resolve).transpose()?,
             mask: l.mask.as_deref().map(resolve).transpose()?,
             camera: l.camera,
+            group: match l.scene {
+                Some(scene) => format!("{}#scene{scene}", dir.display()),
+                None => format!("{}#line{}", dir.display(), i + 1),
+            },
             keypoint_names: l.keypoint_names,
             keypoints: l.keypoints,
         });

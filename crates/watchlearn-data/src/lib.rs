@@ -5,9 +5,11 @@
 //! libtorch: real recordings (RealSense bags, image folders) become episodes here too, so the
 //! format names tasks, embodiments and cameras as plain strings.
 
+pub mod coco;
 pub mod episode;
 pub mod labelled;
 
+pub use coco::{CocoKeypoints, read_coco_keypoints, to_coco_keypoints, write_coco_keypoints};
 pub use episode::{
     CameraMeta, DataError, Episode, EpisodeMeta, EpisodeWriter, FORMAT_NAME, FORMAT_VERSION,
     FrameRecord, Keypoint2dRecord, PoseRecord, list_episodes, remove_partial_episodes,

@@ -14,7 +14,7 @@ pub mod track;
 pub mod train;
 
 pub use heatmap::{gaussian_heatmaps, soft_argmax};
-pub use model::{KeypointModel, KeypointModelConfig};
+pub use model::{HeadResolution, KeypointModel, KeypointModelConfig};
 
 /// The `[keypoints]` config section.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]

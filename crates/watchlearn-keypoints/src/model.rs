@@ -26,6 +26,19 @@ pub struct KeypointModelConfig {
     pub soft_argmax_window_sigmas: f64,
     /// Weight of the coordinate MSE (px²) against the heat-map MSE.
     pub coordinate_loss_weight: f64,
+    /// Resolution of the head's last 3×3 block (see [`HeadResolution`]).
+    pub last_block: HeadResolution,
+}
+
+/// Where the head's last 3×3 block runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum HeadResolution {
+    /// At the input resolution.
+    Full,
+    /// At half of it, after which only the K heat maps are upsampled bilinearly: at 256² the
+    /// full-resolution block is the head's most expensive layer (`docs/benchmarks.md`).
+    Half,
 }
 
 impl Default for KeypointModelConfig {
@@ -38,6 +51,7 @@ impl Default for KeypointModelConfig {
             sigma_px: 2.0,
             soft_argmax_window_sigmas: 3.0,
             coordinate_loss_weight: 1.0,
+            last_block: HeadResolution::Full,
         }
     }
 }
@@ -170,6 +184,11 @@ impl KeypointModel {
         }
     }
 
+    /// The EfficientNet backbone alone (for timing and feature inspection).
+    pub fn backbone(&self) -> &EfficientNet {
+        &self.backbone
+    }
+
     /// Heat maps N×K×H×W for images N×3×H×W with values in [0, 1]; H and W multiples of 32.
     pub fn forward_t(&self, images: &Tensor, train: bool) -> Tensor {
         let size = images.size();
@@ -186,11 +205,19 @@ impl KeypointModel {
             x = x.upsample_bilinear2d([skip_size[2], skip_size[3]], false, None, None);
             x = Tensor::cat(&[x, skip.shallow_clone()], 1).apply_t(block, train);
         }
-        x = x.upsample_bilinear2d([h, w], false, None, None);
         // The net works at unit scale and a fixed gain gives the paper's amplitude-255 maps:
         // the loss keeps the paper's scale, while Adam's steps (of a size independent of the
         // loss scale) do not have to grow weights 255-fold first.
-        x.apply_t(&self.full, train).apply(&self.out) * AMPLITUDE
+        let maps = if self.config.last_block == HeadResolution::Half {
+            x.apply_t(&self.full, train)
+                .apply(&self.out)
+                .upsample_bilinear2d([h, w], false, None, None)
+        } else {
+            x.upsample_bilinear2d([h, w], false, None, None)
+                .apply_t(&self.full, train)
+                .apply(&self.out)
+        };
+        maps * AMPLITUDE
     }
 
     /// Heat-map MSE against Gaussian targets plus the weighted coordinate MSE of the
@@ -233,6 +260,12 @@ mod tests {
         let vs = nn::VarStore::new(Device::Cpu);
         let model = KeypointModel::new(&vs.root(), small());
         let x = Tensor::rand([2, 3, 64, 96], (Kind::Float, Device::Cpu));
+        assert_eq!(model.forward_t(&x, false).size(), vec![2, 3, 64, 96]);
+        let half = KeypointModelConfig {
+            last_block: HeadResolution::Half,
+            ..small()
+        };
+        let model = KeypointModel::new(&(vs.root() / "half"), half);
         assert_eq!(model.forward_t(&x, false).size(), vec![2, 3, 64, 96]);
     }
 

@@ -3,8 +3,9 @@
 //! metrics on the training and held-out images: heat-map MSE, coordinate error, PCK.
 
 use serde::{Deserialize, Serialize};
-use tch::nn::{self, OptimizerConfig};
+use tch::nn;
 use tch::{Device, Kind, Tensor};
+use watchlearn_nn::Adam;
 
 use crate::model::KeypointModel;
 
@@ -142,11 +143,36 @@ impl EpochMetrics {
     }
 }
 
-/// Splits `0..n` into (train, test) index tensors, reproducibly from the current torch seed.
-pub fn split(n: i64, test_fraction: f64) -> (Tensor, Tensor) {
-    let perm = Tensor::randperm(n, (Kind::Int64, Device::Cpu));
-    let test = ((n as f64 * test_fraction).round() as i64).clamp(i64::from(n > 1), n - 1);
-    (perm.narrow(0, test, n - test), perm.narrow(0, 0, test))
+/// Splits images into (train, test) index tensors by group, reproducibly from the current
+/// torch seed: `groups[i]` names the group of image `i` (a scene, an episode), and a group goes
+/// whole to one side, so the test images are unseen scenes. The test side gets
+/// `round(groups × test_fraction)` groups, at least one when there are two or more.
+pub fn split_by_group<G: Ord>(groups: &[G], test_fraction: f64) -> (Tensor, Tensor) {
+    let mut distinct: Vec<&G> = groups.iter().collect();
+    distinct.sort();
+    distinct.dedup();
+    let n = distinct.len() as i64;
+    let test_groups = if n < 2 {
+        0
+    } else {
+        ((n as f64 * test_fraction).round() as i64).clamp(1, n - 1)
+    };
+    let perm = Vec::<i64>::try_from(Tensor::randperm(n, (Kind::Int64, Device::Cpu)))
+        .expect("randperm gives int64");
+    let mut is_test = vec![false; distinct.len()];
+    for &g in &perm[..test_groups as usize] {
+        is_test[g as usize] = true;
+    }
+    let (mut train, mut test) = (Vec::new(), Vec::new());
+    for (i, g) in groups.iter().enumerate() {
+        let rank = distinct.binary_search(&g).expect("every group is listed");
+        if is_test[rank] {
+            test.push(i as i64);
+        } else {
+            train.push(i as i64);
+        }
+    }
+    (Tensor::from_slice(&train), Tensor::from_slice(&test))
 }
 
 fn uniform(n: i64, lo: f64, hi: f64, device: Device) -> Tensor {
@@ -275,21 +301,21 @@ fn evaluate(model: &KeypointModel, data: &LabelledSet, batch: i64, pck_px: f64) 
     (heat / n as f64, (sq / count).sqrt(), correct / count)
 }
 
-/// Trains for epochs `first_epoch..config.epochs`, calling `on_epoch` after each (to write
-/// metrics and checkpoints; an error there stops training).
+/// Trains for epochs `first_epoch..config.epochs` with `optimizer` (fresh, or restored with the
+/// checkpoint), calling `on_epoch` after each (to write metrics, weights and the optimizer
+/// state; an error there stops training).
+#[allow(clippy::too_many_arguments)]
 pub fn train<E>(
     model: &KeypointModel,
     vs: &nn::VarStore,
+    optimizer: &mut Adam,
     train_set: &LabelledSet,
     test_set: &LabelledSet,
     config: &TrainConfig,
     first_epoch: usize,
-    mut on_epoch: impl FnMut(&EpochMetrics) -> Result<(), E>,
-) -> Result<Vec<EpochMetrics>, E>
-where
-    E: From<tch::TchError>,
-{
-    let mut opt = nn::Adam::default().build(vs, config.learning_rate)?;
+    mut on_epoch: impl FnMut(&EpochMetrics, &Adam) -> Result<(), E>,
+) -> Result<Vec<EpochMetrics>, E> {
+    optimizer.learning_rate = config.learning_rate;
     let size = train_set.images.size();
     let pck_px = config.pck_fraction * size[2].max(size[3]) as f64;
     let device = vs.device();
@@ -311,7 +337,7 @@ where
             };
             let pred = model.forward_t(&images, true);
             let losses = model.losses(&pred, &uv, &visible);
-            opt.backward_step(&losses.total);
+            optimizer.backward_step(&losses.total);
             i += len;
         }
         let (train_heatmap_mse, train_coordinate_rmse_px, train_pck) =
@@ -328,7 +354,7 @@ where
             test_pck,
             seconds: start.elapsed().as_secs_f64(),
         };
-        on_epoch(&metrics)?;
+        on_epoch(&metrics, optimizer)?;
         history.push(metrics);
     }
     Ok(history)
@@ -337,6 +363,38 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn split_keeps_groups_whole_and_is_reproducible() {
+        // 30 scenes seen by two cameras each, plus one episode of 40 frames.
+        let mut groups: Vec<String> = (0..60).map(|i| format!("scene{}", i / 2)).collect();
+        groups.extend((0..40).map(|_| "episode".to_string()));
+        tch::manual_seed(1);
+        let (train, test) = split_by_group(&groups, 0.1);
+        let (train, test) = (
+            Vec::<i64>::try_from(train).unwrap(),
+            Vec::<i64>::try_from(test).unwrap(),
+        );
+        assert_eq!(train.len() + test.len(), groups.len());
+        let side = |i: &i64| &groups[*i as usize];
+        for t in &test {
+            assert!(
+                train.iter().all(|r| side(r) != side(t)),
+                "group {} on both sides",
+                side(t)
+            );
+        }
+        // round(31 × 0.1) = 3 groups held out.
+        let mut held: Vec<&String> = test.iter().map(side).collect();
+        held.dedup();
+        assert_eq!(held.len(), 3);
+        tch::manual_seed(1);
+        let (_, again) = split_by_group(&groups, 0.1);
+        assert_eq!(Vec::<i64>::try_from(again).unwrap(), test);
+        // One group alone cannot be split: everything trains.
+        let (train, test) = split_by_group(&["a"; 5], 0.5);
+        assert_eq!((train.size()[0], test.size()[0]), (5, 0));
+    }
 
     #[test]
     fn augmentation_moves_keypoints_with_the_image() {

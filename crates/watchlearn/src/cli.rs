@@ -84,6 +84,11 @@ pub enum Command {
         #[command(subcommand)]
         action: KeypointsAction,
     },
+    /// Convert data to the field's standard formats.
+    Export {
+        #[command(subcommand)]
+        action: ExportAction,
+    },
     /// Performance measurements against reference implementations.
     Bench {
         #[command(subcommand)]
@@ -267,11 +272,26 @@ pub enum BenchAction {
 }
 
 #[derive(Debug, Subcommand)]
+pub enum ExportAction {
+    /// Keypoint labels as COCO keypoint JSON (from `sim images` folders or episodes).
+    Coco {
+        /// Labelled images: a folder with labels.jsonl, an episode or a folder of episodes
+        /// (repeatable).
+        #[arg(required = true)]
+        data: Vec<PathBuf>,
+        /// The JSON file to write; image paths in it are relative to its folder.
+        #[arg(long, value_name = "FILE")]
+        out: PathBuf,
+    },
+}
+
+#[derive(Debug, Subcommand)]
 pub enum KeypointsAction {
-    /// Train on labelled images (folders written by `sim images`); checkpoints every epoch.
+    /// Train on labelled images; checkpoints every epoch.
     Train {
-        /// Folder with labels.jsonl (repeatable).
-        #[arg(long, value_name = "DIR", required = true)]
+        /// Labelled images (repeatable): a folder with labels.jsonl (`sim images`), a COCO
+        /// keypoint .json file, an episode or a folder of episodes.
+        #[arg(long, value_name = "PATH", required = true)]
         data: Vec<PathBuf>,
         #[arg(long, value_name = "DIR")]
         out: PathBuf,

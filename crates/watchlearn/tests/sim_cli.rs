@@ -239,6 +239,7 @@ fn keypoint_training_checkpoints_every_epoch_and_resumes() {
     let stdout = ok(&train(&["--epochs", "2"]));
     assert!(stdout.contains("trained 2 epochs (1 to 2)"), "{stdout}");
     assert!(run.join("checkpoint.safetensors").is_file());
+    assert!(run.join("optimizer.safetensors").is_file());
     let err = one_line_error(&train(&["--epochs", "3"]));
     assert!(
         err.contains("already holds a trained model; use --resume"),
@@ -295,6 +296,42 @@ fn keypoint_training_checkpoints_every_epoch_and_resumes() {
         serde_json::from_str(&std::fs::read_to_string(episode.join("actions_front.json")).unwrap())
             .unwrap();
     assert_eq!(actions["actions"].as_array().unwrap().len(), frames - 1);
+    // The same labels as COCO keypoint JSON train a model too.
+    let coco = root.path().join("labels.coco.json");
+    let stdout = ok(&watchlearn(&[
+        "export",
+        "coco",
+        s(&images),
+        "--out",
+        s(&coco),
+    ]));
+    assert!(stdout.contains("16 images"), "{stdout}");
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&coco).unwrap()).unwrap();
+    assert_eq!(
+        doc["categories"][0]["keypoints"],
+        serde_json::json!(["wrist", "thumb_tip", "index_tip"])
+    );
+    assert!(
+        doc["images"][0]["file_name"]
+            .as_str()
+            .unwrap()
+            .starts_with("images/rgb/")
+    );
+    let stdout = ok(&watchlearn(&[
+        "-q",
+        "keypoints",
+        "train",
+        "--data",
+        s(&coco),
+        "--out",
+        s(&root.path().join("run_coco")),
+        "--backbone",
+        "small",
+        "--epochs",
+        "1",
+    ]));
+    assert!(stdout.contains("trained 1 epochs"), "{stdout}");
     let err = one_line_error(&watchlearn(&[
         "keypoints",
         "train",

@@ -152,24 +152,33 @@ pub fn keypoints(
     threads: usize,
     python: Option<&Path>,
 ) -> anyhow::Result<()> {
-    use tch::nn::OptimizerConfig;
     use tch::{Kind, Tensor, nn};
     tch::set_num_threads(threads as i32);
     tch::manual_seed(0);
     let vs = nn::VarStore::new(tch::Device::Cpu);
     let model = watchlearn_keypoints::KeypointModel::new(&vs.root(), model_config.clone());
     let x = Tensor::rand([1, 3, size, size], (Kind::Float, tch::Device::Cpu));
-    let infer_ms = tch::no_grad(|| {
-        for _ in 0..3 {
-            let _ = model.forward_t(&x, false);
-        }
-        let start = Instant::now();
-        for _ in 0..iters {
-            let _ = model.forward_t(&x, false);
-        }
-        start.elapsed().as_secs_f64() * 1000.0 / iters as f64
+    let time_ms = |f: &dyn Fn()| {
+        tch::no_grad(|| {
+            for _ in 0..3 {
+                f();
+            }
+            let start = Instant::now();
+            for _ in 0..iters {
+                f();
+            }
+            start.elapsed().as_secs_f64() * 1000.0 / iters as f64
+        })
+    };
+    let infer_ms = time_ms(&|| {
+        let _ = model.forward_t(&x, false);
     });
-    let mut opt = nn::Adam::default().build(&vs, 1e-3)?;
+    let backbone_ms = time_ms(&|| {
+        let normalised = watchlearn_nn::efficientnet::imagenet_normalise(&x);
+        let _ = model.backbone().features(&normalised, false);
+    });
+    // The trainer's own optimizer (state saved with checkpoints), as `keypoints train` runs.
+    let mut opt = watchlearn_nn::Adam::new(&vs, 1e-3);
     let xb = Tensor::rand(
         [train_batch, 3, train_size, train_size],
         (Kind::Float, tch::Device::Cpu),
@@ -197,11 +206,14 @@ pub fn keypoints(
         .map(|py| -> anyhow::Result<serde_json::Value> {
             let script = Path::new("bench/reference/keypoint_model.py");
             let variant = serde_json::to_value(model_config.backbone)?;
+            let last_block = serde_json::to_value(model_config.last_block)?;
             let output = Command::new(py)
                 .arg(script)
                 .args([
                     "--variant",
                     variant.as_str().unwrap_or("b2"),
+                    "--last-block",
+                    last_block.as_str().unwrap_or("full"),
                     "--size",
                     &size.to_string(),
                     "--train-size",
@@ -227,8 +239,8 @@ pub fn keypoints(
         })
         .transpose()?;
     let mut text = format!(
-        "keypoint model {:?}, {threads} threads\n| | watchlearn (tch) | PyTorch | ratio |\n|---|---|---|---|\n",
-        model_config.backbone
+        "keypoint model {:?}, last head block at {:?} resolution, {threads} threads\n| | watchlearn (tch) | PyTorch | ratio |\n|---|---|---|---|\n",
+        model_config.backbone, model_config.last_block
     );
     let row = |name: &str, ours: f64, key: &str| {
         let theirs = reference.as_ref().and_then(|r| r[key].as_f64());
@@ -242,6 +254,11 @@ pub fn keypoints(
         &format!("inference {size}², batch 1"),
         infer_ms,
         "inference_ms",
+    );
+    text += &row(
+        &format!("backbone alone {size}², batch 1"),
+        backbone_ms,
+        "backbone_ms",
     );
     text += &row(
         &format!("training step {train_size}², batch {train_batch}"),

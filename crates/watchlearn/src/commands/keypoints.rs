@@ -8,7 +8,7 @@ use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor, nn};
 use watchlearn_data::read_labelled_images;
-use watchlearn_keypoints::train::{EpochMetrics, LabelledSet, TrainConfig, split, train};
+use watchlearn_keypoints::train::{EpochMetrics, LabelledSet, TrainConfig, split_by_group, train};
 use watchlearn_keypoints::{KeypointModel, KeypointModelConfig, KeypointsConfig};
 use watchlearn_nn::Runtime;
 use watchlearn_nn::efficientnet::load_torchvision_weights;
@@ -24,6 +24,7 @@ struct RunState {
 }
 
 const CHECKPOINT: &str = "checkpoint.safetensors";
+const OPTIMIZER: &str = "optimizer.safetensors";
 const STATE: &str = "state.json";
 const METRICS: &str = "metrics.csv";
 
@@ -43,9 +44,13 @@ fn load_image_rgb(path: &Path) -> anyhow::Result<image::RgbImage> {
         .to_rgb8())
 }
 
-/// Labelled images of a folder: `labels.jsonl` (from `sim images`), a simulated episode (every
-/// other frame of every camera, ground-truth keypoints), or a folder of such episodes.
-fn labelled_items(dir: &Path) -> anyhow::Result<Vec<watchlearn_data::LabelledImage>> {
+/// Labelled images of a path: a COCO keypoint `.json` file, a folder with `labels.jsonl` (from
+/// `sim images`), a simulated episode (every other frame of every camera, ground-truth
+/// keypoints), or a folder of such episodes.
+pub fn labelled_items(dir: &Path) -> anyhow::Result<Vec<watchlearn_data::LabelledImage>> {
+    if dir.is_file() && dir.extension().is_some_and(|e| e == "json") {
+        return Ok(watchlearn_data::read_coco_keypoints(dir)?);
+    }
     if !dir.is_dir() {
         bail!("{}: no such directory", dir.display());
     }
@@ -80,6 +85,7 @@ fn labelled_items(dir: &Path) -> anyhow::Result<Vec<watchlearn_data::LabelledIma
                         .has_labels
                         .then(|| path.join(&camera.name).join("labels").join(&file)),
                     camera: camera.name.clone(),
+                    group: path.display().to_string(),
                     keypoint_names: ep.meta.keypoint_names.clone(),
                     keypoints: kps
                         .iter()
@@ -96,17 +102,29 @@ fn labelled_items(dir: &Path) -> anyhow::Result<Vec<watchlearn_data::LabelledIma
     Ok(items)
 }
 
-/// Loads every labelled image of `dirs` into one set; all images must share one size that is
-/// a multiple of 32 (five stride-2 stages in the backbone).
-fn load_sets(dirs: &[PathBuf], keypoints: i64) -> anyhow::Result<LabelledSet> {
+/// Loads every labelled image of `dirs` into one set, with each image's group (scene or
+/// episode, for the split); all images must share one size that is a multiple of 32 (five
+/// stride-2 stages in the backbone).
+fn load_sets(dirs: &[PathBuf], keypoints: i64) -> anyhow::Result<(LabelledSet, Vec<String>)> {
     let mut images = Vec::new();
     let mut uv = Vec::new();
     let mut visible = Vec::new();
     let mut masks = Vec::new();
+    let mut groups = Vec::new();
     let mut all_masks = true;
     let mut size = None;
+    let mut names: Option<Vec<String>> = None;
     for dir in dirs {
         for item in labelled_items(dir)? {
+            match &names {
+                None => names = Some(item.keypoint_names.clone()),
+                Some(n) if *n != item.keypoint_names => bail!(
+                    "{}: keypoints {:?}, but earlier images have {n:?}",
+                    item.rgb.display(),
+                    item.keypoint_names
+                ),
+                Some(_) => {}
+            }
             if item.keypoints.len() as i64 != keypoints {
                 bail!(
                     "{}: {} keypoints per image, the model has {keypoints}",
@@ -135,6 +153,7 @@ fn load_sets(dirs: &[PathBuf], keypoints: i64) -> anyhow::Result<LabelledSet> {
                 Some(_) => {}
             }
             images.push(rgb_tensor(&rgb));
+            groups.push(item.group.clone());
             for k in &item.keypoints {
                 uv.extend([k.uv[0] as f32, k.uv[1] as f32]);
                 let ok = k.visible && k.uv.iter().all(|v| v.is_finite());
@@ -153,14 +172,15 @@ fn load_sets(dirs: &[PathBuf], keypoints: i64) -> anyhow::Result<LabelledSet> {
         }
     }
     let n = images.len() as i64;
-    Ok(LabelledSet {
+    let set = LabelledSet {
         images: Tensor::stack(&images, 0),
         uv: Tensor::from_slice(&uv)
             .view([n, keypoints, 2])
             .nan_to_num(0.0, None, None),
         visible: Tensor::from_slice(&visible).view([n, keypoints]),
         foreground: (all_masks && !masks.is_empty()).then(|| Tensor::stack(&masks, 0)),
-    })
+    };
+    Ok((set, groups))
 }
 
 fn write_atomically(
@@ -273,10 +293,10 @@ pub fn train_command(
     // The epoch count may be raised on resume; everything else comes from the run.
     state.train.epochs = config.train.epochs;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    let data = load_sets(&state.data, state.model.keypoints)?;
+    let (data, groups) = load_sets(&state.data, state.model.keypoints)?;
     let size = data.images.size();
     state.image_size = [size[2], size[3]];
-    let (train_idx, test_idx) = split(data.len(), state.train.test_fraction);
+    let (train_idx, test_idx) = split_by_group(&groups, state.train.test_fraction);
     let (train_set, test_set) = (data.select(&train_idx), data.select(&test_idx));
     tracing::info!(
         "{} training and {} test images of {}×{}, backbone {:?}, device {}",
@@ -289,9 +309,14 @@ pub fn train_command(
     );
     let mut vs = nn::VarStore::new(runtime.device);
     let model = KeypointModel::new(&vs.root(), state.model.clone());
+    let mut optimizer = watchlearn_nn::Adam::new(&vs, state.train.learning_rate);
     if request.resume {
         vs.load(out.join(CHECKPOINT))
             .with_context(|| format!("cannot load {}", out.join(CHECKPOINT).display()))?;
+        let path = out.join(OPTIMIZER);
+        optimizer
+            .load(&path)
+            .with_context(|| format!("cannot load the optimizer state {}", path.display()))?;
     } else if let Some(w) = &request.init_weights {
         load_torchvision_weights(&mut vs, w)?;
     }
@@ -307,15 +332,28 @@ pub fn train_command(
     let history = train(
         &model,
         &vs,
+        &mut optimizer,
         &train_set,
         &test_set,
         &train_config,
         first,
-        |m| -> anyhow::Result<()> {
-            write_atomically(&out.join(CHECKPOINT), |p| {
-                vs.save(p)
-                    .with_context(|| format!("cannot write {}", p.display()))
-            })?;
+        |m, optimizer| -> anyhow::Result<()> {
+            // Both written to temporary files first and renamed together, so that a killed run
+            // leaves weights and moments of the same epoch (state.json, renamed last, says which).
+            let (weights, moments) = (out.join(CHECKPOINT), out.join(OPTIMIZER));
+            let (weights_temp, moments_temp) = (
+                out.join(format!(".partial-{CHECKPOINT}")),
+                out.join(format!(".partial-{OPTIMIZER}")),
+            );
+            vs.save(&weights_temp)
+                .with_context(|| format!("cannot write {}", weights_temp.display()))?;
+            optimizer
+                .save(&moments_temp)
+                .with_context(|| format!("cannot write {}", moments_temp.display()))?;
+            for (temp, path) in [(&weights_temp, &weights), (&moments_temp, &moments)] {
+                std::fs::rename(temp, path)
+                    .with_context(|| format!("cannot write {}", path.display()))?;
+            }
             let mut csv = std::fs::OpenOptions::new()
                 .append(true)
                 .open(&metrics_path)

@@ -3,6 +3,7 @@
 
 mod bench;
 pub mod demos;
+mod export;
 mod info;
 pub mod keypoints;
 mod robot;
@@ -17,8 +18,8 @@ use watchlearn_sim::env::EnvConfig;
 use watchlearn_sim::task::TaskKind;
 
 use crate::cli::{
-    BenchAction, Cli, Command, ConfigAction, DemosAction, KeypointsAction, RenderArgs, RobotAction,
-    SimAction,
+    BenchAction, Cli, Command, ConfigAction, DemosAction, ExportAction, KeypointsAction,
+    RenderArgs, RobotAction, SimAction,
 };
 use crate::config::Config;
 
@@ -98,6 +99,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             &runtime()?,
             json,
         ),
+        Command::Export {
+            action: ExportAction::Coco { data, out },
+        } => export::coco(&data, &out),
         Command::Bench {
             action:
                 BenchAction::Sim {

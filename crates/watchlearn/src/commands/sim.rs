@@ -218,6 +218,7 @@ pub fn images(
                 "depth": format!("depth/{name}"),
                 "mask": format!("labels/{name}"),
                 "camera": view.name.name(),
+                "scene": i,
                 "embodiment": base.embodiment.name(),
                 "task": base.task.name(),
                 "intrinsics": rig.camera.intrinsics,
