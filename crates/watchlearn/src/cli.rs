@@ -84,6 +84,11 @@ pub enum Command {
         #[command(subcommand)]
         action: KeypointsAction,
     },
+    /// Image translation: CycleGAN from hand images to robot images.
+    Translate {
+        #[command(subcommand)]
+        action: TranslateAction,
+    },
     /// Convert data to the field's standard formats.
     Export {
         #[command(subcommand)]
@@ -233,6 +238,20 @@ pub enum SimAction {
         #[command(flatten)]
         render: RenderArgs,
     },
+    /// The same random states rendered with the human hand (hand/) and with the robot
+    /// (robot/), same file names: unpaired training sets (use different seeds) and paired
+    /// ground truth for `translate select`.
+    Pairs {
+        #[arg(long)]
+        task: TaskKind,
+        /// States (each seen by every camera).
+        #[arg(long, default_value_t = 100)]
+        count: usize,
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        #[command(flatten)]
+        render: RenderArgs,
+    },
 }
 
 #[derive(Debug, Subcommand)]
@@ -268,6 +287,86 @@ pub enum BenchAction {
         /// Also run the PyTorch reference with this Python (e.g. .venv/bin/python).
         #[arg(long, value_name = "PYTHON")]
         reference: Option<PathBuf>,
+    },
+    /// CycleGAN training step (both generators, then both discriminators) vs PyTorch.
+    Translate {
+        #[arg(long, default_value_t = 128)]
+        size: i64,
+        #[arg(long, default_value_t = 1)]
+        batch: i64,
+        #[arg(long, default_value_t = 5)]
+        iters: usize,
+        /// Also run the PyTorch reference with this Python (e.g. .venv/bin/python).
+        #[arg(long, value_name = "PYTHON")]
+        reference: Option<PathBuf>,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+pub enum TranslateAction {
+    /// Train on unpaired folders of hand and robot images; resumable, checkpoints every
+    /// [translate] checkpoint_every epochs.
+    Train {
+        /// Images of the human hand (domain A).
+        #[arg(long, value_name = "DIR")]
+        hand: PathBuf,
+        /// Images of the robot (domain B).
+        #[arg(long, value_name = "DIR")]
+        robot: PathBuf,
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        /// Continue the run in --out from its last completed epoch.
+        #[arg(long)]
+        resume: bool,
+        /// Epochs at the initial learning rate (overrides [translate] epochs).
+        #[arg(long)]
+        epochs: Option<usize>,
+        /// Epochs of linear decay after them (overrides [translate] decay_epochs).
+        #[arg(long)]
+        decay_epochs: Option<usize>,
+        /// Resize images to this square size (default: the hand images' size).
+        #[arg(long, value_name = "PX")]
+        size: Option<u32>,
+    },
+    /// Score every checkpoint of a run (variation ratio; PSNR/SSIM against paired robot images)
+    /// and pick one; writes RUN/selection.json.
+    Select {
+        #[arg(long, value_name = "RUN")]
+        model: PathBuf,
+        /// Validation hand images.
+        #[arg(long, value_name = "DIR")]
+        hand: PathBuf,
+        /// The true robot images of the same states, same file names (`sim pairs`).
+        #[arg(long, value_name = "DIR")]
+        robot: Option<PathBuf>,
+        /// Checkpoints whose outputs vary less than this fraction of their inputs' variation
+        /// count as collapsed.
+        #[arg(long, default_value_t = 0.5)]
+        min_variation: f64,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Translate the frames of an episode (or a folder of episodes), every camera.
+    Apply {
+        episodes: PathBuf,
+        #[arg(long, value_name = "RUN")]
+        model: PathBuf,
+        /// Checkpoint epoch (default: the run's selection, else its latest).
+        #[arg(long)]
+        epoch: Option<usize>,
+    },
+    /// A PNG grid: input, translated and reconstructed images (like the paper's Fig. 7).
+    Grid {
+        #[arg(long, value_name = "RUN")]
+        model: PathBuf,
+        #[arg(long, value_name = "DIR")]
+        hand: PathBuf,
+        #[arg(long)]
+        epoch: Option<usize>,
+        #[arg(long, default_value_t = 6)]
+        count: usize,
+        #[arg(long, value_name = "FILE")]
+        out: PathBuf,
     },
 }
 

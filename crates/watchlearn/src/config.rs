@@ -15,6 +15,7 @@ use watchlearn_sim::geometry::DepthNoiseModel;
 use watchlearn_sim::place::PlaceTaskConfig;
 use watchlearn_sim::pour::PourTaskConfig;
 use watchlearn_sim::task::TasksConfig;
+use watchlearn_translate::CycleGanConfig;
 
 use crate::cli::GlobalArgs;
 
@@ -30,6 +31,8 @@ pub struct Config {
     /// How the simulated human demonstrator moves.
     pub human: HumanMotionConfig,
     pub keypoints: KeypointsConfig,
+    /// CycleGAN training (hand → robot images).
+    pub translate: CycleGanConfig,
 }
 
 impl Config {

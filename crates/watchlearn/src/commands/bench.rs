@@ -267,3 +267,73 @@ pub fn keypoints(
     );
     crate::output::print(&text)
 }
+
+/// `watchlearn bench translate`: one CycleGAN training step at `size`² (generators, then
+/// discriminators, image pools, Adam), against the same step in PyTorch.
+pub fn translate(
+    config: &watchlearn_translate::CycleGanConfig,
+    size: i64,
+    batch: i64,
+    iters: usize,
+    threads: usize,
+    python: Option<&Path>,
+) -> anyhow::Result<()> {
+    use tch::{Kind, Tensor};
+    tch::set_num_threads(threads as i32);
+    tch::manual_seed(0);
+    let mut gan = watchlearn_translate::CycleGan::new(config.clone(), size, tch::Device::Cpu, 0);
+    let a = Tensor::rand([batch, 3, size, size], (Kind::Float, tch::Device::Cpu)) * 2.0 - 1.0;
+    let b = Tensor::rand([batch, 3, size, size], (Kind::Float, tch::Device::Cpu)) * 2.0 - 1.0;
+    for _ in 0..2 {
+        gan.step(&a, &b);
+    }
+    let start = Instant::now();
+    for _ in 0..iters {
+        gan.step(&a, &b);
+    }
+    let ours = start.elapsed().as_secs_f64() * 1000.0 / iters as f64;
+    let n = &config.network;
+    let blocks = n.blocks_for(size);
+    let reference = python
+        .map(|py| -> anyhow::Result<serde_json::Value> {
+            let script = Path::new("bench/reference/cyclegan.py");
+            let output = Command::new(py)
+                .arg(script)
+                .args([
+                    "--size",
+                    &size.to_string(),
+                    "--batch",
+                    &batch.to_string(),
+                    "--ngf",
+                    &n.generator_filters.to_string(),
+                    "--ndf",
+                    &n.discriminator_filters.to_string(),
+                    "--blocks",
+                    &blocks.to_string(),
+                    "--threads",
+                    &threads.to_string(),
+                    "--iters",
+                    &iters.to_string(),
+                ])
+                .output()
+                .with_context(|| format!("cannot run {} {}", py.display(), script.display()))?;
+            if !output.status.success() {
+                let stderr = String::from_utf8_lossy(&output.stderr);
+                anyhow::bail!(
+                    "{} failed: {}",
+                    script.display(),
+                    stderr.lines().last().unwrap_or("")
+                );
+            }
+            Ok(serde_json::from_slice(&output.stdout)?)
+        })
+        .transpose()?;
+    let theirs = reference.as_ref().and_then(|r| r["train_step_ms"].as_f64());
+    crate::output::print(&format!(
+        "CycleGAN ngf {} ndf {}, {blocks} residual blocks, {threads} threads\n| | watchlearn (tch) | PyTorch | ratio |\n|---|---|---|---|\n| training step {size}², batch {batch} | {ours:.0} ms | {} | {} |\n",
+        n.generator_filters,
+        n.discriminator_filters,
+        theirs.map_or("not run".into(), |t| format!("{t:.0} ms")),
+        theirs.map_or("-".into(), |t| format!("{:.2}", ours / t)),
+    ))
+}

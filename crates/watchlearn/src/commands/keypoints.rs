@@ -29,7 +29,7 @@ const STATE: &str = "state.json";
 const METRICS: &str = "metrics.csv";
 
 /// An RGB8 image as a 3×H×W float tensor in [0, 1], the model's input.
-fn rgb_tensor(rgb: &image::RgbImage) -> Tensor {
+pub(crate) fn rgb_tensor(rgb: &image::RgbImage) -> Tensor {
     let (w, h) = rgb.dimensions();
     Tensor::from_slice(rgb.as_raw())
         .view([i64::from(h), i64::from(w), 3])
@@ -38,7 +38,7 @@ fn rgb_tensor(rgb: &image::RgbImage) -> Tensor {
         / 255.0
 }
 
-fn load_image_rgb(path: &Path) -> anyhow::Result<image::RgbImage> {
+pub(crate) fn load_image_rgb(path: &Path) -> anyhow::Result<image::RgbImage> {
     Ok(image::open(path)
         .with_context(|| format!("cannot read image {}", path.display()))?
         .to_rgb8())
@@ -183,7 +183,7 @@ fn load_sets(dirs: &[PathBuf], keypoints: i64) -> anyhow::Result<(LabelledSet, V
     Ok((set, groups))
 }
 
-fn write_atomically(
+pub(crate) fn write_atomically(
     path: &Path,
     write: impl FnOnce(&Path) -> anyhow::Result<()>,
 ) -> anyhow::Result<()> {

@@ -9,6 +9,7 @@ pub mod keypoints;
 mod robot;
 mod sim;
 mod smoke;
+mod translate;
 
 use watchlearn_nn::Runtime;
 
@@ -19,7 +20,7 @@ use watchlearn_sim::task::TaskKind;
 
 use crate::cli::{
     BenchAction, Cli, Command, ConfigAction, DemosAction, ExportAction, KeypointsAction,
-    RenderArgs, RobotAction, SimAction,
+    RenderArgs, RobotAction, SimAction, TranslateAction,
 };
 use crate::config::Config;
 
@@ -99,9 +100,34 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             &runtime()?,
             json,
         ),
+        Command::Translate { action } => {
+            translate_command(action, &config, &runtime()?, cli.global.quiet)
+        }
         Command::Export {
             action: ExportAction::Coco { data, out },
         } => export::coco(&data, &out),
+        Command::Bench {
+            action:
+                BenchAction::Translate {
+                    size,
+                    batch,
+                    iters,
+                    reference,
+                },
+        } => {
+            let threads = match config.runtime.threads {
+                0 => 2,
+                n => n,
+            };
+            bench::translate(
+                &config.translate,
+                size,
+                batch,
+                iters,
+                threads,
+                reference.as_deref(),
+            )
+        }
         Command::Bench {
             action:
                 BenchAction::Sim {
@@ -273,5 +299,75 @@ fn sim_command(action: SimAction, config: &Config, quiet: bool) -> anyhow::Resul
             let env = env_config(config, task, embodiment, Some(&render));
             sim::images(&env, count, seed, &out, quiet)
         }
+        SimAction::Pairs {
+            task,
+            count,
+            out,
+            render,
+        } => {
+            let env = env_config(config, task, Embodiment::Human, Some(&render));
+            sim::pairs(&env, count, seed, &out, quiet)
+        }
+    }
+}
+
+fn translate_command(
+    action: TranslateAction,
+    config: &Config,
+    runtime: &watchlearn_nn::Runtime,
+    quiet: bool,
+) -> anyhow::Result<()> {
+    match action {
+        TranslateAction::Train {
+            hand,
+            robot,
+            out,
+            resume,
+            epochs,
+            decay_epochs,
+            size,
+        } => {
+            let mut c = config.translate.clone();
+            if let Some(e) = epochs {
+                c.epochs = e;
+            }
+            if let Some(e) = decay_epochs {
+                c.decay_epochs = e;
+            }
+            let request = translate::TrainRequest {
+                hand,
+                robot,
+                out,
+                resume,
+                size,
+            };
+            translate::train_command(&c, &request, runtime, quiet)
+        }
+        TranslateAction::Select {
+            model,
+            hand,
+            robot,
+            min_variation,
+            json,
+        } => translate::select_command(
+            &model,
+            &hand,
+            robot.as_deref(),
+            min_variation,
+            runtime,
+            json,
+        ),
+        TranslateAction::Apply {
+            episodes,
+            model,
+            epoch,
+        } => translate::apply_command(&episodes, &model, epoch, runtime, quiet),
+        TranslateAction::Grid {
+            model,
+            hand,
+            epoch,
+            count,
+            out,
+        } => translate::grid_command(&model, &hand, epoch, count, &out, runtime),
     }
 }

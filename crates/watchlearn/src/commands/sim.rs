@@ -1,5 +1,5 @@
-//! `watchlearn sim render|gif|images`: looking at the simulator, and labelled images for
-//! training perception.
+//! `watchlearn sim render|gif|images|pairs`: looking at the simulator, labelled images for
+//! training perception, and hand/robot image pairs for translation.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -245,6 +245,57 @@ pub fn images(
         "wrote {} labelled images ({} per camera) to {}",
         count * env.cameras().len(),
         count,
+        out.display()
+    ))
+}
+
+/// `watchlearn sim pairs`: `count` random states (scene, cameras, effector pose), each rendered
+/// with the human hand into `out/hand/` and with the robot into `out/robot/` under the same
+/// file name. Written into `*.partial` folders renamed at the end, so an interrupted run leaves
+/// no half set.
+pub fn pairs(
+    base: &EnvConfig,
+    count: usize,
+    seed: u64,
+    out: &Path,
+    quiet: bool,
+) -> anyhow::Result<()> {
+    let mut envs = Vec::new();
+    let mut dirs = Vec::new();
+    for (embodiment, name) in [(Embodiment::Human, "hand"), (Embodiment::Robot, "robot")] {
+        envs.push(Env::new(EnvConfig {
+            embodiment,
+            ..base.clone()
+        })?);
+        let (done, temp) = (out.join(name), out.join(format!("{name}.partial")));
+        if done.exists() {
+            bail!("{}: exists; choose another --out", done.display());
+        }
+        std::fs::create_dir_all(&temp)
+            .with_context(|| format!("cannot create {}", temp.display()))?;
+        dirs.push((temp, done));
+    }
+    let mut rng = StdRng::seed_from_u64(seed ^ 0x9a12_5e75);
+    let bar = crate::progress::bar(count as u64, "pairs", quiet);
+    for i in 0..count {
+        let pose = random_tcp_pose(base.task, &mut rng);
+        for (env, (temp, _)) in envs.iter_mut().zip(&dirs) {
+            env.reset(seed.wrapping_add(i as u64));
+            let obs = env.pose_effector(pose);
+            for view in &obs.views {
+                let path = temp.join(format!("{i:06}_{}.png", view.name.name()));
+                save(&path, |p| rgb_of(view).save(p))?;
+            }
+        }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    for (temp, done) in &dirs {
+        std::fs::rename(temp, done).with_context(|| format!("cannot write {}", done.display()))?;
+    }
+    crate::output::println(&format!(
+        "wrote {count} states × {} cameras as hand/ and robot/ images in {}",
+        envs[0].cameras().len(),
         out.display()
     ))
 }

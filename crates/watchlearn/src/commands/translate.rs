@@ -1,0 +1,723 @@
+//! `watchlearn translate train|select|apply|grid`: CycleGAN from hand images to robot images,
+//! with resumable training, score-based checkpoint selection, and translation of episodes.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use image::RgbImage;
+use serde::{Deserialize, Serialize};
+use tch::nn::{self, Module};
+use tch::{Device, Kind, Tensor};
+use watchlearn_nn::Runtime;
+use watchlearn_translate::model::{Generator, to_signed, to_unit};
+use watchlearn_translate::{CycleGan, CycleGanConfig, StepLosses, scores};
+
+use super::keypoints::{load_image_rgb, rgb_tensor};
+
+const RUN: &str = "run.json";
+const STATE: &str = "state";
+const PROGRESS: &str = "progress.json";
+const LOSSES: &str = "losses.csv";
+const CHECKPOINTS: &str = "checkpoints";
+const SELECTION: &str = "selection.json";
+
+/// What a translation run records about itself (written once, at the start).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct RunInfo {
+    config: CycleGanConfig,
+    size: [i64; 2],
+    seed: u64,
+    hand: PathBuf,
+    robot: PathBuf,
+}
+
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+struct Progress {
+    epochs_done: usize,
+}
+
+/// Image files (PNG/JPEG) of a folder, sorted by name.
+fn image_files(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    if !dir.is_dir() {
+        bail!("{}: no such directory", dir.display());
+    }
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("cannot list {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.extension()
+                .and_then(|e| e.to_str())
+                .is_some_and(|e| matches!(e.to_ascii_lowercase().as_str(), "png" | "jpg" | "jpeg"))
+        })
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        bail!("{}: no PNG or JPEG images", dir.display());
+    }
+    Ok(files)
+}
+
+/// Loads images as N×3×H×W in [0, 1]; each is resized to `size` (w, h) when given and
+/// different, else all must share the first one's size.
+fn load_images(files: &[PathBuf], size: Option<(u32, u32)>) -> anyhow::Result<Tensor> {
+    let mut target = size;
+    let mut tensors = Vec::with_capacity(files.len());
+    for file in files {
+        let mut rgb = load_image_rgb(file)?;
+        let dims = rgb.dimensions();
+        match target {
+            None => target = Some(dims),
+            Some(t) if t != dims => {
+                if size.is_none() {
+                    bail!(
+                        "{}: {}×{}, but earlier images are {}×{}",
+                        file.display(),
+                        dims.0,
+                        dims.1,
+                        t.0,
+                        t.1
+                    );
+                }
+                rgb =
+                    image::imageops::resize(&rgb, t.0, t.1, image::imageops::FilterType::Triangle);
+            }
+            Some(_) => {}
+        }
+        tensors.push(rgb_tensor(&rgb));
+    }
+    Ok(Tensor::stack(&tensors, 0))
+}
+
+fn unit_to_rgb(image: &Tensor) -> RgbImage {
+    let size = image.size();
+    let bytes = (image.clamp(0.0, 1.0) * 255.0)
+        .round()
+        .to_kind(Kind::Uint8)
+        .permute([1, 2, 0])
+        .contiguous()
+        .to_device(Device::Cpu);
+    let data = Vec::<u8>::try_from(bytes.flatten(0, -1)).expect("uint8 image");
+    RgbImage::from_raw(size[2] as u32, size[1] as u32, data).expect("buffer matches size")
+}
+
+fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> anyhow::Result<T> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    serde_json::from_str(&text)
+        .with_context(|| format!("{}: not the expected JSON", path.display()))
+}
+
+fn write_json(path: &Path, value: &impl Serialize) -> anyhow::Result<()> {
+    let text = serde_json::to_string_pretty(value)?;
+    super::keypoints::write_atomically(path, |p| Ok(std::fs::write(p, &text)?))
+}
+
+/// Replaces directory `dir` by what `fill` writes into a fresh temporary one, so that `dir`
+/// is always either the old or the new complete state.
+fn replace_dir(dir: &Path, fill: impl FnOnce(&Path) -> anyhow::Result<()>) -> anyhow::Result<()> {
+    let name = dir
+        .file_name()
+        .map_or_else(Default::default, |n| n.to_string_lossy().to_string());
+    let temp = dir.with_file_name(format!("{name}.partial"));
+    let old = dir.with_file_name(format!("{name}.old"));
+    let _ = std::fs::remove_dir_all(&temp);
+    std::fs::create_dir_all(&temp).with_context(|| format!("cannot create {}", temp.display()))?;
+    fill(&temp)?;
+    let _ = std::fs::remove_dir_all(&old);
+    if dir.exists() {
+        std::fs::rename(dir, &old).with_context(|| format!("cannot replace {}", dir.display()))?;
+    }
+    std::fs::rename(&temp, dir).with_context(|| format!("cannot write {}", dir.display()))?;
+    let _ = std::fs::remove_dir_all(&old);
+    Ok(())
+}
+
+/// A run's training state folder; if a kill came between the two renames of
+/// [`replace_dir`], the previous complete state is still in `state.old`.
+fn state_dir(run: &Path) -> Option<PathBuf> {
+    let state = run.join(STATE);
+    let old = run.join(format!("{STATE}.old"));
+    if state.join(PROGRESS).is_file() {
+        Some(state)
+    } else if old.join(PROGRESS).is_file() {
+        Some(old)
+    } else {
+        None
+    }
+}
+
+/// Options of `translate train` that are not in the config file.
+#[derive(Debug, Clone)]
+pub struct TrainRequest {
+    pub hand: PathBuf,
+    pub robot: PathBuf,
+    pub out: PathBuf,
+    pub resume: bool,
+    /// Square size to resize to; default: the hand images' own size.
+    pub size: Option<u32>,
+}
+
+fn plot_losses(csv: &Path, png: &Path) -> anyhow::Result<()> {
+    use crate::plots::{Series, line_panels};
+    let text =
+        std::fs::read_to_string(csv).with_context(|| format!("cannot read {}", csv.display()))?;
+    let rows: Vec<Vec<f64>> = text
+        .lines()
+        .skip(1)
+        .map(|l| {
+            l.split(',')
+                .map(|v| v.parse().unwrap_or(f64::NAN))
+                .collect()
+        })
+        .collect();
+    let col = |i: usize| rows.iter().map(|r| (r[0], r[i])).collect::<Vec<_>>();
+    let s = |label, i| Series {
+        label,
+        points: col(i),
+    };
+    // Columns: epoch, d_a, g_a, cycle_a, idt_a, d_b, g_b, cycle_b, idt_b, seconds.
+    line_panels(
+        png,
+        "epoch",
+        &[
+            (
+                "discriminators (LSGAN)",
+                "loss",
+                vec![s("D_A (robot)", 1), s("D_B (hand)", 5)],
+            ),
+            (
+                "generators (LSGAN)",
+                "loss",
+                vec![s("G_A hand→robot", 2), s("G_B robot→hand", 6)],
+            ),
+            ("cycle (×λ)", "L1", vec![s("A→B→A", 3), s("B→A→B", 7)]),
+            (
+                "identity (×λ/2)",
+                "L1",
+                vec![s("G_A(robot)", 4), s("G_B(hand)", 8)],
+            ),
+        ],
+    )
+}
+
+/// A grid PNG like the paper's Fig. 7: per row one hand image, its translation to the robot
+/// domain, and the reconstruction back to the hand domain.
+pub fn write_grid(
+    g_a: &Generator,
+    g_b: &Generator,
+    hand: &Tensor,
+    path: &Path,
+) -> anyhow::Result<()> {
+    let (fake, rec) = tch::no_grad(|| {
+        let x = to_signed(hand);
+        let fake = g_a.forward(&x);
+        let rec = g_b.forward(&fake);
+        (to_unit(&fake), to_unit(&rec))
+    });
+    let size = hand.size();
+    let (n, h, w) = (size[0] as u32, size[2] as u32, size[3] as u32);
+    let gap = 2;
+    let mut grid =
+        RgbImage::from_pixel(3 * w + 2 * gap, n * h + (n - 1) * gap, image::Rgb([255; 3]));
+    for i in 0..n {
+        for (col, images) in [hand, &fake, &rec].iter().enumerate() {
+            let tile = unit_to_rgb(&images.get(i64::from(i)));
+            image::imageops::replace(
+                &mut grid,
+                &tile,
+                i64::from(col as u32 * (w + gap)),
+                i64::from(i * (h + gap)),
+            );
+        }
+    }
+    grid.save(path)
+        .with_context(|| format!("cannot write {}", path.display()))
+}
+
+fn checkpoint_name(epoch: usize) -> String {
+    format!("epoch_{epoch:04}.safetensors")
+}
+
+/// `watchlearn translate train`.
+pub fn train_command(
+    config: &CycleGanConfig,
+    request: &TrainRequest,
+    runtime: &Runtime,
+    quiet: bool,
+) -> anyhow::Result<()> {
+    let out = &request.out;
+    let run_path = out.join(RUN);
+    let (info, epochs_done) = if request.resume {
+        let mut info: RunInfo = read_json(&run_path)
+            .with_context(|| format!("--resume: {} holds no translation run", out.display()))?;
+        let done = match state_dir(out) {
+            Some(dir) => read_json::<Progress>(&dir.join(PROGRESS))?.epochs_done,
+            None => 0,
+        };
+        // The schedule may be lengthened on resume; the networks come from the run.
+        info.config.epochs = config.epochs;
+        info.config.decay_epochs = config.decay_epochs;
+        info.config.checkpoint_every = config.checkpoint_every;
+        (info, done)
+    } else {
+        if run_path.exists() {
+            bail!(
+                "{}: already holds a translation run; use --resume or another --out",
+                out.display()
+            );
+        }
+        let probe = load_images(&image_files(&request.hand)?[..1], None)?;
+        let size = match request.size {
+            Some(s) => [i64::from(s), i64::from(s)],
+            None => [probe.size()[2], probe.size()[3]],
+        };
+        if size[0] % 4 != 0 || size[1] % 4 != 0 {
+            bail!(
+                "{}: {}×{} images; the generator needs sides that are multiples of 4 (use --size)",
+                request.hand.display(),
+                size[1],
+                size[0]
+            );
+        }
+        let info = RunInfo {
+            config: config.clone(),
+            size,
+            seed: runtime.seed,
+            hand: request.hand.clone(),
+            robot: request.robot.clone(),
+        };
+        (info, 0)
+    };
+    let target = Some((info.size[1] as u32, info.size[0] as u32));
+    let hand = load_images(&image_files(&info.hand)?, target)?.to_device(runtime.device);
+    let robot = load_images(&image_files(&info.robot)?, target)?.to_device(runtime.device);
+    let (n_a, n_b) = (hand.size()[0], robot.size()[0]);
+    std::fs::create_dir_all(out.join(CHECKPOINTS))
+        .with_context(|| format!("cannot create {}", out.display()))?;
+    if !request.resume {
+        write_json(&run_path, &info)?;
+    }
+    let c = &info.config;
+    tch::manual_seed(info.seed as i64);
+    let mut gan = CycleGan::new(
+        c.clone(),
+        info.size[0].min(info.size[1]),
+        runtime.device,
+        info.seed,
+    );
+    if let Some(dir) = state_dir(out) {
+        gan.load_training_state(&dir)
+            .with_context(|| format!("cannot load the training state in {}", dir.display()))?;
+    }
+    let losses_path = out.join(LOSSES);
+    if epochs_done == 0 {
+        std::fs::write(
+            &losses_path,
+            format!("epoch,{},seconds\n", StepLosses::CSV_HEADER),
+        )
+        .with_context(|| format!("cannot write {}", losses_path.display()))?;
+        let first = out.join(CHECKPOINTS).join(checkpoint_name(0));
+        super::keypoints::write_atomically(&first, |p| {
+            gan.generators
+                .save(p)
+                .with_context(|| format!("cannot write {}", p.display()))
+        })?;
+    }
+    let total = c.total_epochs();
+    let steps_per_epoch = (n_a.max(n_b) + c.batch_size - 1) / c.batch_size;
+    tracing::info!(
+        "{n_a} hand and {n_b} robot images of {}×{}, {} residual blocks, device {}; epochs {}..{total}",
+        info.size[1],
+        info.size[0],
+        c.network.blocks_for(info.size[0].min(info.size[1])),
+        runtime.device_label(),
+        epochs_done + 1
+    );
+    let bar = crate::progress::bar(
+        (total.saturating_sub(epochs_done) as i64 * steps_per_epoch) as u64,
+        "steps",
+        quiet,
+    );
+    let grid_hand = hand.narrow(0, 0, n_a.min(6));
+    for epoch in epochs_done..total {
+        let start = std::time::Instant::now();
+        // Every epoch reseeds its random streams, so a resumed run repeats what an
+        // uninterrupted one would have drawn.
+        tch::manual_seed(info.seed.wrapping_add(epoch as u64) as i64);
+        gan.start_epoch(epoch, info.seed);
+        let n = n_a.max(n_b);
+        let order = Tensor::randperm(n, (Kind::Int64, runtime.device)).remainder(n_a);
+        let b_index = Tensor::randint(n_b, [n], (Kind::Int64, runtime.device));
+        let mut mean = StepLosses::default();
+        let mut i = 0;
+        while i < n {
+            let len = c.batch_size.min(n - i);
+            let mut a = hand.index_select(0, &order.narrow(0, i, len));
+            let mut b = robot.index_select(0, &b_index.narrow(0, i, len));
+            if c.flip {
+                for x in [&mut a, &mut b] {
+                    let mask = Tensor::rand([len, 1, 1, 1], (Kind::Float, runtime.device)).lt(0.5);
+                    *x = x.flip([3]).where_self(&mask, x);
+                }
+            }
+            let step = gan.step(&to_signed(&a), &to_signed(&b));
+            mean.add(&step, len as f64 / n as f64);
+            i += len;
+            bar.inc(1);
+        }
+        let done = epoch + 1;
+        let seconds = start.elapsed().as_secs_f64();
+        let mut csv = std::fs::OpenOptions::new()
+            .append(true)
+            .open(&losses_path)
+            .with_context(|| format!("cannot write {}", losses_path.display()))?;
+        writeln!(csv, "{done},{},{seconds:.2}", mean.csv())?;
+        drop(csv);
+        plot_losses(&losses_path, &out.join("losses.png"))?;
+        if done % c.checkpoint_every.max(1) == 0 || done == total {
+            let path = out.join(CHECKPOINTS).join(checkpoint_name(done));
+            super::keypoints::write_atomically(&path, |p| {
+                gan.generators
+                    .save(p)
+                    .with_context(|| format!("cannot write {}", p.display()))
+            })?;
+            write_grid(&gan.g_a, &gan.g_b, &grid_hand, &out.join("grid.png"))?;
+        }
+        replace_dir(&out.join(STATE), |dir| {
+            gan.save_training_state(dir)
+                .with_context(|| format!("cannot write {}", dir.display()))?;
+            write_json(&dir.join(PROGRESS), &Progress { epochs_done: done })
+        })?;
+        tracing::info!(
+            "epoch {done}/{total} (lr {:.2e}): D_A {:.3} D_B {:.3} G_A {:.3} G_B {:.3} cycle {:.3}/{:.3}, {seconds:.1} s",
+            c.learning_rate_at(epoch),
+            mean.d_a,
+            mean.d_b,
+            mean.g_a,
+            mean.g_b,
+            mean.cycle_a,
+            mean.cycle_b
+        );
+    }
+    bar.finish_and_clear();
+    crate::output::println(&format!(
+        "trained epochs {}..{total}; generator checkpoints in {}",
+        epochs_done + 1,
+        out.join(CHECKPOINTS).display()
+    ))
+}
+
+/// The generators of a checkpoint file.
+fn load_generators(
+    run: &Path,
+    checkpoint: &Path,
+    device: Device,
+) -> anyhow::Result<(Generator, Generator, nn::VarStore)> {
+    let info: RunInfo = read_json(&run.join(RUN))?;
+    let mut vs = nn::VarStore::new(device);
+    let n = &info.config.network;
+    let blocks = n.blocks_for(info.size[0].min(info.size[1]));
+    let g_a = Generator::new(&(vs.root() / "g_a"), n.generator_filters, blocks);
+    let g_b = Generator::new(&(vs.root() / "g_b"), n.generator_filters, blocks);
+    vs.load(checkpoint)
+        .with_context(|| format!("cannot load {}", checkpoint.display()))?;
+    Ok((g_a, g_b, vs))
+}
+
+/// Checkpoints of a run, by epoch.
+fn checkpoints(run: &Path) -> anyhow::Result<Vec<(usize, PathBuf)>> {
+    let dir = run.join(CHECKPOINTS);
+    let mut list: Vec<(usize, PathBuf)> = std::fs::read_dir(&dir)
+        .with_context(|| format!("{}: not a translation run (no checkpoints/)", run.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter_map(|p| {
+            let stem = p
+                .file_stem()?
+                .to_str()?
+                .strip_prefix("epoch_")?
+                .parse()
+                .ok()?;
+            (p.extension()? == "safetensors").then_some((stem, p))
+        })
+        .collect();
+    list.sort();
+    if list.is_empty() {
+        bail!("{}: no checkpoints", dir.display());
+    }
+    Ok(list)
+}
+
+/// Scores of one checkpoint on the validation images.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct CheckpointScores {
+    pub epoch: usize,
+    pub variation_ratio: f64,
+    pub psnr_db: Option<f64>,
+    pub ssim: Option<f64>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Selection {
+    pub selected_epoch: usize,
+    pub checkpoint: PathBuf,
+    pub reason: String,
+    pub min_variation: f64,
+    pub scores: Vec<CheckpointScores>,
+}
+
+fn translate_batched(g_a: &Generator, images: &Tensor, batch: i64) -> Tensor {
+    let n = images.size()[0];
+    let mut out = Vec::new();
+    tch::no_grad(|| {
+        let mut i = 0;
+        while i < n {
+            let len = batch.min(n - i);
+            out.push(to_unit(&g_a.forward(&to_signed(&images.narrow(0, i, len)))));
+            i += len;
+        }
+    });
+    Tensor::cat(&out, 0)
+}
+
+/// `watchlearn translate select`: scores every checkpoint and picks one.
+pub fn select_command(
+    run: &Path,
+    hand: &Path,
+    robot: Option<&Path>,
+    min_variation: f64,
+    runtime: &Runtime,
+    json: bool,
+) -> anyhow::Result<()> {
+    let info: RunInfo = read_json(&run.join(RUN))?;
+    let files = image_files(hand)?;
+    let target = Some((info.size[1] as u32, info.size[0] as u32));
+    let inputs = load_images(&files, target)?.to_device(runtime.device);
+    let truth = match robot {
+        Some(dir) => {
+            let paired: Vec<PathBuf> = files
+                .iter()
+                .map(|f| dir.join(f.file_name().expect("files have names")))
+                .collect();
+            if let Some(missing) = paired.iter().find(|p| !p.is_file()) {
+                bail!(
+                    "{}: missing (the pair of a hand image of the same name)",
+                    missing.display()
+                );
+            }
+            Some(load_images(&paired, target)?.to_device(runtime.device))
+        }
+        None => None,
+    };
+    let mut table = Vec::new();
+    for (epoch, path) in checkpoints(run)? {
+        let (g_a, _, _vs) = load_generators(run, &path, runtime.device)?;
+        let outputs = translate_batched(&g_a, &inputs, 16);
+        table.push(CheckpointScores {
+            epoch,
+            variation_ratio: scores::variation_ratio(&inputs, &outputs),
+            psnr_db: truth.as_ref().map(|t| scores::psnr(&outputs, t)),
+            ssim: truth.as_ref().map(|t| scores::ssim(&outputs, t)),
+        });
+    }
+    let trained: Vec<&CheckpointScores> = table.iter().filter(|s| s.epoch > 0).collect();
+    let alive: Vec<&CheckpointScores> = trained
+        .iter()
+        .copied()
+        .filter(|s| s.variation_ratio >= min_variation)
+        .collect();
+    let (chosen, reason) = if alive.is_empty() {
+        let best = trained
+            .iter()
+            .copied()
+            .max_by(|a, b| a.variation_ratio.total_cmp(&b.variation_ratio))
+            .unwrap_or(&table[0]);
+        (
+            best,
+            format!(
+                "every trained checkpoint is below the variation ratio {min_variation} (collapsed or untrained); took the least collapsed"
+            ),
+        )
+    } else if truth.is_some() {
+        let best = alive
+            .iter()
+            .copied()
+            .max_by(|a, b| a.ssim.unwrap_or(0.0).total_cmp(&b.ssim.unwrap_or(0.0)))
+            .expect("non-empty");
+        (
+            best,
+            format!(
+                "highest SSIM to the paired robot images ({:.3}, PSNR {:.1} dB) among the {} of {} trained checkpoints whose variation ratio is ≥ {min_variation}",
+                best.ssim.unwrap_or(f64::NAN),
+                best.psnr_db.unwrap_or(f64::NAN),
+                alive.len(),
+                trained.len()
+            ),
+        )
+    } else {
+        let last = *alive.last().expect("non-empty");
+        (
+            last,
+            format!(
+                "the latest trained checkpoint whose variation ratio ({:.3}) is ≥ {min_variation} (no paired images given)",
+                last.variation_ratio
+            ),
+        )
+    };
+    let selection = Selection {
+        selected_epoch: chosen.epoch,
+        checkpoint: run.join(CHECKPOINTS).join(checkpoint_name(chosen.epoch)),
+        reason,
+        min_variation,
+        scores: table.clone(),
+    };
+    write_json(&run.join(SELECTION), &selection)?;
+    if json {
+        return crate::output::println(&serde_json::to_string_pretty(&selection)?);
+    }
+    let mut text =
+        String::from("| epoch | variation ratio | PSNR (dB) | SSIM |\n|---|---|---|---|\n");
+    for s in &table {
+        let mark = if s.epoch == chosen.epoch { " ←" } else { "" };
+        text += &format!(
+            "| {}{mark} | {:.3} | {} | {} |\n",
+            s.epoch,
+            s.variation_ratio,
+            s.psnr_db.map_or("-".into(), |v| format!("{v:.2}")),
+            s.ssim.map_or("-".into(), |v| format!("{v:.3}"))
+        );
+    }
+    text += &format!("selected epoch {}: {}\n", chosen.epoch, selection.reason);
+    crate::output::print(&text)
+}
+
+/// The checkpoint to use: `epoch` if given, else the run's selection, else its latest.
+fn chosen_checkpoint(run: &Path, epoch: Option<usize>) -> anyhow::Result<(usize, PathBuf)> {
+    let list = checkpoints(run)?;
+    if let Some(e) = epoch {
+        return list
+            .into_iter()
+            .find(|(x, _)| *x == e)
+            .with_context(|| format!("{}: no checkpoint for epoch {e}", run.display()));
+    }
+    let selection = run.join(SELECTION);
+    if selection.is_file() {
+        let s: Selection = read_json(&selection)?;
+        if let Some(found) = list.iter().find(|(x, _)| *x == s.selected_epoch) {
+            return Ok(found.clone());
+        }
+    }
+    Ok(list.last().expect("checked non-empty").clone())
+}
+
+/// `watchlearn translate apply`: translated frames beside the originals, per camera:
+/// `<camera>/translated/NNNNNN.png` and `translated.json` (which model and checkpoint).
+pub fn apply_command(
+    episodes: &Path,
+    run: &Path,
+    epoch: Option<usize>,
+    runtime: &Runtime,
+    quiet: bool,
+) -> anyhow::Result<()> {
+    let (epoch, checkpoint) = chosen_checkpoint(run, epoch)?;
+    let info: RunInfo = read_json(&run.join(RUN))?;
+    let (g_a, _, _vs) = load_generators(run, &checkpoint, runtime.device)?;
+    let list = if episodes.join("meta.json").is_file() {
+        vec![episodes.to_path_buf()]
+    } else {
+        watchlearn_data::list_episodes(episodes)?
+    };
+    if list.is_empty() {
+        bail!("{}: no episodes", episodes.display());
+    }
+    let mut frames_done = 0;
+    for path in &list {
+        let episode = watchlearn_data::Episode::open(path)?;
+        for camera in &episode.meta.cameras {
+            let files: Vec<PathBuf> = (0..episode.len())
+                .map(|i| {
+                    path.join(&camera.name)
+                        .join("rgb")
+                        .join(format!("{i:06}.png"))
+                })
+                .collect();
+            let originals = load_images(&files, None)?;
+            let size = originals.size();
+            if [size[2], size[3]] != info.size {
+                tracing::info!(
+                    "{}: {}×{} frames resized to the model's {}×{}",
+                    path.display(),
+                    size[3],
+                    size[2],
+                    info.size[1],
+                    info.size[0]
+                );
+            }
+            let inputs = if [size[2], size[3]] == info.size {
+                originals
+            } else {
+                load_images(&files, Some((info.size[1] as u32, info.size[0] as u32)))?
+            };
+            let bar = crate::progress::bar(files.len() as u64, &camera.name, quiet);
+            let dir = path.join(&camera.name).join("translated");
+            replace_dir(&dir, |temp| {
+                let n = inputs.size()[0];
+                let mut i = 0;
+                while i < n {
+                    let len = 16.min(n - i);
+                    let batch = inputs.narrow(0, i, len).to_device(runtime.device);
+                    let out = translate_batched(&g_a, &batch, len);
+                    for j in 0..len {
+                        let file = temp.join(format!("{:06}.png", i + j));
+                        unit_to_rgb(&out.get(j))
+                            .save(&file)
+                            .with_context(|| format!("cannot write {}", file.display()))?;
+                    }
+                    bar.inc(len as u64);
+                    i += len;
+                }
+                write_json(
+                    &temp.join("translated.json"),
+                    &serde_json::json!({
+                        "run": std::path::absolute(run).unwrap_or(run.to_path_buf()),
+                        "epoch": epoch,
+                        "checkpoint": checkpoint,
+                        "frames": n,
+                    }),
+                )
+            })?;
+            bar.finish_and_clear();
+            frames_done += files.len();
+        }
+    }
+    crate::output::println(&format!(
+        "translated {frames_done} frames of {} episode(s) with epoch {epoch} of {}",
+        list.len(),
+        run.display()
+    ))
+}
+
+/// `watchlearn translate grid`: input / translated / reconstructed for the first `count`
+/// images of a folder.
+pub fn grid_command(
+    run: &Path,
+    hand: &Path,
+    epoch: Option<usize>,
+    count: usize,
+    out: &Path,
+    runtime: &Runtime,
+) -> anyhow::Result<()> {
+    let (epoch, checkpoint) = chosen_checkpoint(run, epoch)?;
+    let info: RunInfo = read_json(&run.join(RUN))?;
+    let (g_a, g_b, _vs) = load_generators(run, &checkpoint, runtime.device)?;
+    let files = image_files(hand)?;
+    let files = &files[..count.min(files.len())];
+    let images = load_images(files, Some((info.size[1] as u32, info.size[0] as u32)))?
+        .to_device(runtime.device);
+    write_grid(&g_a, &g_b, &images, out)?;
+    crate::output::println(&format!(
+        "grid of {} images (input | translated | reconstructed), epoch {epoch}: {}",
+        files.len(),
+        out.display()
+    ))
+}

@@ -1,0 +1,234 @@
+//! Translation commands end to end on tiny images: paired renders, CycleGAN training with
+//! checkpoints and resume, selection, applying to an episode, the grid; bad input fails with
+//! one line.
+
+mod common;
+
+use std::path::Path;
+use std::process::Output;
+
+use common::{stderr_line, watchlearn};
+use watchlearn_data::Episode;
+
+fn ok(out: &Output) -> String {
+    assert!(
+        out.status.success(),
+        "failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).to_string()
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+const TINY: &str = "[translate]\nepochs = 2\ndecay_epochs = 1\ncheckpoint_every = 1\n\
+    [translate.network]\ngenerator_filters = 8\nresidual_blocks = 1\ndiscriminator_filters = 8\n";
+
+#[test]
+fn cyclegan_trains_resumes_selects_and_translates_an_episode() {
+    let root = tempfile::tempdir().unwrap();
+    let r = root.path();
+    for (seed, name) in [("1", "a"), ("2", "b"), ("3", "val")] {
+        let stdout = ok(&watchlearn(&[
+            "-q",
+            "--seed",
+            seed,
+            "sim",
+            "pairs",
+            "--task",
+            "place",
+            "--count",
+            "3",
+            "--size",
+            "32",
+            "--out",
+            s(&r.join(name)),
+        ]));
+        assert!(stdout.contains("3 states × 2 cameras"), "{stdout}");
+    }
+    // Same state, two embodiments: most pixels (the scene) agree.
+    let hand = image::open(r.join("val/hand/000000_side.png"))
+        .unwrap()
+        .to_rgb8();
+    let robot = image::open(r.join("val/robot/000000_side.png"))
+        .unwrap()
+        .to_rgb8();
+    let same = hand
+        .pixels()
+        .zip(robot.pixels())
+        .filter(|(p, q)| p.0.iter().zip(q.0).all(|(a, b)| a.abs_diff(b) < 3))
+        .count();
+    assert!(same * 10 > hand.len() / 3 * 6, "only {same} pixels agree");
+    let cfg = r.join("tiny.toml");
+    std::fs::write(&cfg, TINY).unwrap();
+    let run = r.join("run");
+    let (hand_dir, robot_dir) = (r.join("a/hand"), r.join("b/robot"));
+    let train = |extra: &[&str]| {
+        let mut args = vec![
+            "-q",
+            "--config",
+            s(&cfg),
+            "translate",
+            "train",
+            "--hand",
+            s(&hand_dir),
+            "--robot",
+            s(&robot_dir),
+            "--out",
+            s(&run),
+        ];
+        args.extend_from_slice(extra);
+        watchlearn(&args)
+    };
+    let stdout = ok(&train(&["--epochs", "1"]));
+    assert!(stdout.contains("trained epochs 1..2"), "{stdout}");
+    let err = stderr_line(&train(&[]));
+    assert!(
+        err.contains("already holds a translation run; use --resume"),
+        "{err}"
+    );
+    let stdout = ok(&train(&["--resume"]));
+    assert!(stdout.contains("trained epochs 3..3"), "{stdout}");
+    for f in [
+        "run.json",
+        "losses.csv",
+        "losses.png",
+        "grid.png",
+        "state/progress.json",
+        "state/adam_g.safetensors",
+        "state/pools.safetensors",
+    ] {
+        assert!(run.join(f).is_file(), "{f} missing");
+    }
+    let csv = std::fs::read_to_string(run.join("losses.csv")).unwrap();
+    let epochs: Vec<&str> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap())
+        .collect();
+    assert_eq!(epochs, ["1", "2", "3"]);
+    for e in 0..=3 {
+        assert!(
+            run.join(format!("checkpoints/epoch_{e:04}.safetensors"))
+                .is_file()
+        );
+    }
+    let stdout = ok(&watchlearn(&[
+        "translate",
+        "select",
+        "--model",
+        s(&run),
+        "--hand",
+        s(&r.join("val/hand")),
+        "--robot",
+        s(&r.join("val/robot")),
+        "--json",
+    ]));
+    let selection: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(selection["scores"].as_array().unwrap().len(), 4);
+    assert!(selection["selected_epoch"].as_u64().unwrap() >= 1);
+    assert!(selection["scores"][0]["ssim"].as_f64().is_some());
+    assert!(run.join("selection.json").is_file());
+    // Apply to a recorded episode: one translated frame per frame and camera.
+    let demos = r.join("demos");
+    ok(&watchlearn(&[
+        "-q",
+        "demos",
+        "record",
+        "--task",
+        "place",
+        "--episodes",
+        "1",
+        "--size",
+        "32",
+        "--out",
+        s(&demos),
+    ]));
+    let stdout = ok(&watchlearn(&[
+        "-q",
+        "translate",
+        "apply",
+        s(&demos),
+        "--model",
+        s(&run),
+    ]));
+    assert!(stdout.contains("translated"), "{stdout}");
+    let episode = demos.join("episode_0000");
+    let frames = Episode::open(&episode).unwrap().len();
+    for camera in ["side", "front"] {
+        let dir = episode.join(camera).join("translated");
+        let pngs = std::fs::read_dir(&dir)
+            .unwrap()
+            .filter(|e| e.as_ref().unwrap().path().extension().unwrap() == "png")
+            .count();
+        assert_eq!(pngs, frames, "{camera}");
+        assert!(dir.join("translated.json").is_file());
+    }
+    let grid = r.join("grid.png");
+    ok(&watchlearn(&[
+        "translate",
+        "grid",
+        "--model",
+        s(&run),
+        "--hand",
+        s(&r.join("val/hand")),
+        "--count",
+        "3",
+        "--out",
+        s(&grid),
+    ]));
+    let (w, h) = image::image_dimensions(&grid).unwrap();
+    assert_eq!((w, h), (3 * 32 + 4, 3 * 32 + 4));
+}
+
+#[test]
+fn bad_translation_input_is_a_one_line_error() {
+    let root = tempfile::tempdir().unwrap();
+    let r = root.path();
+    let err = stderr_line(&watchlearn(&[
+        "translate",
+        "train",
+        "--hand",
+        s(&r.join("none")),
+        "--robot",
+        s(r),
+        "--out",
+        s(&r.join("run")),
+    ]));
+    assert!(err.ends_with("none: no such directory"), "{err}");
+    std::fs::create_dir_all(r.join("empty")).unwrap();
+    let err = stderr_line(&watchlearn(&[
+        "translate",
+        "train",
+        "--hand",
+        s(&r.join("empty")),
+        "--robot",
+        s(r),
+        "--out",
+        s(&r.join("run")),
+    ]));
+    assert!(err.contains("no PNG or JPEG images"), "{err}");
+    let err = stderr_line(&watchlearn(&[
+        "translate",
+        "train",
+        "--hand",
+        s(r),
+        "--robot",
+        s(r),
+        "--out",
+        s(&r.join("run")),
+        "--resume",
+    ]));
+    assert!(err.contains("holds no translation run"), "{err}");
+    let err = stderr_line(&watchlearn(&[
+        "translate",
+        "select",
+        "--model",
+        s(r),
+        "--hand",
+        s(r),
+    ]));
+    assert!(err.contains("run.json"), "{err}");
+}
