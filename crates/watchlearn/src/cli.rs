@@ -339,6 +339,10 @@ pub enum TranslateAction {
         /// The true robot images of the same states, same file names (`sim pairs`).
         #[arg(long, value_name = "DIR")]
         robot: Option<PathBuf>,
+        /// A `keypoints train` run that finds the gripper in robot images: adds the wrist
+        /// position error between translated and true images (needs --robot).
+        #[arg(long, value_name = "RUN")]
+        keypoints: Option<PathBuf>,
         /// Checkpoints whose outputs vary less than this fraction of their inputs' variation
         /// count as collapsed.
         #[arg(long, default_value_t = 0.5)]

@@ -115,9 +115,42 @@ fn cyclegan_trains_resumes_selects_and_translates_an_episode() {
                 .is_file()
         );
     }
+    // A (barely trained) keypoint model of the robot's gripper, for the wrist error.
+    let kp_images = r.join("kp_images");
+    let kp = r.join("kp");
+    ok(&watchlearn(&[
+        "-q",
+        "sim",
+        "images",
+        "--task",
+        "place",
+        "--embodiment",
+        "robot",
+        "--count",
+        "4",
+        "--size",
+        "32",
+        "--out",
+        s(&kp_images),
+    ]));
+    ok(&watchlearn(&[
+        "-q",
+        "keypoints",
+        "train",
+        "--data",
+        s(&kp_images),
+        "--out",
+        s(&kp),
+        "--backbone",
+        "small",
+        "--epochs",
+        "1",
+    ]));
     let stdout = ok(&watchlearn(&[
         "translate",
         "select",
+        "--keypoints",
+        s(&kp),
         "--model",
         s(&run),
         "--hand",
@@ -130,6 +163,7 @@ fn cyclegan_trains_resumes_selects_and_translates_an_episode() {
     assert_eq!(selection["scores"].as_array().unwrap().len(), 4);
     assert!(selection["selected_epoch"].as_u64().unwrap() >= 1);
     assert!(selection["scores"][0]["ssim"].as_f64().is_some());
+    assert!(selection["scores"][3]["wrist_error_px"].as_f64().unwrap() >= 0.0);
     assert!(run.join("selection.json").is_file());
     // Apply to a recorded episode: one translated frame per frame and camera.
     let demos = r.join("demos");

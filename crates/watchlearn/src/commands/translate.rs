@@ -455,6 +455,9 @@ pub struct CheckpointScores {
     pub variation_ratio: f64,
     pub psnr_db: Option<f64>,
     pub ssim: Option<f64>,
+    /// Mean distance (px) between where a keypoint model finds the wrist in the translated
+    /// image and in the true robot image of the same state.
+    pub wrist_error_px: Option<f64>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -485,10 +488,14 @@ pub fn select_command(
     run: &Path,
     hand: &Path,
     robot: Option<&Path>,
+    keypoints: Option<&Path>,
     min_variation: f64,
     runtime: &Runtime,
     json: bool,
 ) -> anyhow::Result<()> {
+    if keypoints.is_some() && robot.is_none() {
+        bail!("--keypoints compares against the true robot images: give --robot too");
+    }
     let info: RunInfo = read_json(&run.join(RUN))?;
     let files = image_files(hand)?;
     let target = Some((info.size[1] as u32, info.size[0] as u32));
@@ -509,6 +516,16 @@ pub fn select_command(
         }
         None => None,
     };
+    let keypoint_model = keypoints
+        .map(|k| super::keypoints::load_model(k, runtime.device))
+        .transpose()?;
+    // Where the keypoint model finds the wrist; in the true robot images, the reference.
+    let wrist = |images: &Tensor| -> Option<Tensor> {
+        let (_, model) = keypoint_model.as_ref()?;
+        let (uv, _) = watchlearn_keypoints::track::detect(model, images);
+        Some(uv.select(1, 0))
+    };
+    let true_wrist = truth.as_ref().and_then(&wrist);
     let mut table = Vec::new();
     for (epoch, path) in checkpoints(run)? {
         let (g_a, _, _vs) = load_generators(run, &path, runtime.device)?;
@@ -518,6 +535,14 @@ pub fn select_command(
             variation_ratio: scores::variation_ratio(&inputs, &outputs),
             psnr_db: truth.as_ref().map(|t| scores::psnr(&outputs, t)),
             ssim: truth.as_ref().map(|t| scores::ssim(&outputs, t)),
+            wrist_error_px: true_wrist.as_ref().and_then(|reference| {
+                let found = wrist(&outputs)?;
+                let d = (found - reference)
+                    .square()
+                    .sum_dim_intlist(1, false, Kind::Float)
+                    .sqrt();
+                Some(d.mean(Kind::Double).double_value(&[]))
+            }),
         });
     }
     let trained: Vec<&CheckpointScores> = table.iter().filter(|s| s.epoch > 0).collect();
@@ -575,16 +600,18 @@ pub fn select_command(
     if json {
         return crate::output::println(&serde_json::to_string_pretty(&selection)?);
     }
-    let mut text =
-        String::from("| epoch | variation ratio | PSNR (dB) | SSIM |\n|---|---|---|---|\n");
+    let mut text = String::from(
+        "| epoch | variation ratio | PSNR (dB) | SSIM | wrist error (px) |\n|---|---|---|---|---|\n",
+    );
     for s in &table {
         let mark = if s.epoch == chosen.epoch { " ←" } else { "" };
         text += &format!(
-            "| {}{mark} | {:.3} | {} | {} |\n",
+            "| {}{mark} | {:.3} | {} | {} | {} |\n",
             s.epoch,
             s.variation_ratio,
             s.psnr_db.map_or("-".into(), |v| format!("{v:.2}")),
-            s.ssim.map_or("-".into(), |v| format!("{v:.3}"))
+            s.ssim.map_or("-".into(), |v| format!("{v:.3}")),
+            s.wrist_error_px.map_or("-".into(), |v| format!("{v:.2}"))
         );
     }
     text += &format!("selected epoch {}: {}\n", chosen.epoch, selection.reason);

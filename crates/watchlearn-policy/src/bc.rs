@@ -1,0 +1,307 @@
+//! Behaviour cloning (paper Fig. 8): one EfficientNet encoder per camera view (global average
+//! pool of its last stage), the views' features concatenated, three fully connected layers
+//! with ReLU between them and a tanh output, trained with MSE on actions normalised to
+//! (−1, 1) — the Gaussian log-likelihood at a fixed variance — and random-shift augmentation.
+
+use serde::{Deserialize, Serialize};
+use tch::nn;
+use tch::{Kind, Tensor};
+use watchlearn_nn::Adam;
+use watchlearn_nn::efficientnet::{EfficientNet, EfficientNetVariant, imagenet_normalise};
+
+use crate::augment::random_shift;
+
+/// The `[bc]` config.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BcConfig {
+    pub backbone: EfficientNetVariant,
+    /// Widths of the first two fully connected layers (the third gives the actions).
+    pub hidden: [i64; 2],
+    pub learning_rate: f64,
+    pub batch_size: i64,
+    pub epochs: usize,
+    /// Random-shift padding as a fraction of the image side (4 px at 84², as DrQ).
+    pub shift_fraction: f64,
+}
+
+impl Default for BcConfig {
+    fn default() -> Self {
+        Self {
+            backbone: EfficientNetVariant::Small,
+            hidden: [256, 256],
+            learning_rate: 3e-4,
+            batch_size: 32,
+            epochs: 30,
+            shift_fraction: 0.05,
+        }
+    }
+}
+
+#[derive(Debug)]
+pub struct BcPolicy {
+    pub config: BcConfig,
+    pub views: usize,
+    pub action_dim: i64,
+    encoders: Vec<EfficientNet>,
+    fc1: nn::Linear,
+    fc2: nn::Linear,
+    out: nn::Linear,
+}
+
+/// Demonstrations as tensors: per view N×3×H×W in [0, 1], and N×A actions in (−1, 1).
+#[derive(Debug)]
+pub struct DemoTensors {
+    pub views: Vec<Tensor>,
+    pub actions: Tensor,
+}
+
+impl DemoTensors {
+    pub fn len(&self) -> i64 {
+        self.actions.size()[0]
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+impl BcPolicy {
+    /// Encoders live under `encoder<i>.features.*` (torchvision names, so ImageNet weights can
+    /// be loaded per view), the head under `head.*`.
+    pub fn new(root: &nn::Path, config: BcConfig, views: usize, action_dim: i64) -> Self {
+        let encoders: Vec<EfficientNet> = (0..views)
+            .map(|i| EfficientNet::new(&(root / format!("encoder{i}")), config.backbone))
+            .collect();
+        let width: i64 = encoders
+            .iter()
+            .map(|e| *e.channels.last().expect("stages"))
+            .sum();
+        let head = root / "head";
+        let [h1, h2] = config.hidden;
+        Self {
+            fc1: nn::linear(&head / "fc1", width, h1, Default::default()),
+            fc2: nn::linear(&head / "fc2", h1, h2, Default::default()),
+            out: nn::linear(&head / "out", h2, action_dim, Default::default()),
+            config,
+            views,
+            action_dim,
+            encoders,
+        }
+    }
+
+    /// Normalised actions N×A in (−1, 1) for images N×3×H×W per view.
+    pub fn forward_t(&self, views: &[Tensor], train: bool) -> Tensor {
+        assert_eq!(views.len(), self.views, "one image batch per view");
+        let features: Vec<Tensor> = self
+            .encoders
+            .iter()
+            .zip(views)
+            .map(|(e, x)| {
+                let stages = e.features(&imagenet_normalise(x), train);
+                stages
+                    .last()
+                    .expect("stages")
+                    .mean_dim([2i64, 3].as_slice(), false, Kind::Float)
+            })
+            .collect();
+        Tensor::cat(&features, 1)
+            .apply(&self.fc1)
+            .relu()
+            .apply(&self.fc2)
+            .relu()
+            .apply(&self.out)
+            .tanh()
+    }
+
+    /// Evaluation-mode actions (normalised), without gradients.
+    pub fn act(&self, views: &[Tensor]) -> Tensor {
+        tch::no_grad(|| self.forward_t(views, false))
+    }
+
+    /// MSE of the policy on `data` (normalised units), evaluation mode.
+    pub fn loss_on(&self, data: &DemoTensors) -> f64 {
+        let n = data.len();
+        let mut sum = 0.0;
+        let mut start = 0;
+        while start < n {
+            let len = self.config.batch_size.min(n - start);
+            let views: Vec<Tensor> = data.views.iter().map(|v| v.narrow(0, start, len)).collect();
+            let pred = self.act(&views);
+            sum += (pred - data.actions.narrow(0, start, len))
+                .square()
+                .sum(Kind::Double)
+                .double_value(&[]);
+            start += len;
+        }
+        sum / (n * self.action_dim) as f64
+    }
+}
+
+/// Re-estimates batch norm's running statistics for the current weights ("precise BN", Wu &
+/// Johnson 2021): `passes` passes over `data` in random minibatches, training-mode forward
+/// without gradients. The running averages kept during training mix statistics of many past
+/// weights; after fast-changing training they can be far from the final network's, and acting
+/// (evaluation mode) uses them. Measured on 8 images, batch 8, 30 epochs: acting-mode MSE 0.52
+/// before, 0.026 after, against 1e-4 in training mode.
+pub fn recalibrate_batch_norm(policy: &BcPolicy, data: &DemoTensors, passes: usize) {
+    let n = data.len();
+    let batch = policy.config.batch_size;
+    tch::no_grad(|| {
+        for _ in 0..passes {
+            let order = Tensor::randperm(n, (Kind::Int64, data.actions.device()));
+            let mut i = 0;
+            while i < n {
+                let len = batch.min(n - i);
+                let idx = order.narrow(0, i, len);
+                let views: Vec<Tensor> =
+                    data.views.iter().map(|v| v.index_select(0, &idx)).collect();
+                let _ = policy.forward_t(&views, true);
+                i += len;
+            }
+        }
+    });
+}
+
+/// Forward passes of the recalibration: with batch norm's momentum 0.1 the running averages
+/// have forgotten the old statistics to < 1 % after 44 batches.
+fn recalibration_passes(n: i64, batch: i64) -> usize {
+    let batches_per_pass = ((n + batch - 1) / batch).max(1);
+    (44 + batches_per_pass - 1).div_euclid(batches_per_pass) as usize
+}
+
+/// Trains for epochs `first_epoch..config.epochs`, calling `on_epoch(epoch, mean training
+/// loss, optimizer)` after each (for checkpoints; an error there stops training). Batch norm's
+/// statistics are recalibrated before the last epoch's callback, so the final checkpoint acts
+/// as it trained.
+pub fn train<E>(
+    policy: &BcPolicy,
+    optimizer: &mut Adam,
+    data: &DemoTensors,
+    first_epoch: usize,
+    mut on_epoch: impl FnMut(usize, f64, &Adam) -> Result<(), E>,
+) -> Result<Vec<f64>, E> {
+    let c = &policy.config;
+    let n = data.len();
+    let device = data.actions.device();
+    let mut losses = Vec::new();
+    for epoch in first_epoch..c.epochs {
+        // Cosine decay towards zero: besides the usual gain, the weights settle at the end, so
+        // batch norm's running statistics (averaged over the last steps) describe the final
+        // network; at a constant rate the acting-mode error stayed ~1000× the training error.
+        let t = epoch as f64 / c.epochs.max(1) as f64;
+        optimizer.learning_rate = c.learning_rate * 0.5 * (1.0 + (std::f64::consts::PI * t).cos());
+        let order = Tensor::randperm(n, (Kind::Int64, device));
+        let (mut sum, mut i) = (0.0, 0);
+        while i < n {
+            let len = c.batch_size.min(n - i);
+            let idx = order.narrow(0, i, len);
+            let views: Vec<Tensor> = data
+                .views
+                .iter()
+                .map(|v| {
+                    let batch = v.index_select(0, &idx);
+                    let pad = (c.shift_fraction * batch.size()[2] as f64).round() as i64;
+                    random_shift(&batch, pad)
+                })
+                .collect();
+            let target = data.actions.index_select(0, &idx);
+            let loss = policy
+                .forward_t(&views, true)
+                .mse_loss(&target, tch::Reduction::Mean);
+            optimizer.backward_step(&loss);
+            sum += loss.double_value(&[]) * len as f64;
+            i += len;
+        }
+        let mean = sum / n as f64;
+        if epoch + 1 == c.epochs {
+            recalibrate_batch_norm(policy, data, recalibration_passes(n, c.batch_size));
+        }
+        on_epoch(epoch + 1, mean, optimizer)?;
+        losses.push(mean);
+    }
+    Ok(losses)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::normalise::ActionNormaliser;
+    use tch::Device;
+
+    #[test]
+    fn drives_the_loss_near_zero_and_reproduces_the_demo_actions() {
+        tch::manual_seed(0);
+        let n = 16;
+        // Two views of sixteen distinct "scenes", each with its own action; minibatches of 8,
+        // so that the net cannot lean on one fixed batch's statistics.
+        let views: Vec<Tensor> = (0..2)
+            .map(|_| {
+                Tensor::rand([n, 3, 8, 8], (Kind::Float, Device::Cpu)).upsample_nearest2d(
+                    [32, 32],
+                    None,
+                    None,
+                )
+            })
+            .collect();
+        let raw: Vec<Vec<f64>> = (0..n)
+            .map(|i| {
+                let t = i as f64 / (n - 1) as f64;
+                vec![0.02 * t - 0.01, 0.01 * (1.0 - t), 0.005 * (t * 6.0).sin()]
+            })
+            .collect();
+        let norm = ActionNormaliser::fit(&raw);
+        let flat: Vec<f64> = raw.iter().flatten().copied().collect();
+        let actions = norm
+            .normalise(&Tensor::from_slice(&flat).view([n, 3]))
+            .to_kind(Kind::Float);
+        let data = DemoTensors { views, actions };
+        let vs = nn::VarStore::new(Device::Cpu);
+        let config = BcConfig {
+            batch_size: 8,
+            epochs: 40,
+            learning_rate: 2e-3,
+            shift_fraction: 0.0,
+            hidden: [64, 64],
+            ..Default::default()
+        };
+        let policy = BcPolicy::new(&vs.root(), config, 2, 3);
+        let before = policy.loss_on(&data);
+        let mut adam = Adam::new(&vs, 2e-3);
+        let losses = train(&policy, &mut adam, &data, 0, |_, _, _| Ok::<(), ()>(())).unwrap();
+        let after = policy.loss_on(&data);
+        assert!(before > 0.3, "untrained loss {before}");
+        // Acting mode (running batch-norm statistics, recalibrated) must have learnt the
+        // demonstrations: ≥ 6× below the untrained error (measured 10×: 0.44 → 0.044, with
+        // training-mode loss 0.02; 80 epochs reach 0.026 / 0.008 but take minutes here).
+        assert!(
+            after < before / 6.0,
+            "loss {before} -> {after} (last train {:?})",
+            losses.last()
+        );
+        let predicted = norm.denormalise(&policy.act(&data.views).to_kind(Kind::Double));
+        let predicted = Vec::<f64>::try_from(predicted.flatten(0, -1)).unwrap();
+        let range = [0.02, 0.01, 0.01];
+        let mean_error: f64 = predicted
+            .iter()
+            .zip(&flat)
+            .enumerate()
+            .map(|(i, (p, t))| (p - t).abs() / range[i % 3])
+            .sum::<f64>()
+            / flat.len() as f64;
+        assert!(
+            mean_error < 0.1,
+            "mean action error {mean_error} of the range"
+        );
+    }
+
+    #[test]
+    fn outputs_are_in_the_tanh_range_with_one_row_per_sample() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let policy = BcPolicy::new(&vs.root(), BcConfig::default(), 1, 4);
+        let x = Tensor::rand([3, 3, 32, 32], (Kind::Float, Device::Cpu)) * 10.0;
+        let y = policy.forward_t(&[x], false);
+        assert_eq!(y.size(), vec![3, 4]);
+        assert!(y.abs().max().double_value(&[]) <= 1.0);
+    }
+}
