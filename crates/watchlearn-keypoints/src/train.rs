@@ -107,7 +107,7 @@ impl Default for TrainConfig {
             epochs: 30,
             batch_size: 16,
             learning_rate: 1e-3,
-            schedule: LearningRateSchedule::Cosine,
+            schedule: LearningRateSchedule::Constant,
             test_fraction: 0.1,
             pck_fraction: 0.05,
             augment: AugmentConfig::default(),
@@ -119,9 +119,10 @@ impl Default for TrainConfig {
 #[serde(rename_all = "lowercase")]
 pub enum LearningRateSchedule {
     Constant,
-    /// Half a cosine from the initial rate towards zero over `epochs`: without it the last
-    /// epochs' weights jump between minima (test error varies by ±40 % epoch to epoch at a
-    /// constant 1e-3), and the model kept is whichever the last epoch happened to leave.
+    /// Half a cosine from the initial rate towards zero over `epochs`. At a constant 1e-3 the
+    /// last epochs' test error varied by ±40 % epoch to epoch (README run), so the model kept
+    /// is whichever the last epoch left; not yet the default because the published figures
+    /// were measured at a constant rate.
     Cosine,
 }
 
@@ -394,6 +395,7 @@ mod tests {
     fn cosine_schedule_falls_from_the_initial_rate_towards_zero() {
         let c = TrainConfig {
             epochs: 10,
+            schedule: LearningRateSchedule::Cosine,
             ..Default::default()
         };
         assert_eq!(c.learning_rate_at(0), 1e-3);

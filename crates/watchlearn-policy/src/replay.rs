@@ -8,6 +8,8 @@ use serde::{Deserialize, Serialize};
 pub struct BlindReplay {
     /// The mean action at each step, averaged over the demonstrations still running then.
     pub actions: Vec<Vec<f64>>,
+    /// Action components (kept for standing still after the end, or with no demos).
+    pub dim: usize,
 }
 
 impl BlindReplay {
@@ -28,14 +30,14 @@ impl BlindReplay {
                     .collect()
             })
             .collect();
-        Self { actions }
+        Self { actions, dim }
     }
 
     /// The action at `step`; after the replay ends, standing still.
     pub fn action(&self, step: usize) -> Vec<f64> {
         match self.actions.get(step) {
             Some(a) => a.clone(),
-            None => vec![0.0; self.actions.first().map_or(0, Vec::len)],
+            None => vec![0.0; self.dim],
         }
     }
 }

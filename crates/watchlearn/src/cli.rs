@@ -89,6 +89,35 @@ pub enum Command {
         #[command(subcommand)]
         action: TranslateAction,
     },
+    /// Behaviour cloning from demonstration episodes.
+    Bc {
+        #[command(subcommand)]
+        action: BcAction,
+    },
+    /// Success rates in the simulator per start offset (the paper's Tables 3–4 layout), for
+    /// one or more policies on the same seeds.
+    Eval {
+        /// `oracle`, `blind:RUN` (replay the mean demonstration of BC run RUN, no images) or a
+        /// `bc train` run; repeatable.
+        #[arg(long = "policy", value_name = "POLICY", required = true)]
+        policies: Vec<String>,
+        /// Task (needed for `oracle`; BC runs know theirs).
+        #[arg(long)]
+        task: Option<TaskKind>,
+        /// Start offsets in cm, comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "0,3,5")]
+        offsets: Vec<f64>,
+        #[arg(long, default_value_t = 100)]
+        trials: usize,
+        /// Environments stepped together (batched inference).
+        #[arg(long, default_value_t = 25)]
+        batch: usize,
+        /// Also write FILE.json and FILE.md.
+        #[arg(long, value_name = "FILE")]
+        out: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
     /// Convert data to the field's standard formats.
     Export {
         #[command(subcommand)]
@@ -371,6 +400,32 @@ pub enum TranslateAction {
         count: usize,
         #[arg(long, value_name = "FILE")]
         out: PathBuf,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+pub enum BcAction {
+    /// Train on episodes: (image per camera, action) pairs; checkpoints every epoch.
+    Train {
+        /// Episodes, or folders of episodes (repeatable).
+        #[arg(long = "demos", value_name = "DIR", required = true)]
+        demos: Vec<PathBuf>,
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        /// Frames to learn from: rgb (as recorded) or translated (`translate apply`).
+        #[arg(long, value_enum, default_value = "rgb")]
+        images: crate::commands::policy::ImageSource,
+        /// Actions to imitate: truth (recorded) or keypoints (`keypoints track`).
+        #[arg(long, value_enum, default_value = "truth")]
+        actions: crate::commands::policy::ActionSource,
+        /// Camera whose tracked actions to use with --actions keypoints.
+        #[arg(long, default_value = "front")]
+        action_camera: String,
+        /// Epochs in all (overrides [bc] epochs).
+        #[arg(long)]
+        epochs: Option<usize>,
+        #[arg(long)]
+        resume: bool,
     },
 }
 

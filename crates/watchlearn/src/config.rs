@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 use watchlearn_keypoints::KeypointsConfig;
 use watchlearn_nn::RuntimeConfig;
 use watchlearn_nn::smoke::SmokeConfig;
+use watchlearn_policy::BcConfig;
 use watchlearn_sim::cameras::CameraConfig;
 use watchlearn_sim::demonstrator::HumanMotionConfig;
 use watchlearn_sim::geometry::DepthNoiseModel;
@@ -33,6 +34,8 @@ pub struct Config {
     pub keypoints: KeypointsConfig,
     /// CycleGAN training (hand → robot images).
     pub translate: CycleGanConfig,
+    /// Behaviour cloning.
+    pub bc: BcConfig,
 }
 
 impl Config {

@@ -6,6 +6,7 @@ pub mod demos;
 mod export;
 mod info;
 pub mod keypoints;
+pub mod policy;
 mod robot;
 mod sim;
 mod smoke;
@@ -19,7 +20,7 @@ use watchlearn_sim::env::EnvConfig;
 use watchlearn_sim::task::TaskKind;
 
 use crate::cli::{
-    BenchAction, Cli, Command, ConfigAction, DemosAction, ExportAction, KeypointsAction,
+    BcAction, BenchAction, Cli, Command, ConfigAction, DemosAction, ExportAction, KeypointsAction,
     RenderArgs, RobotAction, SimAction, TranslateAction,
 };
 use crate::config::Config;
@@ -102,6 +103,60 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         ),
         Command::Translate { action } => {
             translate_command(action, &config, &runtime()?, cli.global.quiet)
+        }
+        Command::Bc {
+            action:
+                BcAction::Train {
+                    demos,
+                    out,
+                    images,
+                    actions,
+                    action_camera,
+                    epochs,
+                    resume,
+                },
+        } => {
+            let mut bc = config.bc.clone();
+            if let Some(e) = epochs {
+                bc.epochs = e;
+            }
+            let request = policy::BcRequest {
+                demos,
+                out,
+                images,
+                actions,
+                action_camera,
+                resume,
+            };
+            policy::bc_train_command(&bc, &request, &runtime()?, cli.global.quiet)
+        }
+        Command::Eval {
+            policies,
+            task,
+            offsets,
+            trials,
+            batch,
+            out,
+            json,
+        } => {
+            let runtime = runtime()?;
+            let env = env_config(
+                &config,
+                task.unwrap_or(TaskKind::Place),
+                Embodiment::Robot,
+                None,
+            );
+            let request = policy::EvalRequest {
+                policies,
+                task,
+                offsets_cm: offsets,
+                trials,
+                batch,
+                json,
+                out,
+            };
+            let threads = std::thread::available_parallelism().map_or(2, |n| n.get());
+            policy::eval_command(&env, &request, &runtime, threads, cli.global.quiet)
         }
         Command::Export {
             action: ExportAction::Coco { data, out },

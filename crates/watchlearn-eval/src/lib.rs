@@ -1,0 +1,14 @@
+//! Evaluation in the simulator (paper §4.4–4.6, Tables 3–5): policies roll out in vectorised
+//! environments with batched inference, per start offset, and success rates come with 95 %
+//! Wilson intervals, as JSON and as the paper's table layout in Markdown.
+//!
+//! Owns rollouts, the controller interface that policies are driven through, and the tables.
+//! Must not train anything or read files: the CLI loads policies and writes the reports.
+
+pub mod controllers;
+pub mod rollout;
+pub mod wilson;
+
+pub use controllers::{BcController, BlindController, Controller, OracleController};
+pub use rollout::{CellResult, EvalError, evaluate, markdown_table};
+pub use wilson::wilson_interval;

@@ -1,0 +1,499 @@
+//! `watchlearn bc train` and `watchlearn eval`: behaviour cloning from episodes (their own robot
+//! frames or translated ones; true or keypoint-tracked actions), and success rates in the
+//! simulator per start offset.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use serde::{Deserialize, Serialize};
+use tch::{Kind, Tensor, nn};
+use watchlearn_data::Episode;
+use watchlearn_eval::{BcController, BlindController, CellResult, Controller, OracleController};
+use watchlearn_nn::{Adam, Runtime};
+use watchlearn_policy::bc::{DemoTensors, train};
+use watchlearn_policy::{ActionNormaliser, BcConfig, BcPolicy, BlindReplay};
+use watchlearn_sim::env::EnvConfig;
+use watchlearn_sim::task::TaskKind;
+
+use super::keypoints::{load_image_rgb, rgb_tensor};
+
+const POLICY_JSON: &str = "policy.json";
+const WEIGHTS: &str = "policy.safetensors";
+const OPTIMIZER: &str = "optimizer.safetensors";
+const LOSSES: &str = "losses.csv";
+
+/// Which frames a policy learns from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ImageSource {
+    /// The recorded frames (`<camera>/rgb/`).
+    Rgb,
+    /// CycleGAN's robot-domain frames (`<camera>/translated/`, from `translate apply`).
+    Translated,
+}
+
+/// Which actions a policy imitates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ActionSource {
+    /// The actions recorded with the episode (the demonstrator's own).
+    Truth,
+    /// Actions from tracked keypoints (`actions_<camera>.json`, from `keypoints track`).
+    Keypoints,
+}
+
+/// What a BC run records about itself.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct PolicyRun {
+    task: TaskKind,
+    cameras: Vec<String>,
+    image_size: [i64; 2],
+    images: ImageSource,
+    actions: ActionSource,
+    action_camera: String,
+    demos: Vec<PathBuf>,
+    normaliser: ActionNormaliser,
+    config: BcConfig,
+    epochs_done: usize,
+}
+
+/// Demonstrations loaded from episodes.
+struct LoadedDemos {
+    task: TaskKind,
+    cameras: Vec<String>,
+    views: Vec<Tensor>,
+    /// Per episode, its actions in order.
+    actions: Vec<Vec<Vec<f64>>>,
+}
+
+fn episode_dirs(dirs: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
+    let mut all = Vec::new();
+    for dir in dirs {
+        if dir.join("meta.json").is_file() {
+            all.push(dir.clone());
+        } else {
+            let list = watchlearn_data::list_episodes(dir)?;
+            if list.is_empty() {
+                bail!("{}: no episodes", dir.display());
+            }
+            all.extend(list);
+        }
+    }
+    Ok(all)
+}
+
+fn tracked_actions(episode: &Path, camera: &str) -> anyhow::Result<Vec<Vec<f64>>> {
+    let path = episode.join(format!("actions_{camera}.json"));
+    let text = std::fs::read_to_string(&path).with_context(|| {
+        format!(
+            "cannot read {} (run `keypoints track` on the episode first)",
+            path.display()
+        )
+    })?;
+    let value: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
+    serde_json::from_value(value["actions"].clone())
+        .with_context(|| format!("{}: no \"actions\" list of numbers", path.display()))
+}
+
+fn load_demos(
+    dirs: &[PathBuf],
+    images: ImageSource,
+    actions: ActionSource,
+    action_camera: &str,
+) -> anyhow::Result<LoadedDemos> {
+    let mut task = None;
+    let mut cameras: Option<Vec<String>> = None;
+    let mut per_view: Vec<Vec<Tensor>> = Vec::new();
+    let mut all_actions = Vec::new();
+    for path in episode_dirs(dirs)? {
+        let episode = Episode::open(&path)?;
+        let kind: TaskKind = episode
+            .meta
+            .task
+            .parse()
+            .map_err(|e: String| anyhow::anyhow!("{}: {e}", path.display()))?;
+        if *task.get_or_insert(kind) != kind {
+            bail!(
+                "{}: a {} episode among {:?} ones",
+                path.display(),
+                kind.name(),
+                task
+            );
+        }
+        let names: Vec<String> = episode
+            .meta
+            .cameras
+            .iter()
+            .map(|c| c.name.clone())
+            .collect();
+        if cameras.get_or_insert_with(|| names.clone()) != &names {
+            bail!(
+                "{}: cameras {names:?} differ from the other episodes'",
+                path.display()
+            );
+        }
+        let acts: Vec<Vec<f64>> = match actions {
+            ActionSource::Truth => episode
+                .frames
+                .iter()
+                .filter_map(|f| f.action.clone())
+                .collect(),
+            ActionSource::Keypoints => tracked_actions(&path, action_camera)?,
+        };
+        let steps = acts.len().min(episode.len().saturating_sub(1));
+        if steps == 0 {
+            bail!("{}: no actions", path.display());
+        }
+        if acts.iter().any(|a| a.len() != kind.action_dim()) {
+            bail!(
+                "{}: actions must have {} components ({})",
+                path.display(),
+                kind.action_dim(),
+                kind.action_names().join(", ")
+            );
+        }
+        per_view.resize_with(names.len(), Vec::new);
+        for (v, camera) in names.iter().enumerate() {
+            let folder = match images {
+                ImageSource::Rgb => "rgb",
+                ImageSource::Translated => "translated",
+            };
+            for t in 0..steps {
+                let file = path.join(camera).join(folder).join(format!("{t:06}.png"));
+                if images == ImageSource::Translated && !file.is_file() {
+                    bail!(
+                        "{}: missing (run `translate apply` on the episode first)",
+                        file.display()
+                    );
+                }
+                per_view[v].push(rgb_tensor(&load_image_rgb(&file)?));
+            }
+        }
+        all_actions.push(acts[..steps].to_vec());
+    }
+    let views = per_view
+        .iter()
+        .map(|frames| Tensor::stack(frames, 0))
+        .collect();
+    Ok(LoadedDemos {
+        task: task.expect("at least one episode"),
+        cameras: cameras.expect("at least one episode"),
+        views,
+        actions: all_actions,
+    })
+}
+
+/// Options of `bc train` that are not in the config file.
+#[derive(Debug, Clone)]
+pub struct BcRequest {
+    pub demos: Vec<PathBuf>,
+    pub out: PathBuf,
+    pub images: ImageSource,
+    pub actions: ActionSource,
+    pub action_camera: String,
+    pub resume: bool,
+}
+
+fn write_json(path: &Path, value: &impl Serialize) -> anyhow::Result<()> {
+    let text = serde_json::to_string_pretty(value)?;
+    super::keypoints::write_atomically(path, |p| Ok(std::fs::write(p, &text)?))
+}
+
+/// `watchlearn bc train`.
+pub fn bc_train_command(
+    config: &BcConfig,
+    request: &BcRequest,
+    runtime: &Runtime,
+    quiet: bool,
+) -> anyhow::Result<()> {
+    let out = &request.out;
+    let run_path = out.join(POLICY_JSON);
+    let mut run: Option<PolicyRun> = if request.resume {
+        let text = std::fs::read_to_string(&run_path)
+            .with_context(|| format!("--resume: cannot read {}", run_path.display()))?;
+        Some(
+            serde_json::from_str(&text)
+                .with_context(|| format!("{}: not a BC run", run_path.display()))?,
+        )
+    } else {
+        if run_path.exists() {
+            bail!(
+                "{}: already holds a policy; use --resume or another --out",
+                out.display()
+            );
+        }
+        None
+    };
+    let (demos, images, actions, action_camera) = match &run {
+        Some(r) => (
+            r.demos.clone(),
+            r.images,
+            r.actions,
+            r.action_camera.clone(),
+        ),
+        None => (
+            request.demos.clone(),
+            request.images,
+            request.actions,
+            request.action_camera.clone(),
+        ),
+    };
+    let loaded = load_demos(&demos, images, actions, &action_camera)?;
+    let rows: Vec<Vec<f64>> = loaded.actions.iter().flatten().cloned().collect();
+    let size = loaded.views[0].size();
+    let mut state = match run.take() {
+        Some(mut r) => {
+            r.config.epochs = config.epochs;
+            r
+        }
+        None => PolicyRun {
+            task: loaded.task,
+            cameras: loaded.cameras.clone(),
+            image_size: [size[2], size[3]],
+            images,
+            actions,
+            action_camera,
+            demos,
+            normaliser: ActionNormaliser::fit(&rows),
+            config: config.clone(),
+            epochs_done: 0,
+        },
+    };
+    let flat: Vec<f64> = rows.iter().flatten().copied().collect();
+    let dim = state.normaliser.dim() as i64;
+    let data = DemoTensors {
+        views: loaded
+            .views
+            .iter()
+            .map(|v| v.to_device(runtime.device))
+            .collect(),
+        actions: state
+            .normaliser
+            .normalise(&Tensor::from_slice(&flat).view([rows.len() as i64, dim]))
+            .to_kind(Kind::Float)
+            .to_device(runtime.device),
+    };
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let mut vs = nn::VarStore::new(runtime.device);
+    let policy = BcPolicy::new(&vs.root(), state.config.clone(), state.cameras.len(), dim);
+    let mut adam = Adam::new(&vs, state.config.learning_rate);
+    if request.resume && state.epochs_done > 0 {
+        vs.load(out.join(WEIGHTS))
+            .with_context(|| format!("cannot load {}", out.join(WEIGHTS).display()))?;
+        adam.load(&out.join(OPTIMIZER))
+            .with_context(|| format!("cannot load {}", out.join(OPTIMIZER).display()))?;
+    }
+    let losses_path = out.join(LOSSES);
+    if state.epochs_done == 0 {
+        std::fs::write(&losses_path, "epoch,loss\n")
+            .with_context(|| format!("cannot write {}", losses_path.display()))?;
+    }
+    tracing::info!(
+        "{} samples from {} episodes, {} views of {}×{}, {} actions, device {}",
+        data.len(),
+        loaded.actions.len(),
+        state.cameras.len(),
+        size[3],
+        size[2],
+        dim,
+        runtime.device_label()
+    );
+    let first = state.epochs_done;
+    let bar = crate::progress::bar(
+        state.config.epochs.saturating_sub(first) as u64,
+        "epochs",
+        quiet,
+    );
+    let history = train(&policy, &mut adam, &data, first, |epoch, loss, adam| {
+        let (weights_temp, moments_temp) = (
+            out.join(format!(".partial-{WEIGHTS}")),
+            out.join(format!(".partial-{OPTIMIZER}")),
+        );
+        vs.save(&weights_temp)
+            .with_context(|| format!("cannot write {}", weights_temp.display()))?;
+        adam.save(&moments_temp)
+            .with_context(|| format!("cannot write {}", moments_temp.display()))?;
+        for (temp, name) in [(&weights_temp, WEIGHTS), (&moments_temp, OPTIMIZER)] {
+            std::fs::rename(temp, out.join(name))
+                .with_context(|| format!("cannot write {}", out.join(name).display()))?;
+        }
+        let mut csv = std::fs::OpenOptions::new()
+            .append(true)
+            .open(&losses_path)
+            .with_context(|| format!("cannot write {}", losses_path.display()))?;
+        writeln!(csv, "{epoch},{loss:.6}")?;
+        state.epochs_done = epoch;
+        write_json(&run_path, &state)?;
+        tracing::info!("epoch {epoch}: loss {loss:.5}");
+        bar.inc(1);
+        anyhow::Ok(())
+    })?;
+    bar.finish_and_clear();
+    crate::output::println(&format!(
+        "trained {} epochs; final loss {}; policy in {}",
+        history.len(),
+        history
+            .last()
+            .map_or("-".into(), |l| format!("{l:.5} (normalised actions)")),
+        out.display()
+    ))
+}
+
+/// The task and image size (H, W) a policy was trained on.
+type TrainedOn = (TaskKind, [i64; 2]);
+
+/// A controller from a `--policy` argument: `oracle`, `blind:RUN` (the mean demonstration of
+/// BC run RUN, replayed open loop), or a BC run directory.
+fn controller(
+    spec: &str,
+    env_cameras: &[&str],
+    runtime: &Runtime,
+) -> anyhow::Result<(Box<dyn Controller>, Option<TrainedOn>)> {
+    if spec == "oracle" {
+        return Ok((Box::new(OracleController), None));
+    }
+    let (blind, dir) = match spec.strip_prefix("blind:") {
+        Some(d) => (true, PathBuf::from(d)),
+        None => (false, PathBuf::from(spec)),
+    };
+    let path = dir.join(POLICY_JSON);
+    let text = std::fs::read_to_string(&path).with_context(|| {
+        format!(
+            "--policy {spec}: cannot read {} (expected oracle, blind:RUN or a `bc train` run)",
+            path.display()
+        )
+    })?;
+    let run: PolicyRun =
+        serde_json::from_str(&text).with_context(|| format!("{}: not a BC run", path.display()))?;
+    let shape = Some((run.task, run.image_size));
+    if blind {
+        let loaded_actions: Vec<Vec<Vec<f64>>> = episode_dirs(&run.demos)?
+            .iter()
+            .map(|p| -> anyhow::Result<Vec<Vec<f64>>> {
+                Ok(match run.actions {
+                    ActionSource::Truth => Episode::open(p)?
+                        .frames
+                        .iter()
+                        .filter_map(|f| f.action.clone())
+                        .collect(),
+                    ActionSource::Keypoints => tracked_actions(p, &run.action_camera)?,
+                })
+            })
+            .collect::<anyhow::Result<_>>()?;
+        let replay = BlindReplay::from_demonstrations(&loaded_actions);
+        return Ok((Box::new(BlindController(replay)), shape));
+    }
+    let mut vs = nn::VarStore::new(runtime.device);
+    let policy = BcPolicy::new(
+        &vs.root(),
+        run.config.clone(),
+        run.cameras.len(),
+        run.normaliser.dim() as i64,
+    );
+    vs.load(dir.join(WEIGHTS))
+        .with_context(|| format!("cannot load {}", dir.join(WEIGHTS).display()))?;
+    let view_indices = run
+        .cameras
+        .iter()
+        .map(|c| {
+            env_cameras.iter().position(|e| e == c).with_context(|| {
+                format!("{}: camera {c} is not a simulator camera", path.display())
+            })
+        })
+        .collect::<anyhow::Result<_>>()?;
+    Ok((
+        Box::new(BcController {
+            policy,
+            normaliser: run.normaliser,
+            view_indices,
+            device: runtime.device,
+            label: format!("BC ({})", dir.display()),
+        }),
+        shape,
+    ))
+}
+
+/// Options of `watchlearn eval`.
+#[derive(Debug, Clone)]
+pub struct EvalRequest {
+    pub policies: Vec<String>,
+    pub task: Option<TaskKind>,
+    pub offsets_cm: Vec<f64>,
+    pub trials: usize,
+    pub batch: usize,
+    pub json: bool,
+    pub out: Option<PathBuf>,
+}
+
+/// `watchlearn eval`: the robustness table of every `--policy`, same seeds for all.
+pub fn eval_command(
+    base: &EnvConfig,
+    request: &EvalRequest,
+    runtime: &Runtime,
+    threads: usize,
+    quiet: bool,
+) -> anyhow::Result<()> {
+    let mut cells: Vec<CellResult> = Vec::new();
+    // `oracle` without --task takes the task of a BC run evaluated with it.
+    let mut known: Option<TrainedOn> = None;
+    for spec in &request.policies {
+        let names: Vec<&str> = base.cameras.views.iter().map(|v| v.name()).collect();
+        let (mut controller, shape) = controller(spec, &names, runtime)?;
+        let mut env = base.clone();
+        env.embodiment = watchlearn_sim::embodiment::Embodiment::Robot;
+        match (shape, request.task) {
+            (Some((task, size)), requested) => {
+                if requested.is_some_and(|t| t != task) {
+                    bail!("--policy {spec} was trained on {}, not --task", task.name());
+                }
+                env.task = task;
+                env.cameras.size = size[0] as u32;
+                known.get_or_insert((task, size));
+            }
+            (None, Some(task)) => env.task = task,
+            (None, None) => match known {
+                Some((task, size)) => {
+                    env.task = task;
+                    env.cameras.size = size[0] as u32;
+                }
+                None => bail!("--policy {spec}: give --task (or list a BC run before it)"),
+            },
+        }
+        let bar = crate::progress::bar(
+            (request.trials * request.offsets_cm.len()) as u64,
+            "episodes",
+            quiet,
+        );
+        let result = watchlearn_eval::evaluate(
+            &env,
+            controller.as_mut(),
+            &request.offsets_cm,
+            request.trials,
+            runtime.seed,
+            request.batch,
+            threads,
+            || bar.inc(1),
+        )?;
+        bar.finish_and_clear();
+        cells.extend(result);
+    }
+    let table = watchlearn_eval::markdown_table(&cells);
+    if let Some(path) = &request.out {
+        write_json(&path.with_extension("json"), &cells)?;
+        super::keypoints::write_atomically(&path.with_extension("md"), |p| {
+            Ok(std::fs::write(p, &table)?)
+        })?;
+    }
+    if request.json {
+        crate::output::println(&serde_json::to_string_pretty(&cells)?)
+    } else {
+        crate::output::print(&format!(
+            "{} trials per cell, seeds {}..{}; success % [95 % Wilson interval]\n{table}",
+            request.trials,
+            runtime.seed,
+            runtime.seed + request.trials as u64 - 1
+        ))
+    }
+}

@@ -1,0 +1,141 @@
+//! Behaviour cloning and evaluation end to end on tiny images: train on recorded robot demos,
+//! resume, evaluate the policy, its blind-replay floor and the oracle on the same seeds.
+
+mod common;
+
+use std::path::Path;
+use std::process::Output;
+
+use common::{stderr_line, watchlearn};
+
+fn ok(out: &Output) -> String {
+    assert!(
+        out.status.success(),
+        "failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).to_string()
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+#[test]
+fn bc_trains_resumes_and_is_evaluated_against_its_floor_and_the_oracle() {
+    let root = tempfile::tempdir().unwrap();
+    let r = root.path();
+    let demos = r.join("demos");
+    ok(&watchlearn(&[
+        "-q",
+        "demos",
+        "record",
+        "--task",
+        "place",
+        "--embodiment",
+        "robot",
+        "--episodes",
+        "2",
+        "--size",
+        "32",
+        "--out",
+        s(&demos),
+    ]));
+    let cfg = r.join("bc.toml");
+    // A short time limit keeps failing rollouts short (the oracle needs ~1 s).
+    std::fs::write(
+        &cfg,
+        "[bc]\nbatch_size = 16\nhidden = [16, 16]\n[place]\ntime_limit_s = 2.0\n",
+    )
+    .unwrap();
+    let run = r.join("run");
+    let train = |extra: &[&str]| {
+        let mut args = vec![
+            "-q",
+            "--config",
+            s(&cfg),
+            "bc",
+            "train",
+            "--demos",
+            s(&demos),
+            "--out",
+            s(&run),
+        ];
+        args.extend_from_slice(extra);
+        watchlearn(&args)
+    };
+    let stdout = ok(&train(&["--epochs", "1"]));
+    assert!(stdout.contains("trained 1 epochs"), "{stdout}");
+    let err = stderr_line(&train(&["--epochs", "2"]));
+    assert!(
+        err.contains("already holds a policy; use --resume"),
+        "{err}"
+    );
+    let stdout = ok(&train(&["--epochs", "2", "--resume"]));
+    assert!(stdout.contains("trained 1 epochs"), "{stdout}");
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("policy.json")).unwrap()).unwrap();
+    assert_eq!(meta["epochs_done"], 2);
+    assert_eq!(meta["cameras"], serde_json::json!(["side", "front"]));
+    assert_eq!(meta["normaliser"]["min"].as_array().unwrap().len(), 3);
+    let table = r.join("table");
+    let blind = format!("blind:{}", s(&run));
+    let stdout = ok(&watchlearn(&[
+        "-q",
+        "--config",
+        s(&cfg),
+        "eval",
+        "--policy",
+        s(&run),
+        "--policy",
+        &blind,
+        "--policy",
+        "oracle",
+        "--offsets",
+        "0",
+        "--trials",
+        "2",
+        "--batch",
+        "2",
+        "--out",
+        s(&table),
+        "--json",
+    ]));
+    let cells: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let cells = cells.as_array().unwrap();
+    assert_eq!(cells.len(), 3);
+    // The oracle (the demonstrator itself) succeeds; every cell has its interval.
+    assert_eq!(cells[2]["controller"], "oracle");
+    assert_eq!(cells[2]["successes"], 2);
+    for c in cells {
+        let [lo, hi] = [
+            c["wilson_95"][0].as_f64().unwrap(),
+            c["wilson_95"][1].as_f64().unwrap(),
+        ];
+        assert!(lo <= c["success_rate"].as_f64().unwrap() && hi >= lo);
+    }
+    let md = std::fs::read_to_string(r.join("table.md")).unwrap();
+    assert!(
+        md.contains("| blind replay |") && md.contains("| oracle | 100 %"),
+        "{md}"
+    );
+    let err = stderr_line(&watchlearn(&["eval", "--policy", s(r), "--trials", "1"]));
+    assert!(
+        err.contains("expected oracle, blind:RUN or a `bc train` run"),
+        "{err}"
+    );
+    let err = stderr_line(&watchlearn(&[
+        "bc",
+        "train",
+        "--demos",
+        s(&demos),
+        "--out",
+        s(&r.join("run2")),
+        "--images",
+        "translated",
+    ]));
+    assert!(
+        err.contains("run `translate apply` on the episode first"),
+        "{err}"
+    );
+}
