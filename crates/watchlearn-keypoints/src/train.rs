@@ -170,11 +170,13 @@ impl EpochMetrics {
     }
 }
 
-/// Splits images into (train, test) index tensors by group, reproducibly from the current
-/// torch seed: `groups[i]` names the group of image `i` (a scene, an episode), and a group goes
+/// Splits images into (train, test) index tensors by group, reproducibly from `seed` (its
+/// own generator, not libtorch's global one, which parallel work shares): `groups[i]` names the group of image `i` (a scene, an episode), and a group goes
 /// whole to one side, so the test images are unseen scenes. The test side gets
 /// `round(groups × test_fraction)` groups, at least one when there are two or more.
-pub fn split_by_group<G: Ord>(groups: &[G], test_fraction: f64) -> (Tensor, Tensor) {
+pub fn split_by_group<G: Ord>(groups: &[G], test_fraction: f64, seed: u64) -> (Tensor, Tensor) {
+    use rand::SeedableRng;
+    use rand::seq::SliceRandom;
     let mut distinct: Vec<&G> = groups.iter().collect();
     distinct.sort();
     distinct.dedup();
@@ -184,8 +186,8 @@ pub fn split_by_group<G: Ord>(groups: &[G], test_fraction: f64) -> (Tensor, Tens
     } else {
         ((n as f64 * test_fraction).round() as i64).clamp(1, n - 1)
     };
-    let perm = Vec::<i64>::try_from(Tensor::randperm(n, (Kind::Int64, Device::Cpu)))
-        .expect("randperm gives int64");
+    let mut perm: Vec<i64> = (0..n).collect();
+    perm.shuffle(&mut rand::rngs::StdRng::seed_from_u64(seed));
     let mut is_test = vec![false; distinct.len()];
     for &g in &perm[..test_groups as usize] {
         is_test[g as usize] = true;
@@ -415,8 +417,7 @@ mod tests {
         // 30 scenes seen by two cameras each, plus one episode of 40 frames.
         let mut groups: Vec<String> = (0..60).map(|i| format!("scene{}", i / 2)).collect();
         groups.extend((0..40).map(|_| "episode".to_string()));
-        tch::manual_seed(1);
-        let (train, test) = split_by_group(&groups, 0.1);
+        let (train, test) = split_by_group(&groups, 0.1, 1);
         let (train, test) = (
             Vec::<i64>::try_from(train).unwrap(),
             Vec::<i64>::try_from(test).unwrap(),
@@ -434,11 +435,12 @@ mod tests {
         let mut held: Vec<&String> = test.iter().map(side).collect();
         held.dedup();
         assert_eq!(held.len(), 3);
-        tch::manual_seed(1);
-        let (_, again) = split_by_group(&groups, 0.1);
+        let (_, again) = split_by_group(&groups, 0.1, 1);
         assert_eq!(Vec::<i64>::try_from(again).unwrap(), test);
+        let (_, other) = split_by_group(&groups, 0.1, 2);
+        assert_ne!(Vec::<i64>::try_from(other).unwrap(), test);
         // One group alone cannot be split: everything trains.
-        let (train, test) = split_by_group(&["a"; 5], 0.5);
+        let (train, test) = split_by_group(&["a"; 5], 0.5, 1);
         assert_eq!((train.size()[0], test.size()[0]), (5, 0));
     }
 

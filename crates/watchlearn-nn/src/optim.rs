@@ -204,12 +204,13 @@ mod tests {
     #[test]
     fn matches_libtorch_adam_step_for_step() {
         let (x, y) = batch();
-        tch::manual_seed(3);
         let vs_ours = nn::VarStore::new(Device::Cpu);
         let ours = net(&vs_ours);
-        tch::manual_seed(3);
-        let vs_ref = nn::VarStore::new(Device::Cpu);
+        // Same start by copying, not by reseeding: tests run in parallel threads and share
+        // libtorch's global generator.
+        let mut vs_ref = nn::VarStore::new(Device::Cpu);
         let reference = net(&vs_ref);
+        vs_ref.copy(&vs_ours).unwrap();
         let mut adam = Adam::new(&vs_ours, 1e-2);
         let mut opt = nn::Adam::default().build(&vs_ref, 1e-2).unwrap();
         for _ in 0..25 {
@@ -230,24 +231,25 @@ mod tests {
         let (x, y) = batch();
         let dir = tempfile::tempdir().unwrap();
         // Ten steps in one go ...
-        tch::manual_seed(5);
         let vs_a = nn::VarStore::new(Device::Cpu);
         let a = net(&vs_a);
+        let start = dir.path().join("start.safetensors");
+        vs_a.save(&start).unwrap();
         let mut adam_a = Adam::new(&vs_a, 5e-3);
         for _ in 0..10 {
             adam_a.backward_step(&a.forward(&x).mse_loss(&y, tch::Reduction::Mean));
         }
-        // ... equal five, save everything, load into a fresh model and optimizer, five more.
-        tch::manual_seed(5);
-        let vs_b = nn::VarStore::new(Device::Cpu);
+        // ... equal five from the same start, save everything, load into a fresh model and
+        // optimizer, five more.
+        let mut vs_b = nn::VarStore::new(Device::Cpu);
         let b = net(&vs_b);
+        vs_b.load(&start).unwrap();
         let mut adam_b = Adam::new(&vs_b, 5e-3);
         for _ in 0..5 {
             adam_b.backward_step(&b.forward(&x).mse_loss(&y, tch::Reduction::Mean));
         }
         vs_b.save(dir.path().join("w.safetensors")).unwrap();
         adam_b.save(&dir.path().join("adam.safetensors")).unwrap();
-        tch::manual_seed(99);
         let mut vs_c = nn::VarStore::new(Device::Cpu);
         let c = net(&vs_c);
         vs_c.load(dir.path().join("w.safetensors")).unwrap();

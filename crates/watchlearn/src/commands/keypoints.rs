@@ -296,7 +296,7 @@ pub fn train_command(
     let (data, groups) = load_sets(&state.data, state.model.keypoints)?;
     let size = data.images.size();
     state.image_size = [size[2], size[3]];
-    let (train_idx, test_idx) = split_by_group(&groups, state.train.test_fraction);
+    let (train_idx, test_idx) = split_by_group(&groups, state.train.test_fraction, runtime.seed);
     let (train_set, test_set) = (data.select(&train_idx), data.select(&test_idx));
     tracing::info!(
         "{} training and {} test images of {}×{}, backbone {:?}, device {}",
