@@ -273,7 +273,7 @@ mod tests {
         assert!(before > 0.3, "untrained loss {before}");
         // Acting mode (running batch-norm statistics, recalibrated) must have learnt the
         // demonstrations: ≥ 6× below the untrained error (measured 10×: 0.44 → 0.044, with
-        // training-mode loss 0.02; 80 epochs reach 0.026 / 0.008 but take minutes here).
+        // training-mode loss 0.02; 80 epochs reach 0.026 / 0.008).
         assert!(
             after < before / 6.0,
             "loss {before} -> {after} (last train {:?})",
