@@ -7,6 +7,21 @@ use anyhow::Context;
 use image::{Rgb, RgbImage};
 use plotters::prelude::*;
 
+/// The numeric rows of a CSV file with a header line (unparsable cells become NaN).
+pub fn read_csv_rows(path: &Path) -> anyhow::Result<Vec<Vec<f64>>> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    Ok(text
+        .lines()
+        .skip(1)
+        .map(|l| {
+            l.split(',')
+                .map(|v| v.parse().unwrap_or(f64::NAN))
+                .collect()
+        })
+        .collect())
+}
+
 /// One curve of a panel.
 pub struct Series<'a> {
     pub label: &'a str,

@@ -3,28 +3,14 @@
 
 mod common;
 
-use std::path::Path;
 use std::process::Output;
 
-use common::{stderr_line, watchlearn};
+use common::{ok, s, stderr_line, watchlearn};
 use watchlearn_data::{Episode, list_episodes};
-
-fn ok(out: &Output) -> String {
-    assert!(
-        out.status.success(),
-        "failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).to_string()
-}
 
 fn one_line_error(out: &Output) -> String {
     assert!(!out.status.success());
     stderr_line(out)
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
 }
 
 #[test]

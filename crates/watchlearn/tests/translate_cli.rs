@@ -4,24 +4,8 @@
 
 mod common;
 
-use std::path::Path;
-use std::process::Output;
-
-use common::{stderr_line, watchlearn};
+use common::{ok, s, stderr_line, watchlearn};
 use watchlearn_data::Episode;
-
-fn ok(out: &Output) -> String {
-    assert!(
-        out.status.success(),
-        "failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).to_string()
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
 
 const TINY: &str = "[translate]\nepochs = 2\ndecay_epochs = 1\ncheckpoint_every = 1\n\
     [translate.network]\ngenerator_filters = 8\nresidual_blocks = 1\ndiscriminator_filters = 8\n";

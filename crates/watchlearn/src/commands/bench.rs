@@ -207,9 +207,10 @@ pub fn keypoints(
             let script = Path::new("bench/reference/keypoint_model.py");
             let variant = serde_json::to_value(model_config.backbone)?;
             let last_block = serde_json::to_value(model_config.last_block)?;
-            let output = Command::new(py)
-                .arg(script)
-                .args([
+            run_reference(
+                py,
+                script,
+                &[
                     "--variant",
                     variant.as_str().unwrap_or("b2"),
                     "--last-block",
@@ -224,18 +225,8 @@ pub fn keypoints(
                     &threads.to_string(),
                     "--iters",
                     &iters.to_string(),
-                ])
-                .output()
-                .with_context(|| format!("cannot run {} {}", py.display(), script.display()))?;
-            if !output.status.success() {
-                let stderr = String::from_utf8_lossy(&output.stderr);
-                anyhow::bail!(
-                    "{} failed: {}",
-                    script.display(),
-                    stderr.lines().last().unwrap_or("")
-                );
-            }
-            Ok(serde_json::from_slice(&output.stdout)?)
+                ],
+            )
         })
         .transpose()?;
     let mut text = format!(
@@ -297,9 +288,10 @@ pub fn translate(
     let reference = python
         .map(|py| -> anyhow::Result<serde_json::Value> {
             let script = Path::new("bench/reference/cyclegan.py");
-            let output = Command::new(py)
-                .arg(script)
-                .args([
+            run_reference(
+                py,
+                script,
+                &[
                     "--size",
                     &size.to_string(),
                     "--batch",
@@ -314,18 +306,8 @@ pub fn translate(
                     &threads.to_string(),
                     "--iters",
                     &iters.to_string(),
-                ])
-                .output()
-                .with_context(|| format!("cannot run {} {}", py.display(), script.display()))?;
-            if !output.status.success() {
-                let stderr = String::from_utf8_lossy(&output.stderr);
-                anyhow::bail!(
-                    "{} failed: {}",
-                    script.display(),
-                    stderr.lines().last().unwrap_or("")
-                );
-            }
-            Ok(serde_json::from_slice(&output.stdout)?)
+                ],
+            )
         })
         .transpose()?;
     let theirs = reference.as_ref().and_then(|r| r["train_step_ms"].as_f64());
@@ -336,4 +318,22 @@ pub fn translate(
         theirs.map_or("not run".into(), |t| format!("{t:.0} ms")),
         theirs.map_or("-".into(), |t| format!("{:.2}", ours / t)),
     ))
+}
+
+/// Runs a reference script with `args` and parses the one JSON line it prints.
+fn run_reference(py: &Path, script: &Path, args: &[&str]) -> anyhow::Result<serde_json::Value> {
+    let output = Command::new(py)
+        .arg(script)
+        .args(args)
+        .output()
+        .with_context(|| format!("cannot run {} {}", py.display(), script.display()))?;
+    if !output.status.success() {
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        anyhow::bail!(
+            "{} failed: {}",
+            script.display(),
+            stderr.lines().last().unwrap_or("")
+        );
+    }
+    Ok(serde_json::from_slice(&output.stdout)?)
 }

@@ -199,18 +199,8 @@ pub(crate) fn write_atomically(
 /// Training curves from `metrics.csv` (like the paper's Figs. 4–5): heat-map MSE, coordinate
 /// error and PCK, train and test, per epoch.
 fn plot_curves(csv: &Path, png: &Path) -> anyhow::Result<()> {
-    use crate::plots::{Series, line_panels};
-    let text =
-        std::fs::read_to_string(csv).with_context(|| format!("cannot read {}", csv.display()))?;
-    let rows: Vec<Vec<f64>> = text
-        .lines()
-        .skip(1)
-        .map(|l| {
-            l.split(',')
-                .map(|v| v.parse().unwrap_or(f64::NAN))
-                .collect()
-        })
-        .collect();
+    use crate::plots::{Series, line_panels, read_csv_rows};
+    let rows = read_csv_rows(csv)?;
     let col = |i: usize| rows.iter().map(|r| (r[0], r[i])).collect::<Vec<_>>();
     let pair = |train: usize, test: usize| {
         vec![

@@ -159,18 +159,8 @@ pub struct TrainRequest {
 }
 
 fn plot_losses(csv: &Path, png: &Path) -> anyhow::Result<()> {
-    use crate::plots::{Series, line_panels};
-    let text =
-        std::fs::read_to_string(csv).with_context(|| format!("cannot read {}", csv.display()))?;
-    let rows: Vec<Vec<f64>> = text
-        .lines()
-        .skip(1)
-        .map(|l| {
-            l.split(',')
-                .map(|v| v.parse().unwrap_or(f64::NAN))
-                .collect()
-        })
-        .collect();
+    use crate::plots::{Series, line_panels, read_csv_rows};
+    let rows = read_csv_rows(csv)?;
     let col = |i: usize| rows.iter().map(|r| (r[0], r[i])).collect::<Vec<_>>();
     let s = |label, i| Series {
         label,

@@ -1,6 +1,7 @@
 //! Helpers shared by the CLI test binaries (each uses a subset).
 #![allow(dead_code)]
 
+use std::path::Path;
 use std::process::{Command, Output};
 
 /// Runs the built binary with `args`, ignoring any WATCHLEARN_CONFIG of the caller.
@@ -22,4 +23,19 @@ pub fn stderr_line(out: &Output) -> String {
     );
     assert!(!text.contains("panicked"), "{text}");
     text
+}
+
+/// Stdout of a run that must have succeeded (else its stderr in the failure).
+pub fn ok(out: &Output) -> String {
+    assert!(
+        out.status.success(),
+        "failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).to_string()
+}
+
+/// A path as a command-line argument.
+pub fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
 }
