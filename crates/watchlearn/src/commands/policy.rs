@@ -17,6 +17,7 @@ use watchlearn_sim::env::EnvConfig;
 use watchlearn_sim::task::TaskKind;
 
 use super::keypoints::{load_image_rgb, rgb_tensor};
+use super::translate::write_json;
 
 const POLICY_JSON: &str = "policy.json";
 const WEIGHTS: &str = "policy.safetensors";
@@ -97,6 +98,23 @@ fn tracked_actions(episode: &Path, camera: &str) -> anyhow::Result<Vec<Vec<f64>>
         .with_context(|| format!("{}: no \"actions\" list of numbers", path.display()))
 }
 
+/// An episode's actions from `source` (the recorded ones, or tracked ones of `camera`).
+fn episode_actions(
+    path: &Path,
+    episode: &Episode,
+    source: ActionSource,
+    camera: &str,
+) -> anyhow::Result<Vec<Vec<f64>>> {
+    Ok(match source {
+        ActionSource::Truth => episode
+            .frames
+            .iter()
+            .filter_map(|f| f.action.clone())
+            .collect(),
+        ActionSource::Keypoints => tracked_actions(path, camera)?,
+    })
+}
+
 fn load_demos(
     dirs: &[PathBuf],
     images: ImageSource,
@@ -134,14 +152,7 @@ fn load_demos(
                 path.display()
             );
         }
-        let acts: Vec<Vec<f64>> = match actions {
-            ActionSource::Truth => episode
-                .frames
-                .iter()
-                .filter_map(|f| f.action.clone())
-                .collect(),
-            ActionSource::Keypoints => tracked_actions(&path, action_camera)?,
-        };
+        let acts = episode_actions(&path, &episode, actions, action_camera)?;
         let steps = acts.len().min(episode.len().saturating_sub(1));
         if steps == 0 {
             bail!("{}: no actions", path.display());
@@ -194,11 +205,6 @@ pub struct BcRequest {
     pub actions: ActionSource,
     pub action_camera: String,
     pub resume: bool,
-}
-
-fn write_json(path: &Path, value: &impl Serialize) -> anyhow::Result<()> {
-    let text = serde_json::to_string_pretty(value)?;
-    super::keypoints::write_atomically(path, |p| Ok(std::fs::write(p, &text)?))
 }
 
 /// `watchlearn bc train`.
@@ -371,16 +377,7 @@ fn controller(
     if blind {
         let loaded_actions: Vec<Vec<Vec<f64>>> = episode_dirs(&run.demos)?
             .iter()
-            .map(|p| -> anyhow::Result<Vec<Vec<f64>>> {
-                Ok(match run.actions {
-                    ActionSource::Truth => Episode::open(p)?
-                        .frames
-                        .iter()
-                        .filter_map(|f| f.action.clone())
-                        .collect(),
-                    ActionSource::Keypoints => tracked_actions(p, &run.action_camera)?,
-                })
-            })
+            .map(|p| episode_actions(p, &Episode::open(p)?, run.actions, &run.action_camera))
             .collect::<anyhow::Result<_>>()?;
         let replay = BlindReplay::from_demonstrations(&loaded_actions);
         return Ok((Box::new(BlindController(replay)), shape));

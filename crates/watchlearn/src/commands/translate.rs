@@ -108,7 +108,7 @@ fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> anyhow::Result<T> {
         .with_context(|| format!("{}: not the expected JSON", path.display()))
 }
 
-fn write_json(path: &Path, value: &impl Serialize) -> anyhow::Result<()> {
+pub(crate) fn write_json(path: &Path, value: &impl Serialize) -> anyhow::Result<()> {
     let text = serde_json::to_string_pretty(value)?;
     super::keypoints::write_atomically(path, |p| Ok(std::fs::write(p, &text)?))
 }
@@ -658,23 +658,19 @@ pub fn apply_command(
                         .join(format!("{i:06}.png"))
                 })
                 .collect();
-            let originals = load_images(&files, None)?;
-            let size = originals.size();
-            if [size[2], size[3]] != info.size {
+            // One read per frame: load_images resizes only frames that differ from the model.
+            let (w, h) = (info.size[1] as u32, info.size[0] as u32);
+            let first = image::image_dimensions(&files[0])
+                .with_context(|| format!("cannot read image {}", files[0].display()))?;
+            if first != (w, h) {
                 tracing::info!(
-                    "{}: {}×{} frames resized to the model's {}×{}",
+                    "{}: {}×{} frames resized to the model's {w}×{h}",
                     path.display(),
-                    size[3],
-                    size[2],
-                    info.size[1],
-                    info.size[0]
+                    first.0,
+                    first.1
                 );
             }
-            let inputs = if [size[2], size[3]] == info.size {
-                originals
-            } else {
-                load_images(&files, Some((info.size[1] as u32, info.size[0] as u32)))?
-            };
+            let inputs = load_images(&files, Some((w, h)))?;
             let bar = crate::progress::bar(files.len() as u64, &camera.name, quiet);
             let dir = path.join(&camera.name).join("translated");
             replace_dir(&dir, |temp| {
