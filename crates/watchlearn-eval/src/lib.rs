@@ -2,13 +2,17 @@
 //! environments with batched inference, per start offset, and success rates come with 95 %
 //! Wilson intervals, as JSON and as the paper's table layout in Markdown.
 //!
-//! Owns rollouts, the controller interface that policies are driven through, and the tables.
-//! Must not train anything or read files: the CLI loads policies and writes the reports.
+//! Owns rollouts, the controller interface that policies are driven through, the tables, and
+//! the binding of the simulator to the policy crate's `Environment` trait (for online
+//! learners). Must not train anything or read files: the CLI loads policies, runs training
+//! loops and writes the reports.
 
 pub mod controllers;
+pub mod online_env;
 pub mod rollout;
 pub mod wilson;
 
 pub use controllers::{BcController, BlindController, Controller, OracleController};
+pub use online_env::{SacController, SimEnvironment, observation_frame};
 pub use rollout::{CellResult, EvalError, evaluate, markdown_table};
 pub use wilson::wilson_interval;

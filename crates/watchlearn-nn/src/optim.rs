@@ -27,6 +27,8 @@ pub struct Adam {
     pub beta1: f64,
     pub beta2: f64,
     pub eps: f64,
+    /// L2 penalty added to the gradient (PyTorch's `weight_decay`, not AdamW's decoupled one).
+    pub weight_decay: f64,
     steps: i64,
     slots: Vec<Slot>,
 }
@@ -41,10 +43,22 @@ impl Adam {
     }
 
     pub fn with_betas(vs: &nn::VarStore, learning_rate: f64, beta1: f64, beta2: f64) -> Self {
+        Self::over_prefixes(vs, &[""], learning_rate, beta1, beta2)
+    }
+
+    /// Adam over the trainable variables of `vs` whose names start with one of `prefixes`
+    /// (e.g. SAC-AE's critic optimizer over `encoder.` and `critic.`).
+    pub fn over_prefixes(
+        vs: &nn::VarStore,
+        prefixes: &[&str],
+        learning_rate: f64,
+        beta1: f64,
+        beta2: f64,
+    ) -> Self {
         let mut named: Vec<(String, Tensor)> = vs
             .variables()
             .into_iter()
-            .filter(|(_, t)| t.requires_grad())
+            .filter(|(name, t)| t.requires_grad() && prefixes.iter().any(|p| name.starts_with(p)))
             .collect();
         // Sorted so that the state file lists variables in a stable order.
         named.sort_by(|a, b| a.0.cmp(&b.0));
@@ -62,9 +76,15 @@ impl Adam {
             beta1,
             beta2,
             eps: 1e-8,
+            weight_decay: 0.0,
             steps: 0,
             slots,
         }
+    }
+
+    /// Names of the variables this optimizer updates, sorted.
+    pub fn variable_names(&self) -> Vec<&str> {
+        self.slots.iter().map(|s| s.name.as_str()).collect()
     }
 
     /// Number of updates applied so far.
@@ -90,9 +110,12 @@ impl Adam {
         let step_size = self.learning_rate / bias1;
         tch::no_grad(|| {
             for slot in &mut self.slots {
-                let grad = slot.variable.grad();
+                let mut grad = slot.variable.grad();
                 if !grad.defined() {
                     continue;
+                }
+                if self.weight_decay != 0.0 {
+                    grad = grad + &slot.variable * self.weight_decay;
                 }
                 let _ = slot.first_moment.lerp_(&grad, 1.0 - self.beta1);
                 let _ = slot.second_moment.g_mul_scalar_(self.beta2);

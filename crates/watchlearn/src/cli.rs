@@ -94,6 +94,32 @@ pub enum Command {
         #[command(subcommand)]
         action: BcAction,
     },
+    /// SQIL on SAC-AE: learn from demonstrations (reward 1) and interactions (reward 0).
+    Sqil {
+        #[command(subcommand)]
+        action: SqilAction,
+    },
+    /// The RAQ baseline: SAC-AE on a success classifier's reward, with active queries.
+    Raq {
+        #[command(subcommand)]
+        action: RaqAction,
+    },
+    /// The paper's Table 5: online runs (SQIL, RAQ) evaluated on the same seeds, with the
+    /// step budget each used.
+    Compare {
+        /// `sqil train` / `raq train` run folders.
+        #[arg(long = "run", value_name = "RUN", required = true)]
+        runs: Vec<PathBuf>,
+        #[arg(long, value_delimiter = ',', default_value = "0,3,5")]
+        offsets: Vec<f64>,
+        #[arg(long, default_value_t = 100)]
+        trials: usize,
+        #[arg(long, default_value_t = 25)]
+        batch: usize,
+        /// Also write FILE.json and FILE.md.
+        #[arg(long, value_name = "FILE")]
+        out: Option<PathBuf>,
+    },
     /// Success rates in the simulator per start offset (the paper's Tables 3–4 layout), for
     /// one or more policies on the same seeds.
     Eval {
@@ -400,6 +426,63 @@ pub enum TranslateAction {
         count: usize,
         #[arg(long, value_name = "FILE")]
         out: PathBuf,
+    },
+}
+
+/// Options shared by `sqil train` and `raq train`.
+#[derive(Debug, clap::Args)]
+pub struct OnlineArgs {
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// Environment steps in all (overrides [online] steps).
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Continue the run in --out from its last checkpoint.
+    #[arg(long)]
+    pub resume: bool,
+    /// Write a resumable checkpoint at the first episode end after every N steps.
+    #[arg(long, default_value_t = 2000, value_name = "N")]
+    pub checkpoint_every: u64,
+    /// Keep training after the success window passes [online] stop_success_rate.
+    #[arg(long)]
+    pub no_early_stop: bool,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum SqilAction {
+    /// Train on demonstration episodes while interacting with the simulated robot.
+    Train {
+        /// Episodes, or folders of episodes (repeatable); the run uses their task, cameras
+        /// and image size.
+        #[arg(long = "demos", value_name = "DIR", required = true)]
+        demos: Vec<PathBuf>,
+        #[arg(long)]
+        task: Option<TaskKind>,
+        #[arg(long, value_enum, default_value = "rgb")]
+        images: crate::commands::policy::ImageSource,
+        #[arg(long, value_enum, default_value = "truth")]
+        actions: crate::commands::policy::ActionSource,
+        #[arg(long, default_value = "front")]
+        action_camera: String,
+        #[command(flatten)]
+        common: OnlineArgs,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+pub enum RaqAction {
+    /// Pre-train the success classifier on goal images, then learn from its reward.
+    Train {
+        #[arg(long)]
+        task: TaskKind,
+        /// Square image size (overrides [cameras] size).
+        #[arg(long, value_name = "PX")]
+        size: Option<u32>,
+        /// Goal images for the classifier (default: the paper's 248 placement / 120 pouring).
+        #[arg(long, value_name = "N")]
+        positives: Option<usize>,
+        #[command(flatten)]
+        common: OnlineArgs,
     },
 }
 

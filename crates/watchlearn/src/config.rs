@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use watchlearn_keypoints::KeypointsConfig;
 use watchlearn_nn::RuntimeConfig;
 use watchlearn_nn::smoke::SmokeConfig;
-use watchlearn_policy::BcConfig;
+use watchlearn_policy::{BcConfig, OnlineConfig, RaqConfig, SacConfig};
 use watchlearn_sim::cameras::CameraConfig;
 use watchlearn_sim::demonstrator::HumanMotionConfig;
 use watchlearn_sim::geometry::DepthNoiseModel;
@@ -36,6 +36,12 @@ pub struct Config {
     pub translate: CycleGanConfig,
     /// Behaviour cloning.
     pub bc: BcConfig,
+    /// Soft actor-critic with the image autoencoder (SQIL's and RAQ's learner).
+    pub sac: SacConfig,
+    /// Interaction budget, frame stacking and early stop of SQIL and RAQ.
+    pub online: OnlineConfig,
+    /// RAQ's success classifier and query schedule.
+    pub raq: RaqConfig,
 }
 
 impl Config {

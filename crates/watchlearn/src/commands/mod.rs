@@ -6,6 +6,7 @@ pub mod demos;
 mod export;
 mod info;
 pub mod keypoints;
+mod online;
 pub mod policy;
 mod robot;
 mod sim;
@@ -21,7 +22,7 @@ use watchlearn_sim::task::TaskKind;
 
 use crate::cli::{
     BcAction, BenchAction, Cli, Command, ConfigAction, DemosAction, ExportAction, KeypointsAction,
-    RenderArgs, RobotAction, SimAction, TranslateAction,
+    RaqAction, RenderArgs, RobotAction, SimAction, SqilAction, TranslateAction,
 };
 use crate::config::Config;
 
@@ -130,6 +131,78 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             };
             policy::bc_train_command(&bc, &request, &runtime()?, cli.global.quiet)
         }
+        Command::Sqil {
+            action:
+                SqilAction::Train {
+                    demos,
+                    task,
+                    images,
+                    actions,
+                    action_camera,
+                    common,
+                },
+        } => {
+            let request = online::OnlineRequest {
+                method: online::Method::Sqil,
+                task,
+                demos,
+                images,
+                actions,
+                action_camera,
+                size: None,
+                positives: None,
+                out: common.out.clone(),
+                resume: common.resume,
+                checkpoint_every: common.checkpoint_every,
+            };
+            online_train(&config, &common, &request, &runtime()?, cli.global.quiet)
+        }
+        Command::Raq {
+            action:
+                RaqAction::Train {
+                    task,
+                    size,
+                    positives,
+                    common,
+                },
+        } => {
+            let request = online::OnlineRequest {
+                method: online::Method::Raq,
+                task: Some(task),
+                demos: Vec::new(),
+                images: policy::ImageSource::Rgb,
+                actions: policy::ActionSource::Truth,
+                action_camera: String::new(),
+                size,
+                positives,
+                out: common.out.clone(),
+                resume: common.resume,
+                checkpoint_every: common.checkpoint_every,
+            };
+            online_train(&config, &common, &request, &runtime()?, cli.global.quiet)
+        }
+        Command::Compare {
+            runs,
+            offsets,
+            trials,
+            batch,
+            out,
+        } => {
+            let runtime = runtime()?;
+            let env = env_config(&config, TaskKind::Place, Embodiment::Robot, None);
+            let threads = std::thread::available_parallelism().map_or(2, |n| n.get());
+            online::compare_command(
+                &env,
+                &runs,
+                &offsets,
+                trials,
+                batch,
+                out,
+                &runtime,
+                threads,
+                cli.global.quiet,
+            )
+        }
         Command::Eval {
             policies,
             task,
@@ -231,6 +304,33 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
 }
 
 /// The environment a command asks for: the config's sections, overridden by its flags.
+fn online_train(
+    config: &Config,
+    common: &crate::cli::OnlineArgs,
+    request: &online::OnlineRequest,
+    runtime: &Runtime,
+    quiet: bool,
+) -> anyhow::Result<()> {
+    let mut settings = config.online.clone();
+    if let Some(steps) = common.steps {
+        settings.steps = steps;
+    }
+    if common.no_early_stop {
+        settings.stop_success_rate = None;
+    }
+    let task = request.task.unwrap_or(TaskKind::Place);
+    let env = env_config(config, task, Embodiment::Robot, None);
+    online::train_command(
+        &env,
+        &config.sac,
+        &settings,
+        &config.raq,
+        request,
+        runtime,
+        quiet,
+    )
+}
+
 fn env_config(
     config: &Config,
     task: TaskKind,

@@ -68,7 +68,7 @@ struct LoadedDemos {
     actions: Vec<Vec<Vec<f64>>>,
 }
 
-fn episode_dirs(dirs: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
+pub(crate) fn episode_dirs(dirs: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
     let mut all = Vec::new();
     for dir in dirs {
         if dir.join("meta.json").is_file() {
@@ -99,7 +99,7 @@ fn tracked_actions(episode: &Path, camera: &str) -> anyhow::Result<Vec<Vec<f64>>
 }
 
 /// An episode's actions from `source` (the recorded ones, or tracked ones of `camera`).
-fn episode_actions(
+pub(crate) fn episode_actions(
     path: &Path,
     episode: &Episode,
     source: ActionSource,
@@ -113,6 +113,30 @@ fn episode_actions(
             .collect(),
         ActionSource::Keypoints => tracked_actions(path, camera)?,
     })
+}
+
+/// Frame `t` of `camera` in an episode, from `images`; translated frames must exist.
+pub(crate) fn frame_path(
+    episode: &Path,
+    camera: &str,
+    images: ImageSource,
+    t: usize,
+) -> anyhow::Result<PathBuf> {
+    let folder = match images {
+        ImageSource::Rgb => "rgb",
+        ImageSource::Translated => "translated",
+    };
+    let file = episode
+        .join(camera)
+        .join(folder)
+        .join(format!("{t:06}.png"));
+    if images == ImageSource::Translated && !file.is_file() {
+        bail!(
+            "{}: missing (run `translate apply` on the episode first)",
+            file.display()
+        );
+    }
+    Ok(file)
 }
 
 fn load_demos(
@@ -167,18 +191,8 @@ fn load_demos(
         }
         per_view.resize_with(names.len(), Vec::new);
         for (v, camera) in names.iter().enumerate() {
-            let folder = match images {
-                ImageSource::Rgb => "rgb",
-                ImageSource::Translated => "translated",
-            };
             for t in 0..steps {
-                let file = path.join(camera).join(folder).join(format!("{t:06}.png"));
-                if images == ImageSource::Translated && !file.is_file() {
-                    bail!(
-                        "{}: missing (run `translate apply` on the episode first)",
-                        file.display()
-                    );
-                }
+                let file = frame_path(&path, camera, images, t)?;
                 per_view[v].push(rgb_tensor(&load_image_rgb(&file)?));
             }
         }
@@ -360,6 +374,10 @@ fn controller(
     if spec == "oracle" {
         return Ok((Box::new(OracleController), None));
     }
+    if super::online::is_online_run(Path::new(spec)) {
+        let (c, task, size) = super::online::controller(Path::new(spec), env_cameras, runtime)?;
+        return Ok((Box::new(c), Some((task, [i64::from(size); 2]))));
+    }
     let (blind, dir) = match spec.strip_prefix("blind:") {
         Some(d) => (true, PathBuf::from(d)),
         None => (false, PathBuf::from(spec)),
@@ -367,7 +385,7 @@ fn controller(
     let path = dir.join(POLICY_JSON);
     let text = std::fs::read_to_string(&path).with_context(|| {
         format!(
-            "--policy {spec}: cannot read {} (expected oracle, blind:RUN or a `bc train` run)",
+            "--policy {spec}: cannot read {} (expected oracle, blind:RUN, a `bc train` run or a `sqil train`/`raq train` run)",
             path.display()
         )
     })?;

@@ -115,7 +115,10 @@ pub(crate) fn write_json(path: &Path, value: &impl Serialize) -> anyhow::Result<
 
 /// Replaces directory `dir` by what `fill` writes into a fresh temporary one, so that `dir`
 /// is always either the old or the new complete state.
-fn replace_dir(dir: &Path, fill: impl FnOnce(&Path) -> anyhow::Result<()>) -> anyhow::Result<()> {
+pub(crate) fn replace_dir(
+    dir: &Path,
+    fill: impl FnOnce(&Path) -> anyhow::Result<()>,
+) -> anyhow::Result<()> {
     let name = dir
         .file_name()
         .map_or_else(Default::default, |n| n.to_string_lossy().to_string());

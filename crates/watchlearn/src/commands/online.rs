@@ -1,0 +1,677 @@
+//! `watchlearn sqil train`, `watchlearn raq train` and `watchlearn compare`: SAC-AE learners
+//! that interact with the simulator — SQIL from demonstration episodes, RAQ from a success
+//! classifier with active queries — and the paper's Table 5 comparing them.
+//!
+//! A run folder holds `online.json` (what was run, where it stands), `episodes.csv` (one row
+//! per episode), `curve.png` (success of the last episodes against environment steps, like
+//! the paper's Figs. 10–13), `best/` (the agent with the best success window so far, which
+//! evaluation uses, as the paper kept the best parameters) and `state/` (everything to resume,
+//! replaced atomically at episode ends every `checkpoint_every` steps).
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use serde::{Deserialize, Serialize};
+use tch::Tensor;
+use watchlearn_data::Episode;
+use watchlearn_eval::{SacController, SimEnvironment, observation_frame};
+use watchlearn_nn::Runtime;
+use watchlearn_policy::online::{EpisodeEnd, OnlineProgress, RewardScheme};
+use watchlearn_policy::raq::Query;
+use watchlearn_policy::{
+    FrameStack, ObservationSpec, OnlineConfig, Raq, RaqConfig, ReplayBuffer, Sac, SacConfig,
+    SqilReplay, train_online,
+};
+use watchlearn_sim::embodiment::Embodiment;
+use watchlearn_sim::env::{Env, EnvConfig};
+use watchlearn_sim::task::TaskKind;
+
+use super::keypoints::{load_image_rgb, write_atomically};
+use super::policy::{ActionSource, ImageSource, episode_actions, episode_dirs, frame_path};
+use super::translate::{replace_dir, write_json};
+
+pub(crate) const ONLINE_JSON: &str = "online.json";
+const EPISODES_CSV: &str = "episodes.csv";
+const QUERIES_CSV: &str = "queries.csv";
+const BEST: &str = "best";
+const STATE: &str = "state";
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    Sqil,
+    Raq,
+}
+
+impl Method {
+    fn label(self) -> &'static str {
+        match self {
+            Self::Sqil => "SQIL",
+            Self::Raq => "RAQ",
+        }
+    }
+}
+
+/// The best success window seen, and when.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+struct Best {
+    recent_success_rate: f64,
+    steps: u64,
+    episode: usize,
+}
+
+/// What an online run records about itself.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub(crate) struct OnlineRun {
+    method: Method,
+    task: TaskKind,
+    cameras: Vec<String>,
+    image_size: u32,
+    seed: u64,
+    /// SQIL: the demonstrations and which frames and actions of them.
+    demos: Vec<PathBuf>,
+    images: ImageSource,
+    actions: ActionSource,
+    action_camera: String,
+    /// RAQ: labelled frames the classifier was pre-trained on.
+    positives: usize,
+    sac: SacConfig,
+    online: OnlineConfig,
+    raq: RaqConfig,
+    progress: OnlineProgress,
+    best: Option<Best>,
+    /// Training wall time so far, seconds (all sessions of a resumed run).
+    wall_s: f64,
+}
+
+/// Options of `sqil train` / `raq train` that are not in the config file.
+#[derive(Debug, Clone)]
+pub struct OnlineRequest {
+    pub method: Method,
+    pub task: Option<TaskKind>,
+    pub demos: Vec<PathBuf>,
+    pub images: ImageSource,
+    pub actions: ActionSource,
+    pub action_camera: String,
+    pub size: Option<u32>,
+    pub positives: Option<usize>,
+    pub out: PathBuf,
+    pub resume: bool,
+    pub checkpoint_every: u64,
+}
+
+/// One demonstration as stacked observations (uint8, 3·V×S×S) and actions in (−1, 1).
+struct DemoSequence {
+    observations: Vec<Tensor>,
+    actions: Vec<Vec<f64>>,
+}
+
+/// Demonstrations for SQIL: each frame's views concatenated, actions divided by the task's
+/// bounds (the agent's tanh range is the controller's full range).
+fn load_demo_sequences(
+    run: &OnlineRun,
+    bounds: &[f64],
+) -> anyhow::Result<(Vec<DemoSequence>, TaskKind, Vec<String>, u32)> {
+    let mut out = Vec::new();
+    let mut shape: Option<(TaskKind, Vec<String>, u32)> = None;
+    for path in episode_dirs(&run.demos)? {
+        let episode = Episode::open(&path)?;
+        let task: TaskKind = episode
+            .meta
+            .task
+            .parse()
+            .map_err(|e: String| anyhow::anyhow!("{}: {e}", path.display()))?;
+        let cameras: Vec<String> = episode
+            .meta
+            .cameras
+            .iter()
+            .map(|c| c.name.clone())
+            .collect();
+        let actions = episode_actions(&path, &episode, run.actions, &run.action_camera)?;
+        let steps = actions.len().min(episode.len().saturating_sub(1));
+        if steps == 0 {
+            bail!("{}: no actions", path.display());
+        }
+        let mut frames = Vec::with_capacity(steps + 1);
+        let mut size = 0;
+        for t in 0..=steps {
+            let views = cameras
+                .iter()
+                .map(|camera| {
+                    let image = load_image_rgb(&frame_path(&path, camera, run.images, t)?)?;
+                    size = image.width();
+                    Ok(Tensor::from_slice(image.as_raw())
+                        .view([i64::from(image.height()), i64::from(image.width()), 3])
+                        .permute([2, 0, 1]))
+                })
+                .collect::<anyhow::Result<Vec<_>>>()?;
+            frames.push(Tensor::cat(&views, 0));
+        }
+        let this = (task, cameras, size);
+        match &shape {
+            None => shape = Some(this),
+            Some(s) if *s != this => bail!(
+                "{}: a {} episode with cameras {:?} at {}² among {} ones with {:?} at {}²",
+                path.display(),
+                this.0.name(),
+                this.1,
+                this.2,
+                s.0.name(),
+                s.1,
+                s.2
+            ),
+            Some(_) => {}
+        }
+        if actions.iter().any(|a| a.len() != bounds.len()) {
+            bail!(
+                "{}: actions must have {} components",
+                path.display(),
+                bounds.len()
+            );
+        }
+        out.push(DemoSequence {
+            observations: FrameStack::stack_sequence(run.online.frame_stack, &frames),
+            actions: actions[..steps]
+                .iter()
+                .map(|a| {
+                    a.iter()
+                        .zip(bounds)
+                        .map(|(x, b)| (x / b).clamp(-1.0, 1.0))
+                        .collect()
+                })
+                .collect(),
+        });
+    }
+    let (task, cameras, size) = shape.context("no demonstrations")?;
+    Ok((out, task, cameras, size))
+}
+
+/// RAQ's initial labelled set: the final (successful) frame of `count` oracle rollouts from
+/// starts spread over ±5 cm as positives, and one earlier frame of each as a negative. Seeds
+/// from 1,000,000 on, apart from training (0…) and evaluation seeds.
+fn goal_images(
+    config: &EnvConfig,
+    views: &[usize],
+    count: usize,
+) -> anyhow::Result<(Vec<Tensor>, Vec<Tensor>)> {
+    let mut spread = config.clone();
+    spread.tasks = spread.tasks.with_offset_cm(5.0);
+    // The oracle must finish even where training episodes are cut short.
+    spread.tasks.place.time_limit_s = spread.tasks.place.time_limit_s.max(20.0);
+    spread.tasks.pour.time_limit_s = spread.tasks.pour.time_limit_s.max(20.0);
+    let mut env = Env::new(spread)?;
+    let mut rng = StdRng::seed_from_u64(7);
+    let (mut positives, mut negatives) = (Vec::new(), Vec::new());
+    let mut seed = 1_000_000;
+    while positives.len() < count {
+        let mut frames = vec![observation_frame(&env.reset(seed), views)];
+        seed += 1;
+        loop {
+            let step = env.step(&env.task().oracle_action())?;
+            frames.push(observation_frame(&step.obs, views));
+            if step.done {
+                if step.success {
+                    let last = frames.pop().expect("a frame");
+                    positives.push(last);
+                    negatives.push(frames.swap_remove(rng.random_range(0..frames.len())));
+                }
+                break;
+            }
+        }
+        if seed > 1_000_000 + 4 * count as u64 + 10 {
+            bail!("the oracle failed too often to collect {count} goal images");
+        }
+    }
+    Ok((positives, negatives))
+}
+
+fn env_for(base: &EnvConfig, task: TaskKind, size: u32) -> EnvConfig {
+    let mut env = base.clone();
+    env.task = task;
+    env.embodiment = Embodiment::Robot;
+    env.cameras.size = size;
+    env
+}
+
+fn view_indices(env: &EnvConfig, cameras: &[String]) -> anyhow::Result<Vec<usize>> {
+    let names: Vec<&str> = env.cameras.views.iter().map(|v| v.name()).collect();
+    cameras
+        .iter()
+        .map(|c| {
+            names
+                .iter()
+                .position(|n| n == c)
+                .with_context(|| format!("camera {c} is not one of the simulator's {names:?}"))
+        })
+        .collect()
+}
+
+/// `sqil train` and `raq train`.
+pub fn train_command(
+    base: &EnvConfig,
+    sac: &SacConfig,
+    online: &OnlineConfig,
+    raq_config: &RaqConfig,
+    request: &OnlineRequest,
+    runtime: &Runtime,
+    quiet: bool,
+) -> anyhow::Result<()> {
+    let out = &request.out;
+    let run_path = out.join(ONLINE_JSON);
+    let mut run: OnlineRun = if request.resume {
+        let text = std::fs::read_to_string(&run_path)
+            .with_context(|| format!("--resume: cannot read {}", run_path.display()))?;
+        let mut r: OnlineRun = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not an online run", run_path.display()))?;
+        if r.method != request.method {
+            bail!(
+                "{}: a {} run, not {}",
+                out.display(),
+                r.method.label(),
+                request.method.label()
+            );
+        }
+        r.online.steps = online.steps;
+        r
+    } else {
+        if run_path.exists() {
+            bail!(
+                "{}: already holds a run; use --resume or another --out",
+                out.display()
+            );
+        }
+        let task = match (request.method, request.task) {
+            (Method::Raq, None) => bail!("raq train needs --task"),
+            (_, t) => t.unwrap_or(TaskKind::Place),
+        };
+        OnlineRun {
+            method: request.method,
+            task,
+            cameras: base
+                .cameras
+                .views
+                .iter()
+                .map(|v| v.name().to_string())
+                .collect(),
+            image_size: request.size.unwrap_or(base.cameras.size),
+            seed: runtime.seed,
+            demos: request.demos.clone(),
+            images: request.images,
+            actions: request.actions,
+            action_camera: request.action_camera.clone(),
+            positives: request.positives.unwrap_or(match task {
+                TaskKind::Place => 248,
+                TaskKind::Pour => 120,
+            }),
+            sac: sac.clone(),
+            online: online.clone(),
+            raq: raq_config.clone(),
+            progress: OnlineProgress::default(),
+            best: None,
+            wall_s: 0.0,
+        }
+    };
+    // SQIL learns at its demonstrations' task, cameras and size.
+    let demos = if run.method == Method::Sqil {
+        let first = episode_dirs(&run.demos)?;
+        let task: TaskKind = Episode::open(&first[0])?
+            .meta
+            .task
+            .parse()
+            .map_err(|e: String| anyhow::anyhow!("{}: {e}", first[0].display()))?;
+        if let Some(t) = request.task
+            && t != task
+        {
+            bail!(
+                "--task {} but the demonstrations are {} episodes",
+                t.name(),
+                task.name()
+            );
+        }
+        let bounds = Env::new(env_for(base, task, run.image_size))?
+            .task()
+            .action_bounds();
+        let (sequences, task, cameras, size) = load_demo_sequences(&run, &bounds)?;
+        run.task = task;
+        run.cameras = cameras;
+        run.image_size = size;
+        Some(sequences)
+    } else {
+        None
+    };
+    let env_config = env_for(base, run.task, run.image_size);
+    let views = view_indices(&env_config, &run.cameras)?;
+    let mut env = SimEnvironment::new(env_config.clone(), views.clone())?;
+    let frame_spec = watchlearn_policy::Environment::frame_spec(&env);
+    let spec = FrameStack::spec(run.online.frame_stack, frame_spec);
+    let action_dim = watchlearn_policy::Environment::action_dim(&env);
+    tch::manual_seed(run.seed as i64 ^ run.progress.steps as i64);
+    let mut agent = Sac::new(run.sac.clone(), spec, action_dim, runtime.device);
+    let mut scheme: Box<dyn RewardScheme> = match run.method {
+        Method::Sqil => {
+            let sequences = demos.expect("loaded above");
+            let count: usize = sequences.iter().map(|d| d.actions.len()).sum();
+            let mut replay = SqilReplay::new(
+                ReplayBuffer::new(count, spec, action_dim),
+                run.online.replay_capacity,
+                spec,
+            );
+            for d in &sequences {
+                for (t, a) in d.actions.iter().enumerate() {
+                    replay.push_demo(&d.observations[t], a, &d.observations[t + 1], false);
+                }
+            }
+            tracing::info!(
+                "SQIL: {count} demonstration transitions from {} episodes, {} views of {}², frame stack {}",
+                sequences.len(),
+                run.cameras.len(),
+                run.image_size,
+                run.online.frame_stack
+            );
+            Box::new(replay)
+        }
+        Method::Raq => {
+            let bar = crate::progress::bar(run.positives as u64, "goal images", quiet);
+            let (positives, negatives) = goal_images(&env_config, &views, run.positives)?;
+            bar.finish_and_clear();
+            let raq = Raq::new(
+                run.raq.clone(),
+                positives,
+                negatives,
+                frame_spec,
+                spec,
+                action_dim,
+                run.online.replay_capacity,
+                StdRng::seed_from_u64(run.seed ^ 0x7a9),
+                runtime.device,
+            );
+            tracing::info!(
+                "RAQ: classifier pre-trained on {} goal images and as many negatives: accuracy {:.2} / {:.2}",
+                run.positives,
+                raq.classifier.accuracy(&raq.positives, true),
+                raq.classifier.accuracy(&raq.negatives, false)
+            );
+            Box::new(raq)
+        }
+    };
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let episodes_csv = out.join(EPISODES_CSV);
+    if request.resume && run.progress.steps > 0 {
+        let state = out.join(STATE);
+        agent
+            .load(&state)
+            .and_then(|()| scheme.load(&state))
+            .with_context(|| format!("cannot resume from {}", state.display()))?;
+        // Episodes after the checkpoint are run again.
+        truncate_csv(&episodes_csv, run.progress.episodes)?;
+        tracing::info!(
+            "resumed at step {}, episode {}",
+            run.progress.steps,
+            run.progress.episodes
+        );
+    } else {
+        std::fs::write(
+            &episodes_csv,
+            "episode,steps,length,success,recent_success_rate,critic_loss,alpha\n",
+        )
+        .with_context(|| format!("cannot write {}", episodes_csv.display()))?;
+        write_json(&run_path, &run)?;
+    }
+    let bar = crate::progress::bar(run.online.steps, "steps", quiet);
+    bar.set_position(run.progress.steps);
+    let started = Instant::now();
+    let wall_before = run.wall_s;
+    let mut last_checkpoint = run.progress.steps;
+    let every = request.checkpoint_every.max(1);
+    let progress = train_online(
+        &mut agent,
+        &mut env,
+        scheme.as_mut(),
+        &run.online.clone(),
+        run.seed,
+        run.progress.clone(),
+        |end: EpisodeEnd| {
+            let r = end.record;
+            let mut csv = std::fs::OpenOptions::new()
+                .append(true)
+                .open(&episodes_csv)
+                .with_context(|| format!("cannot write {}", episodes_csv.display()))?;
+            let opt = |v: Option<f64>| v.map_or(String::new(), |x| format!("{x:.6}"));
+            writeln!(
+                csv,
+                "{},{},{},{},{:.3},{},{}",
+                r.episode,
+                r.steps,
+                r.length,
+                u8::from(r.success),
+                r.recent_success_rate,
+                opt(r.critic_loss),
+                opt(r.alpha)
+            )?;
+            let better = run
+                .best
+                .as_ref()
+                .is_none_or(|b| r.recent_success_rate > b.recent_success_rate);
+            if better && end.progress.recent.len() == run.online.success_window {
+                replace_dir(&out.join(BEST), |dir| Ok(end.agent.save(dir)?))?;
+                run.best = Some(Best {
+                    recent_success_rate: r.recent_success_rate,
+                    steps: r.steps,
+                    episode: r.episode,
+                });
+            }
+            let finished = end.progress.reached_stop_rate_at.is_some()
+                || end.progress.steps >= run.online.steps;
+            if end.progress.steps - last_checkpoint >= every || finished {
+                replace_dir(&out.join(STATE), |dir| {
+                    end.agent.save(dir)?;
+                    Ok(end.scheme.save(dir)?)
+                })?;
+                last_checkpoint = end.progress.steps;
+                run.progress = end.progress.clone();
+                run.wall_s = wall_before + started.elapsed().as_secs_f64();
+                write_json(&run_path, &run)?;
+            }
+            bar.set_position(r.steps);
+            tracing::info!(
+                "episode {} (step {}): {} in {} steps, last {} episodes {:.0} % success",
+                r.episode,
+                r.steps,
+                if r.success { "success" } else { "failure" },
+                r.length,
+                end.progress.recent.len(),
+                100.0 * r.recent_success_rate
+            );
+            anyhow::Ok(())
+        },
+    )?;
+    bar.finish_and_clear();
+    // Steps after the last episode end are not in a checkpoint: the run stands where the
+    // last episode ended (resuming re-runs the partial episode).
+    run.wall_s = wall_before + started.elapsed().as_secs_f64();
+    if progress.steps >= run.online.steps || progress.reached_stop_rate_at.is_some() {
+        if run.progress.episodes != progress.episodes {
+            replace_dir(&out.join(STATE), |dir| {
+                agent.save(dir)?;
+                Ok(scheme.save(dir)?)
+            })?;
+        }
+        run.progress = progress.clone();
+    }
+    write_json(&run_path, &run)?;
+    if run.method == Method::Raq {
+        write_queries(&out.join(QUERIES_CSV), scheme.queries())?;
+    }
+    plot_curve(&episodes_csv, &out.join("curve.png"), run.method.label())?;
+    crate::output::println(&format!(
+        "{}: {} steps, {} episodes{}; best success window {}; run in {}",
+        run.method.label(),
+        progress.steps,
+        progress.episodes,
+        progress
+            .reached_stop_rate_at
+            .map_or(String::new(), |(s, e)| format!(
+                "; success of the last {} episodes passed {:.0} % at step {s} (episode {e})",
+                run.online.success_window,
+                100.0 * run.online.stop_success_rate.unwrap_or(0.0)
+            )),
+        run.best.as_ref().map_or("none yet".into(), |b| format!(
+            "{:.0} % at step {}",
+            100.0 * b.recent_success_rate,
+            b.steps
+        )),
+        out.display()
+    ))
+}
+
+fn write_queries(path: &Path, queries: &[Query]) -> anyhow::Result<()> {
+    let mut text = String::from("step,probability,success\n");
+    for q in queries {
+        text += &format!("{},{:.4},{}\n", q.step, q.probability, u8::from(q.success));
+    }
+    write_atomically(path, |p| Ok(std::fs::write(p, &text)?))
+}
+
+/// Keeps the header and the first `episodes` rows.
+fn truncate_csv(path: &Path, episodes: usize) -> anyhow::Result<()> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let kept: Vec<&str> = text.lines().take(episodes + 1).collect();
+    write_atomically(path, |p| Ok(std::fs::write(p, kept.join("\n") + "\n")?))
+}
+
+fn plot_curve(csv: &Path, png: &Path, label: &str) -> anyhow::Result<()> {
+    use crate::plots::{Series, line_panels, read_csv_rows};
+    let rows = read_csv_rows(csv)?;
+    let points = |col: usize| rows.iter().map(|r| (r[1], r[col])).collect::<Vec<_>>();
+    line_panels(
+        png,
+        "environment steps",
+        &[
+            (
+                "success rate of the last episodes",
+                "success rate",
+                vec![Series {
+                    label,
+                    points: points(4),
+                }],
+            ),
+            (
+                "episode length",
+                "steps",
+                vec![Series {
+                    label,
+                    points: points(2),
+                }],
+            ),
+        ],
+    )
+}
+
+/// A controller for an online run's best agent (`eval --policy RUN`).
+pub(crate) fn controller(
+    dir: &Path,
+    env_cameras: &[&str],
+    runtime: &Runtime,
+) -> anyhow::Result<(SacController, TaskKind, u32)> {
+    let path = dir.join(ONLINE_JSON);
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    let run: OnlineRun = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not an online run", path.display()))?;
+    let views = run
+        .cameras
+        .iter()
+        .map(|c| {
+            env_cameras.iter().position(|e| e == c).with_context(|| {
+                format!("{}: camera {c} is not a simulator camera", path.display())
+            })
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let frame = ObservationSpec::Pixels {
+        channels: 3 * views.len() as i64,
+        size: i64::from(run.image_size),
+    };
+    let spec = FrameStack::spec(run.online.frame_stack, frame);
+    let action_dim = run.task.action_dim() as i64;
+    let mut agent = Sac::new(run.sac.clone(), spec, action_dim, runtime.device);
+    let best = dir.join(BEST);
+    agent.load_weights(&best).with_context(|| {
+        format!(
+            "cannot load {} (no success window recorded yet?)",
+            best.display()
+        )
+    })?;
+    let steps = run.best.as_ref().map_or(0, |b| b.steps);
+    let label = format!(
+        "{} ({}, best at step {steps})",
+        run.method.label(),
+        dir.display()
+    );
+    Ok((
+        SacController::new(agent, views, run.online.frame_stack, label),
+        run.task,
+        run.image_size,
+    ))
+}
+
+/// Whether `dir` is an online run (rather than a BC run).
+pub(crate) fn is_online_run(dir: &Path) -> bool {
+    dir.join(ONLINE_JSON).is_file()
+}
+
+/// Steps an online run has trained for (its budget so far).
+pub(crate) fn trained_steps(dir: &Path) -> anyhow::Result<(Method, u64)> {
+    let path = dir.join(ONLINE_JSON);
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    let run: OnlineRun = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not an online run", path.display()))?;
+    Ok((run.method, run.progress.steps))
+}
+
+/// `watchlearn compare`: the paper's Table 5 — online runs evaluated on the same seeds (each
+/// at its best checkpoint), after a line per run with the steps it trained for.
+#[allow(clippy::too_many_arguments)]
+pub fn compare_command(
+    base: &EnvConfig,
+    runs: &[PathBuf],
+    offsets: &[f64],
+    trials: usize,
+    batch: usize,
+    out: Option<PathBuf>,
+    runtime: &Runtime,
+    threads: usize,
+    quiet: bool,
+) -> anyhow::Result<()> {
+    let mut budgets = Vec::new();
+    for dir in runs {
+        if !is_online_run(dir) {
+            bail!(
+                "--run {}: no {ONLINE_JSON} (expected a `sqil train` or `raq train` run)",
+                dir.display()
+            );
+        }
+        let (method, steps) = trained_steps(dir)?;
+        budgets.push(format!(
+            "{} ({}): {steps} steps",
+            method.label(),
+            dir.display()
+        ));
+    }
+    crate::output::print(&format!("step budgets: {}\n", budgets.join("; ")))?;
+    let request = super::policy::EvalRequest {
+        policies: runs.iter().map(|r| r.display().to_string()).collect(),
+        task: None,
+        offsets_cm: offsets.to_vec(),
+        trials,
+        batch,
+        json: false,
+        out,
+    };
+    super::policy::eval_command(base, &request, runtime, threads, quiet)
+}

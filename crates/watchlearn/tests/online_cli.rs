@@ -1,0 +1,194 @@
+//! SQIL and RAQ end to end on tiny images: train a few episodes, resume, write the query log,
+//! compare both on the same seeds; bad input gives one-line errors.
+
+mod common;
+
+use common::{ok, s, stderr_line, watchlearn};
+
+const CONFIG: &str = "\
+[sac]
+hidden = 16
+batch_size = 8
+[sac.encoder]
+filters = 8
+feature_dim = 8
+[online]
+steps = 60
+random_steps = 20
+updates_after = 20
+frame_stack = 2
+replay_capacity = 500
+success_window = 2
+[raq]
+query_every = 25
+pretrain_steps = 10
+retrain_steps = 5
+batch_size = 4
+filters = 4
+[place]
+time_limit_s = 1.0
+";
+
+fn rows(path: &std::path::Path) -> usize {
+    std::fs::read_to_string(path).unwrap().lines().count() - 1
+}
+
+#[test]
+fn sqil_and_raq_train_resume_and_are_compared() {
+    let root = tempfile::tempdir().unwrap();
+    let r = root.path();
+    let demos = r.join("demos");
+    ok(&watchlearn(&[
+        "-q",
+        "demos",
+        "record",
+        "--task",
+        "place",
+        "--embodiment",
+        "robot",
+        "--episodes",
+        "2",
+        "--size",
+        "16",
+        "--out",
+        s(&demos),
+    ]));
+    let cfg = r.join("online.toml");
+    std::fs::write(&cfg, CONFIG).unwrap();
+    let sqil = r.join("sqil");
+    let train = |extra: &[&str]| {
+        let mut args = vec![
+            "-q",
+            "--config",
+            s(&cfg),
+            "sqil",
+            "train",
+            "--demos",
+            s(&demos),
+            "--out",
+            s(&sqil),
+            "--checkpoint-every",
+            "1",
+            "--no-early-stop",
+        ];
+        args.extend_from_slice(extra);
+        watchlearn(&args)
+    };
+    let stdout = ok(&train(&[]));
+    assert!(stdout.contains("SQIL: 60 steps, 3 episodes"), "{stdout}");
+    for file in [
+        "online.json",
+        "episodes.csv",
+        "curve.png",
+        "best/agent.safetensors",
+    ] {
+        assert!(sqil.join(file).is_file(), "{file} missing");
+    }
+    assert!(sqil.join("state/interactions.safetensors").is_file());
+    assert_eq!(rows(&sqil.join("episodes.csv")), 3);
+    let err = stderr_line(&train(&[]));
+    assert!(err.contains("already holds a run; use --resume"), "{err}");
+    let stdout = ok(&train(&["--resume", "--steps", "100"]));
+    assert!(stdout.contains("SQIL: 100 steps, 5 episodes"), "{stdout}");
+    assert_eq!(rows(&sqil.join("episodes.csv")), 5);
+    let run: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(sqil.join("online.json")).unwrap()).unwrap();
+    assert_eq!(run["progress"]["steps"], 100);
+    assert_eq!(run["cameras"], serde_json::json!(["side", "front"]));
+    assert_eq!(run["image_size"], 16);
+
+    let raq = r.join("raq");
+    let stdout = ok(&watchlearn(&[
+        "-q",
+        "--config",
+        s(&cfg),
+        "raq",
+        "train",
+        "--task",
+        "place",
+        "--size",
+        "16",
+        "--positives",
+        "4",
+        "--out",
+        s(&raq),
+        "--no-early-stop",
+    ]));
+    assert!(stdout.contains("RAQ: 60 steps"), "{stdout}");
+    let queries = std::fs::read_to_string(raq.join("queries.csv")).unwrap();
+    let steps: Vec<&str> = queries
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap())
+        .collect();
+    assert_eq!(steps, vec!["25", "50"], "{queries}");
+
+    let table = r.join("table5");
+    let stdout = ok(&watchlearn(&[
+        "-q",
+        "--config",
+        s(&cfg),
+        "compare",
+        "--run",
+        s(&sqil),
+        "--run",
+        s(&raq),
+        "--offsets",
+        "0",
+        "--trials",
+        "2",
+        "--out",
+        s(&table),
+    ]));
+    assert!(stdout.contains("step budgets: SQIL"), "{stdout}");
+    assert!(
+        stdout.contains("| SQIL (") && stdout.contains("| RAQ ("),
+        "{stdout}"
+    );
+    assert!(table.with_extension("json").is_file() && table.with_extension("md").is_file());
+    // SQIL runs are policies for `eval` too.
+    ok(&watchlearn(&[
+        "-q",
+        "--config",
+        s(&cfg),
+        "eval",
+        "--policy",
+        s(&sqil),
+        "--offsets",
+        "0",
+        "--trials",
+        "1",
+    ]));
+
+    let err = stderr_line(&watchlearn(&[
+        "-q",
+        "compare",
+        "--run",
+        s(&demos),
+        "--trials",
+        "1",
+    ]));
+    assert!(err.contains("no online.json"), "{err}");
+    let err = stderr_line(&watchlearn(&[
+        "-q",
+        "sqil",
+        "train",
+        "--demos",
+        s(&r.join("nowhere")),
+        "--out",
+        s(&r.join("x")),
+    ]));
+    assert!(err.contains("nowhere"), "{err}");
+    let err = stderr_line(&watchlearn(&[
+        "-q",
+        "sqil",
+        "train",
+        "--demos",
+        s(&demos),
+        "--task",
+        "pour",
+        "--out",
+        s(&r.join("y")),
+    ]));
+    assert!(err.contains("demonstrations are place episodes"), "{err}");
+}
