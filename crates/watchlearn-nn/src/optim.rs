@@ -110,13 +110,16 @@ impl Adam {
         let step_size = self.learning_rate / bias1;
         tch::no_grad(|| {
             for slot in &mut self.slots {
-                let mut grad = slot.variable.grad();
+                let grad = slot.variable.grad();
                 if !grad.defined() {
                     continue;
                 }
-                if self.weight_decay != 0.0 {
-                    grad = grad + &slot.variable * self.weight_decay;
-                }
+                // Out of place, as PyTorch: the stored gradient stays the loss's own.
+                let grad = if self.weight_decay != 0.0 {
+                    &grad + &slot.variable * self.weight_decay
+                } else {
+                    grad
+                };
                 let _ = slot.first_moment.lerp_(&grad, 1.0 - self.beta1);
                 let _ = slot.second_moment.g_mul_scalar_(self.beta2);
                 let _ = slot

@@ -293,7 +293,7 @@ impl RewardScheme for Raq {
     }
 
     fn after_step(&mut self, step: u64) {
-        if step % self.config.query_every == 0 {
+        if step.is_multiple_of(self.config.query_every) {
             self.query(step);
         }
     }

@@ -486,9 +486,11 @@ impl Sac {
     pub fn update(&mut self, batch: &Batch) -> UpdateStats {
         self.updates += 1;
         let critic_loss = self.update_critic(batch);
-        let actor_loss = (self.updates % self.config.actor_update_every == 0)
+        let actor_loss = self
+            .updates
+            .is_multiple_of(self.config.actor_update_every)
             .then(|| self.update_actor_and_alpha(&batch.obs));
-        if self.updates % self.config.target_update_every == 0 {
+        if self.updates.is_multiple_of(self.config.target_update_every) {
             self.update_targets();
         }
         let reconstruction_loss = self
@@ -522,8 +524,17 @@ impl Sac {
     /// The actor's loss only moves the actor (its head and MLP) and then the temperature;
     /// the critic sees the actor's actions through detached features.
     pub fn update_actor_and_alpha(&mut self, obs: &Tensor) -> f64 {
-        let (_, action, log_prob) = self.policy(&self.actor_features(obs));
-        let features = self.critic.features(obs).detach();
+        // One conv pass serves both heads: neither may send gradient into the convs.
+        let conv = tch::no_grad(|| self.critic.conv_features(obs));
+        let actor_features = match &self.actor_projection {
+            Some(p) => p.forward(&conv),
+            None => conv.shallow_clone(),
+        };
+        let (_, action, log_prob) = self.policy(&actor_features);
+        let features = tch::no_grad(|| match &self.critic.projection {
+            Some(p) => p.forward(&conv),
+            None => conv.shallow_clone(),
+        });
         let (q1, q2) = self.critic.q(&features, &action);
         let alpha = self.log_alpha.exp().detach();
         let loss = (&alpha * &log_prob - q1.minimum(&q2)).mean(Kind::Float);
