@@ -14,5 +14,5 @@ pub mod wilson;
 
 pub use controllers::{BcController, BlindController, Controller, OracleController};
 pub use online_env::{SacController, SimEnvironment, observation_frame};
-pub use rollout::{CellResult, EvalError, evaluate, markdown_table};
+pub use rollout::{CellResult, EvalError, evaluate, evaluate_observed, markdown_table};
 pub use wilson::wilson_interval;

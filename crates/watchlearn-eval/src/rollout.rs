@@ -3,7 +3,7 @@
 //! each run until the task reports done (success or time limit).
 
 use serde::{Deserialize, Serialize};
-use watchlearn_sim::env::{EnvConfig, EnvError, VecEnv};
+use watchlearn_sim::env::{EnvConfig, EnvError, Obs, VecEnv};
 use watchlearn_sim::task::ActionError;
 
 use crate::controllers::Controller;
@@ -45,7 +45,34 @@ pub fn evaluate(
     seed: u64,
     batch: usize,
     threads: usize,
+    on_episode: impl FnMut(),
+) -> Result<Vec<CellResult>, EvalError> {
+    evaluate_observed(
+        base,
+        controller,
+        offsets_cm,
+        trials,
+        seed,
+        batch,
+        threads,
+        on_episode,
+        |_, _, _| {},
+    )
+}
+
+/// [`evaluate`], also showing `on_frame(offset_cm, trial, observation)` every observation of
+/// every running trial (its first included), e.g. to make rollout GIFs.
+#[allow(clippy::too_many_arguments)]
+pub fn evaluate_observed(
+    base: &EnvConfig,
+    controller: &mut dyn Controller,
+    offsets_cm: &[f64],
+    trials: usize,
+    seed: u64,
+    batch: usize,
+    threads: usize,
     mut on_episode: impl FnMut(),
+    mut on_frame: impl FnMut(f64, usize, &Obs),
 ) -> Result<Vec<CellResult>, EvalError> {
     let mut cells = Vec::new();
     for &offset_cm in offsets_cm {
@@ -60,6 +87,9 @@ pub fn evaluate(
             let mut vec = VecEnv::new(&config, n, threads)?;
             let seeds: Vec<u64> = (0..n as u64).map(|i| seed + (start as u64) + i).collect();
             let mut obs = vec.reset(&seeds);
+            for (i, o) in obs.iter().enumerate() {
+                on_frame(offset_cm, start + i, o);
+            }
             let mut finished: Vec<Option<(bool, usize)>> = vec![None; n];
             let mut step = 0;
             while finished.iter().any(Option::is_none) {
@@ -71,9 +101,12 @@ pub fn evaluate(
                 step += 1;
                 obs = Vec::with_capacity(n);
                 for (i, r) in results.into_iter().enumerate() {
-                    if finished[i].is_none() && r.done {
-                        finished[i] = Some((r.success, step));
-                        on_episode();
+                    if finished[i].is_none() {
+                        on_frame(offset_cm, start + i, &r.obs);
+                        if r.done {
+                            finished[i] = Some((r.success, step));
+                            on_episode();
+                        }
                     }
                     obs.push(r.obs);
                 }

@@ -119,6 +119,9 @@ pub enum Command {
         /// Also write FILE.json and FILE.md.
         #[arg(long, value_name = "FILE")]
         out: Option<PathBuf>,
+        /// Rollout GIFs of the first N trials per run and offset, in FILE-gifs/.
+        #[arg(long, default_value_t = 0, value_name = "N")]
+        gifs: usize,
     },
     /// Success rates in the simulator per start offset (the paper's Tables 3–4 layout), for
     /// one or more policies on the same seeds.
@@ -143,6 +146,12 @@ pub enum Command {
         out: Option<PathBuf>,
         #[arg(long)]
         json: bool,
+        /// Rollout GIFs of the first N trials per policy and offset, in FILE-gifs/.
+        #[arg(long, default_value_t = 0, value_name = "N")]
+        gifs: usize,
+        /// Camera of the GIFs (default: the first of [cameras] views).
+        #[arg(long)]
+        gif_camera: Option<String>,
     },
     /// Convert data to the field's standard formats.
     Export {

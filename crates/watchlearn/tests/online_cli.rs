@@ -146,7 +146,8 @@ fn sqil_and_raq_train_resume_and_are_compared() {
         "{stdout}"
     );
     assert!(table.with_extension("json").is_file() && table.with_extension("md").is_file());
-    // SQIL runs are policies for `eval` too.
+    // SQIL runs are policies for `eval` too, with rollout GIFs.
+    let eval_out = r.join("eval");
     ok(&watchlearn(&[
         "-q",
         "--config",
@@ -157,8 +158,21 @@ fn sqil_and_raq_train_resume_and_are_compared() {
         "--offsets",
         "0",
         "--trials",
+        "2",
+        "--gifs",
         "1",
+        "--gif-camera",
+        "front",
+        "--out",
+        s(&eval_out),
     ]));
+    let gifs: Vec<String> = std::fs::read_dir(r.join("eval-gifs"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().to_string())
+        .collect();
+    assert_eq!(gifs, vec!["0-sqil-0cm-trial0.gif"]);
+    let gif = image::open(r.join("eval-gifs").join(&gifs[0])).unwrap();
+    assert_eq!((gif.width(), gif.height()), (16, 16));
 
     let err = stderr_line(&watchlearn(&[
         "-q",

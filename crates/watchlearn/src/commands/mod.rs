@@ -187,21 +187,23 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             trials,
             batch,
             out,
+            gifs,
         } => {
             let runtime = runtime()?;
             let env = env_config(&config, TaskKind::Place, Embodiment::Robot, None);
             let threads = std::thread::available_parallelism().map_or(2, |n| n.get());
-            online::compare_command(
-                &env,
-                &runs,
-                &offsets,
+            let request = policy::EvalRequest {
+                policies: runs.iter().map(|r| r.display().to_string()).collect(),
+                task: None,
+                offsets_cm: offsets,
                 trials,
                 batch,
+                json: false,
                 out,
-                &runtime,
-                threads,
-                cli.global.quiet,
-            )
+                gifs,
+                gif_camera: None,
+            };
+            online::compare_command(&env, &runs, &request, &runtime, threads, cli.global.quiet)
         }
         Command::Eval {
             policies,
@@ -211,6 +213,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             batch,
             out,
             json,
+            gifs,
+            gif_camera,
         } => {
             let runtime = runtime()?;
             let env = env_config(
@@ -227,6 +231,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 batch,
                 json,
                 out,
+                gifs,
+                gif_camera,
             };
             let threads = std::thread::available_parallelism().map_or(2, |n| n.get());
             policy::eval_command(&env, &request, &runtime, threads, cli.global.quiet)

@@ -636,14 +636,10 @@ pub(crate) fn trained_steps(dir: &Path) -> anyhow::Result<(Method, u64)> {
 
 /// `watchlearn compare`: the paper's Table 5 — online runs evaluated on the same seeds (each
 /// at its best checkpoint), after a line per run with the steps it trained for.
-#[allow(clippy::too_many_arguments)]
 pub fn compare_command(
     base: &EnvConfig,
     runs: &[PathBuf],
-    offsets: &[f64],
-    trials: usize,
-    batch: usize,
-    out: Option<PathBuf>,
+    request: &super::policy::EvalRequest,
     runtime: &Runtime,
     threads: usize,
     quiet: bool,
@@ -664,14 +660,5 @@ pub fn compare_command(
         ));
     }
     crate::output::print(&format!("step budgets: {}\n", budgets.join("; ")))?;
-    let request = super::policy::EvalRequest {
-        policies: runs.iter().map(|r| r.display().to_string()).collect(),
-        task: None,
-        offsets_cm: offsets.to_vec(),
-        trials,
-        batch,
-        json: false,
-        out,
-    };
-    super::policy::eval_command(base, &request, runtime, threads, quiet)
+    super::policy::eval_command(base, request, runtime, threads, quiet)
 }

@@ -440,6 +440,9 @@ pub struct EvalRequest {
     pub batch: usize,
     pub json: bool,
     pub out: Option<PathBuf>,
+    /// Rollout GIFs of the first `gifs` trials per policy and offset (needs `out`).
+    pub gifs: usize,
+    pub gif_camera: Option<String>,
 }
 
 /// `watchlearn eval`: the robustness table of every `--policy`, same seeds for all.
@@ -453,8 +456,18 @@ pub fn eval_command(
     let mut cells: Vec<CellResult> = Vec::new();
     // `oracle` without --task takes the task of a BC run evaluated with it.
     let mut known: Option<TrainedOn> = None;
-    for spec in &request.policies {
-        let names: Vec<&str> = base.cameras.views.iter().map(|v| v.name()).collect();
+    if request.gifs > 0 && request.out.is_none() {
+        bail!("--gifs needs --out (the GIFs go beside it)");
+    }
+    let names: Vec<&str> = base.cameras.views.iter().map(|v| v.name()).collect();
+    let gif_view = match &request.gif_camera {
+        Some(c) => names
+            .iter()
+            .position(|n| n == c)
+            .with_context(|| format!("--gif-camera {c}: not one of {names:?}"))?,
+        None => 0,
+    };
+    for (p, spec) in request.policies.iter().enumerate() {
         let (mut controller, shape) = controller(spec, &names, runtime)?;
         let mut env = base.clone();
         env.embodiment = watchlearn_sim::embodiment::Embodiment::Robot;
@@ -481,7 +494,9 @@ pub fn eval_command(
             "episodes",
             quiet,
         );
-        let result = watchlearn_eval::evaluate(
+        let mut frames: std::collections::BTreeMap<(usize, usize), Vec<image::RgbImage>> =
+            Default::default();
+        let result = watchlearn_eval::evaluate_observed(
             &env,
             controller.as_mut(),
             &request.offsets_cm,
@@ -490,8 +505,42 @@ pub fn eval_command(
             request.batch,
             threads,
             || bar.inc(1),
+            |offset, trial, obs| {
+                if trial < request.gifs {
+                    let o = request
+                        .offsets_cm
+                        .iter()
+                        .position(|x| *x == offset)
+                        .unwrap_or(0);
+                    let v = &obs.views[gif_view];
+                    if let Some(img) =
+                        image::RgbImage::from_raw(v.width as u32, v.height as u32, v.rgb.clone())
+                    {
+                        frames.entry((o, trial)).or_default().push(img);
+                    }
+                }
+            },
         )?;
         bar.finish_and_clear();
+        if let (Some(out), false) = (&request.out, frames.is_empty()) {
+            let dir = out.with_file_name(format!(
+                "{}-gifs",
+                out.file_name()
+                    .map_or("eval".into(), |n| n.to_string_lossy())
+            ));
+            std::fs::create_dir_all(&dir)
+                .with_context(|| format!("cannot create {}", dir.display()))?;
+            let name = result
+                .first()
+                .map_or("policy".into(), |c| slug(&c.controller));
+            for ((o, trial), images) in frames {
+                let path = dir.join(format!(
+                    "{p}-{name}-{}cm-trial{trial}.gif",
+                    request.offsets_cm[o]
+                ));
+                super::sim::write_gif(&path, images.into_iter().map(Ok), 50)?;
+            }
+        }
         cells.extend(result);
     }
     let table = watchlearn_eval::markdown_table(&cells);
@@ -511,4 +560,16 @@ pub fn eval_command(
             runtime.seed + request.trials as u64 - 1
         ))
     }
+}
+
+/// A file-name-safe short name of a controller label: its first word, lowercase.
+fn slug(label: &str) -> String {
+    label
+        .split_whitespace()
+        .next()
+        .unwrap_or("policy")
+        .chars()
+        .filter(char::is_ascii_alphanumeric)
+        .collect::<String>()
+        .to_lowercase()
 }

@@ -94,6 +94,37 @@ pub fn render(
     ))
 }
 
+/// An animated GIF of `frames`, looping, `delay_ms` per frame. Written to a temporary name
+/// and renamed, so a failed run leaves no broken GIF.
+pub(crate) fn write_gif(
+    out: &Path,
+    frames: impl Iterator<Item = anyhow::Result<image::RgbImage>>,
+    delay_ms: u32,
+) -> anyhow::Result<()> {
+    let temp = out.with_extension("gif.partial");
+    let file =
+        std::fs::File::create(&temp).with_context(|| format!("cannot write {}", temp.display()))?;
+    let result = (|| -> anyhow::Result<()> {
+        let mut encoder = GifEncoder::new_with_speed(std::io::BufWriter::new(file), 10);
+        encoder.set_repeat(Repeat::Infinite)?;
+        for rgb in frames {
+            let rgba: RgbaImage = image::DynamicImage::ImageRgb8(rgb?).to_rgba8();
+            encoder.encode_frame(Frame::from_parts(
+                rgba,
+                0,
+                0,
+                Delay::from_numer_denom_ms(delay_ms, 1),
+            ))?;
+        }
+        Ok(())
+    })();
+    if let Err(err) = result {
+        let _ = std::fs::remove_file(&temp);
+        return Err(err.context(format!("writing {}", out.display())));
+    }
+    std::fs::rename(&temp, out).with_context(|| format!("cannot write {}", out.display()))
+}
+
 /// `watchlearn sim gif EPISODE_DIR`: an animated GIF of one camera of an episode.
 pub fn gif(
     episode_dir: &Path,
@@ -115,30 +146,10 @@ pub fn gif(
     );
     let every = every.max(1);
     let delay_ms = (1000.0 * every as f64 / episode.meta.fps).round() as u32;
-    // Written to a temporary name and renamed, so a failed run leaves no broken GIF.
-    let temp = out.with_extension("gif.partial");
-    let file =
-        std::fs::File::create(&temp).with_context(|| format!("cannot write {}", temp.display()))?;
-    let result = (|| -> anyhow::Result<()> {
-        let mut encoder = GifEncoder::new_with_speed(std::io::BufWriter::new(file), 10);
-        encoder.set_repeat(Repeat::Infinite)?;
-        for i in (0..episode.len()).step_by(every) {
-            let rgb = episode.rgb(&camera, i)?;
-            let rgba: RgbaImage = image::DynamicImage::ImageRgb8(rgb).to_rgba8();
-            encoder.encode_frame(Frame::from_parts(
-                rgba,
-                0,
-                0,
-                Delay::from_numer_denom_ms(delay_ms, 1),
-            ))?;
-        }
-        Ok(())
-    })();
-    if let Err(err) = result {
-        let _ = std::fs::remove_file(&temp);
-        return Err(err.context(format!("writing {}", out.display())));
-    }
-    std::fs::rename(&temp, &out).with_context(|| format!("cannot write {}", out.display()))?;
+    let frames = (0..episode.len())
+        .step_by(every)
+        .map(|i| episode.rgb(&camera, i).map_err(anyhow::Error::from));
+    write_gif(&out, frames, delay_ms)?;
     crate::output::println(&format!(
         "wrote {} ({} frames of camera {camera})",
         out.display(),
