@@ -547,28 +547,15 @@ fn truncate_csv(path: &Path, episodes: usize) -> anyhow::Result<()> {
 fn plot_curve(csv: &Path, png: &Path, label: &str) -> anyhow::Result<()> {
     use crate::plots::{Series, line_panels, read_csv_rows};
     let rows = read_csv_rows(csv)?;
-    let points = |col: usize| rows.iter().map(|r| (r[1], r[col])).collect::<Vec<_>>();
+    let points = rows.iter().map(|r| (r[1], r[4])).collect::<Vec<_>>();
     line_panels(
         png,
         "environment steps",
-        &[
-            (
-                "success rate of the last episodes",
-                "success rate",
-                vec![Series {
-                    label,
-                    points: points(4),
-                }],
-            ),
-            (
-                "episode length",
-                "steps",
-                vec![Series {
-                    label,
-                    points: points(2),
-                }],
-            ),
-        ],
+        &[(
+            "success rate of the last episodes",
+            "success rate",
+            vec![Series { label, points }],
+        )],
     )
 }
 
