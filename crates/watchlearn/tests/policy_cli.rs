@@ -105,7 +105,7 @@ fn bc_trains_resumes_and_is_evaluated_against_its_floor_and_the_oracle() {
     );
     let err = stderr_line(&watchlearn(&["eval", "--policy", s(r), "--trials", "1"]));
     assert!(
-        err.contains("expected oracle, blind:RUN or a `bc train` run"),
+        err.contains("expected oracle, blind:RUN, a `bc train` run"),
         "{err}"
     );
     let err = stderr_line(&watchlearn(&[
