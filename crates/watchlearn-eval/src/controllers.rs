@@ -3,7 +3,7 @@
 
 use tch::{Device, Kind, Tensor};
 use watchlearn_policy::{ActionNormaliser, BcPolicy, BlindReplay};
-use watchlearn_sim::env::{Env, Obs};
+use watchlearn_sim::env::{CameraView, Env, Obs};
 
 /// Chooses one action per environment from the current observations (batched).
 pub trait Controller {
@@ -51,17 +51,16 @@ pub struct BcController {
     pub label: String,
 }
 
+/// One camera's RGB8 image as a uint8 tensor 3×H×W.
+pub fn view_rgb(v: &CameraView) -> Tensor {
+    Tensor::from_slice(&v.rgb)
+        .view([v.height as i64, v.width as i64, 3])
+        .permute([2, 0, 1])
+}
+
 /// RGB8 views of all environments as one N×3×H×W tensor in [0, 1].
 fn stack_views(obs: &[Obs], view: usize, device: Device) -> Tensor {
-    let images: Vec<Tensor> = obs
-        .iter()
-        .map(|o| {
-            let v = &o.views[view];
-            Tensor::from_slice(&v.rgb)
-                .view([v.height as i64, v.width as i64, 3])
-                .permute([2, 0, 1])
-        })
-        .collect();
+    let images: Vec<Tensor> = obs.iter().map(|o| view_rgb(&o.views[view])).collect();
     (Tensor::stack(&images, 0).to_kind(Kind::Float) / 255.0).to_device(device)
 }
 

@@ -5,20 +5,12 @@ use tch::{Device, Kind, Tensor};
 use watchlearn_policy::{EnvStep, Environment, FrameStack, ObservationSpec, Sac};
 use watchlearn_sim::env::{Env, EnvConfig, EnvError, Obs};
 
-use crate::controllers::Controller;
+use crate::controllers::{Controller, view_rgb};
 
 /// The views at `views` (indices into `Obs::views`) as one uint8 tensor 3·V×S×S, views in
 /// that order, RGB within each.
 pub fn observation_frame(obs: &Obs, views: &[usize]) -> Tensor {
-    let images: Vec<Tensor> = views
-        .iter()
-        .map(|&i| {
-            let v = &obs.views[i];
-            Tensor::from_slice(&v.rgb)
-                .view([v.height as i64, v.width as i64, 3])
-                .permute([2, 0, 1])
-        })
-        .collect();
+    let images: Vec<Tensor> = views.iter().map(|&i| view_rgb(&obs.views[i])).collect();
     Tensor::cat(&images, 0)
 }
 

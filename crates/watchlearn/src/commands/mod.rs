@@ -203,7 +203,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 gifs,
                 gif_camera: None,
             };
-            online::compare_command(&env, &runs, &request, &runtime, threads, cli.global.quiet)
+            online::compare_command(&env, &request, &runtime, threads, cli.global.quiet)
         }
         Command::Eval {
             policies,

@@ -565,11 +565,7 @@ pub(crate) fn controller(
     env_cameras: &[&str],
     runtime: &Runtime,
 ) -> anyhow::Result<(SacController, TaskKind, u32)> {
-    let path = dir.join(ONLINE_JSON);
-    let text = std::fs::read_to_string(&path)
-        .with_context(|| format!("cannot read {}", path.display()))?;
-    let run: OnlineRun = serde_json::from_str(&text)
-        .with_context(|| format!("{}: not an online run", path.display()))?;
+    let (path, run) = read_run(dir)?;
     let views = run
         .cameras
         .iter()
@@ -613,26 +609,32 @@ pub(crate) fn is_online_run(dir: &Path) -> bool {
 
 /// Steps an online run has trained for (its budget so far).
 pub(crate) fn trained_steps(dir: &Path) -> anyhow::Result<(Method, u64)> {
+    let (_, run) = read_run(dir)?;
+    Ok((run.method, run.progress.steps))
+}
+
+/// An online run's `online.json` (its path, for messages, and its contents).
+fn read_run(dir: &Path) -> anyhow::Result<(PathBuf, OnlineRun)> {
     let path = dir.join(ONLINE_JSON);
     let text = std::fs::read_to_string(&path)
         .with_context(|| format!("cannot read {}", path.display()))?;
     let run: OnlineRun = serde_json::from_str(&text)
         .with_context(|| format!("{}: not an online run", path.display()))?;
-    Ok((run.method, run.progress.steps))
+    Ok((path, run))
 }
 
 /// `watchlearn compare`: the paper's Table 5 — online runs evaluated on the same seeds (each
 /// at its best checkpoint), after a line per run with the steps it trained for.
+/// The runs are `request.policies`.
 pub fn compare_command(
     base: &EnvConfig,
-    runs: &[PathBuf],
     request: &super::policy::EvalRequest,
     runtime: &Runtime,
     threads: usize,
     quiet: bool,
 ) -> anyhow::Result<()> {
     let mut budgets = Vec::new();
-    for dir in runs {
+    for dir in request.policies.iter().map(Path::new) {
         if !is_online_run(dir) {
             bail!(
                 "--run {}: no {ONLINE_JSON} (expected a `sqil train` or `raq train` run)",
