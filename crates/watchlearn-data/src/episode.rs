@@ -23,6 +23,8 @@ use watchlearn_geometry::{CameraIntrinsics, CameraPose};
 
 pub const FORMAT_NAME: &str = "watchlearn-episode";
 pub const FORMAT_VERSION: u32 = 1;
+/// The tracked keypoints, in the order of every keypoint array of the format.
+pub const KEYPOINT_NAMES: [&str; 3] = ["wrist", "thumb_tip", "index_tip"];
 const META_FILE: &str = "meta.json";
 const FRAMES_FILE: &str = "frames.jsonl";
 /// Prefix of in-progress episode directories (never listed as episodes).
@@ -207,6 +209,10 @@ pub struct FrameRecord {
     pub keypoints_2d: BTreeMap<String, Vec<Keypoint2dRecord>>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub success: Option<bool>,
+    /// Sensor timestamps of the frame's sources (e.g. `color`, `depth`), ns on the recording's
+    /// clock; real recordings only.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub stamps_ns: BTreeMap<String, u64>,
 }
 
 fn frame_file(dir: &Path, camera: &str, stream: &str, index: usize) -> PathBuf {
