@@ -483,6 +483,52 @@ impl Episode {
         Ok((path, image))
     }
 
+    /// The actions executed after each frame but the last, as recorded (simulated episodes).
+    pub fn recorded_actions(&self) -> Vec<Vec<f64>> {
+        self.frames.iter().filter_map(|f| f.action.clone()).collect()
+    }
+
+    /// The actions `keypoints track` derived from `camera` (`actions_<camera>.json`), one per
+    /// frame but the last.
+    pub fn tracked_actions(&self, camera: &str) -> Result<Vec<Vec<f64>>, DataError> {
+        #[derive(Deserialize)]
+        struct Tracked {
+            actions: Vec<Vec<f64>>,
+        }
+        let path = self.dir.join(format!("actions_{camera}.json"));
+        let text = fs::read_to_string(&path).map_err(|cause| {
+            if cause.kind() == std::io::ErrorKind::NotFound {
+                format_err(&path, "missing (run `keypoints track` on the episode first)")
+            } else {
+                DataError::Io {
+                    path: path.clone(),
+                    cause,
+                }
+            }
+        })?;
+        let tracked: Tracked = serde_json::from_str(&text).map_err(|cause| DataError::Json {
+            path: path.clone(),
+            line: cause.line(),
+            cause,
+        })?;
+        if tracked.actions.len() + 1 != self.frames.len() {
+            return Err(format_err(
+                &path,
+                format!(
+                    "{} actions for {} frames (expected one per frame but the last)",
+                    tracked.actions.len(),
+                    self.frames.len()
+                ),
+            ));
+        }
+        Ok(tracked.actions)
+    }
+
+    /// The PNG file of frame `index` of `camera`'s `stream` (`rgb`, `depth`, `translated`, …).
+    pub fn frame_path(&self, camera: &str, stream: &str, index: usize) -> PathBuf {
+        frame_file(&self.dir, camera, stream, index)
+    }
+
     pub fn rgb(&self, camera: &str, index: usize) -> Result<RgbImage, DataError> {
         let (path, image) = self.load(camera, "rgb", index)?;
         match image {

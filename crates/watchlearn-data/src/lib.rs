@@ -5,6 +5,7 @@
 //! libtorch: real recordings (RealSense bags, image folders) become episodes here too, so the
 //! format names tasks, embodiments and cameras as plain strings.
 
+pub mod check;
 pub mod coco;
 pub mod episode;
 pub mod labelled;

@@ -153,10 +153,20 @@ pub enum Command {
         #[arg(long)]
         gif_camera: Option<String>,
     },
+    /// Bring real recordings in as episodes (RealSense bags, image folders).
+    Import {
+        #[command(subcommand)]
+        action: ImportAction,
+    },
     /// Convert data to the field's standard formats.
     Export {
         #[command(subcommand)]
         action: ExportAction,
+    },
+    /// Inspect and validate episodes and datasets.
+    Data {
+        #[command(subcommand)]
+        action: DataAction,
     },
     /// Performance measurements against reference implementations.
     Bench {
@@ -521,6 +531,62 @@ pub enum BcAction {
     },
 }
 
+/// What a real recording is of, shared by the importers.
+#[derive(Debug, Args)]
+pub struct RecordingArgs {
+    /// The episode directory to create (must not exist).
+    #[arg(long, value_name = "EPISODE_DIR")]
+    pub out: PathBuf,
+    /// Name of the camera in the episode (`keypoints track --camera` uses it).
+    #[arg(long, default_value = "realsense")]
+    pub camera: String,
+    /// What the recording shows (free text; `place` and `pour` are the simulator's tasks).
+    #[arg(long, default_value = "unknown")]
+    pub task: String,
+    /// Who demonstrates: human or robot.
+    #[arg(long, default_value = "human")]
+    pub embodiment: String,
+    /// The camera's pose in the robot frame, JSON {"pos": [x, y, z], "quat_xyzw": [x, y, z, w]}
+    /// (default identity: tracked actions then come out in camera axes).
+    #[arg(long, value_name = "FILE")]
+    pub camera_pose: Option<PathBuf>,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum ImportAction {
+    /// A RealSense .bag (rosbag v1): colour, depth registered to colour, intrinsics, stamps.
+    Bag {
+        /// The .bag file.
+        file: PathBuf,
+        #[command(flatten)]
+        recording: RecordingArgs,
+    },
+    /// A folder with rgb/ (PNG/JPEG), depth/ (16-bit PNG, registered to colour) and
+    /// intrinsics.json|yaml (fx, fy, cx, cy, width, height, depth_scale; OpenCV pixel centres).
+    Folder {
+        /// The folder.
+        dir: PathBuf,
+        #[command(flatten)]
+        recording: RecordingArgs,
+        /// Frame rate of the sequence.
+        #[arg(long, default_value_t = 20.0)]
+        fps: f64,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+pub enum DataAction {
+    /// Validate an episode or a dataset: frames per stream, image sizes and types, intrinsics,
+    /// valid depth, timestamps. Exits non-zero when something is wrong.
+    Check {
+        /// An episode or a folder of episodes.
+        dir: PathBuf,
+        /// Print the findings as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
 #[derive(Debug, Subcommand)]
 pub enum ExportAction {
     /// Keypoint labels as COCO keypoint JSON (from `sim images` folders or episodes).
@@ -532,6 +598,28 @@ pub enum ExportAction {
         /// The JSON file to write; image paths in it are relative to its folder.
         #[arg(long, value_name = "FILE")]
         out: PathBuf,
+    },
+    /// Episodes as a LeRobotDataset v3.0 (images inside the parquet files), for LeRobot's
+    /// `LeRobotDataset(repo_id, root=DIR)`.
+    Lerobot {
+        /// Episodes or folders of episodes (repeatable).
+        #[arg(required = true)]
+        demos: Vec<PathBuf>,
+        /// The dataset directory to create.
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        /// Cameras to export (repeatable; default: all of the first episode's).
+        #[arg(long = "camera")]
+        cameras: Vec<String>,
+        /// Frames to export: the recorded colour frames or the translated ones.
+        #[arg(long, value_enum, default_value_t = crate::commands::policy::ImageSource::Rgb)]
+        images: crate::commands::policy::ImageSource,
+        /// Actions to export: the recorded ones or those tracked from keypoints.
+        #[arg(long, value_enum, default_value_t = crate::commands::policy::ActionSource::Truth)]
+        actions: crate::commands::policy::ActionSource,
+        /// The camera whose tracked actions to export (with --actions keypoints).
+        #[arg(long, default_value = "front")]
+        action_camera: String,
     },
 }
 

@@ -95,6 +95,7 @@ fn frame_record(obs: &Obs, action: Option<Vec<f64>>) -> FrameRecord {
             })
             .collect(),
         success: Some(s.success),
+        stamps_ns: Default::default(),
     }
 }
 

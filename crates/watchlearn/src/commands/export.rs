@@ -48,3 +48,46 @@ pub fn coco(data: &[PathBuf], out: &Path) -> anyhow::Result<()> {
         out.display()
     ))
 }
+
+/// `watchlearn export lerobot`: episodes as a LeRobotDataset v3.0.
+pub fn lerobot(
+    demos: &[PathBuf],
+    out: &Path,
+    cameras: Vec<String>,
+    images: super::policy::ImageSource,
+    actions: super::policy::ActionSource,
+    action_camera: String,
+    quiet: bool,
+) -> anyhow::Result<()> {
+    use watchlearn_interop::lerobot::{
+        ActionStream, ImageStream, LeRobotExportOptions, export_lerobot,
+    };
+    let episodes = super::policy::episode_dirs(demos)?;
+    let options = LeRobotExportOptions {
+        cameras,
+        images: match images {
+            super::policy::ImageSource::Rgb => ImageStream::Rgb,
+            super::policy::ImageSource::Translated => ImageStream::Translated,
+        },
+        actions: match actions {
+            super::policy::ActionSource::Truth => ActionStream::Recorded,
+            super::policy::ActionSource::Keypoints => ActionStream::Tracked {
+                camera: action_camera,
+            },
+        },
+        ..LeRobotExportOptions::default()
+    };
+    let bar = crate::progress::bar(episodes.len() as u64, "export", quiet);
+    let report = export_lerobot(&episodes, out, &options, &mut |done, _| {
+        bar.set_position(done as u64)
+    })?;
+    bar.finish_and_clear();
+    crate::output::println(&format!(
+        "{}: LeRobotDataset v3.0, {} episodes, {} frames in {} data file(s); features: {}",
+        out.display(),
+        report.episodes,
+        report.frames,
+        report.data_files,
+        report.features.join(", ")
+    ))
+}

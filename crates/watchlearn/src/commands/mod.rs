@@ -2,8 +2,10 @@
 //! calls a library. Commands without learning never initialise libtorch or a device.
 
 mod bench;
+mod data;
 pub mod demos;
 mod export;
+mod import;
 mod info;
 pub mod keypoints;
 mod online;
@@ -21,7 +23,7 @@ use watchlearn_sim::env::EnvConfig;
 use watchlearn_sim::task::TaskKind;
 
 use crate::cli::{
-    BcAction, BenchAction, Cli, Command, ConfigAction, DemosAction, ExportAction, KeypointsAction,
+    BcAction, BenchAction, Cli, Command, ConfigAction, DataAction, DemosAction, ExportAction, KeypointsAction,
     RaqAction, RenderArgs, RobotAction, SimAction, SqilAction, TranslateAction,
 };
 use crate::config::Config;
@@ -240,6 +242,29 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Export {
             action: ExportAction::Coco { data, out },
         } => export::coco(&data, &out),
+        Command::Export {
+            action:
+                ExportAction::Lerobot {
+                    demos,
+                    out,
+                    cameras,
+                    images,
+                    actions,
+                    action_camera,
+                },
+        } => export::lerobot(
+            &demos,
+            &out,
+            cameras,
+            images,
+            actions,
+            action_camera,
+            cli.global.quiet,
+        ),
+        Command::Import { action } => import::run(action, cli.global.quiet),
+        Command::Data {
+            action: DataAction::Check { dir, json },
+        } => data::check_command(&dir, json),
         Command::Bench {
             action:
                 BenchAction::Translate {

@@ -131,7 +131,7 @@ fn load_demo_sequences(
             .iter()
             .map(|c| c.name.clone())
             .collect();
-        let actions = episode_actions(&path, &episode, run.actions, &run.action_camera)?;
+        let actions = episode_actions(&episode, run.actions, &run.action_camera)?;
         let steps = actions.len().min(episode.len().saturating_sub(1));
         if steps == 0 {
             bail!("{}: no actions", path.display());

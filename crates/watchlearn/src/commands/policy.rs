@@ -84,34 +84,15 @@ pub(crate) fn episode_dirs(dirs: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
     Ok(all)
 }
 
-fn tracked_actions(episode: &Path, camera: &str) -> anyhow::Result<Vec<Vec<f64>>> {
-    let path = episode.join(format!("actions_{camera}.json"));
-    let text = std::fs::read_to_string(&path).with_context(|| {
-        format!(
-            "cannot read {} (run `keypoints track` on the episode first)",
-            path.display()
-        )
-    })?;
-    let value: serde_json::Value =
-        serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
-    serde_json::from_value(value["actions"].clone())
-        .with_context(|| format!("{}: no \"actions\" list of numbers", path.display()))
-}
-
 /// An episode's actions from `source` (the recorded ones, or tracked ones of `camera`).
 pub(crate) fn episode_actions(
-    path: &Path,
     episode: &Episode,
     source: ActionSource,
     camera: &str,
 ) -> anyhow::Result<Vec<Vec<f64>>> {
     Ok(match source {
-        ActionSource::Truth => episode
-            .frames
-            .iter()
-            .filter_map(|f| f.action.clone())
-            .collect(),
-        ActionSource::Keypoints => tracked_actions(path, camera)?,
+        ActionSource::Truth => episode.recorded_actions(),
+        ActionSource::Keypoints => episode.tracked_actions(camera)?,
     })
 }
 
@@ -176,7 +157,7 @@ fn load_demos(
                 path.display()
             );
         }
-        let acts = episode_actions(&path, &episode, actions, action_camera)?;
+        let acts = episode_actions(&episode, actions, action_camera)?;
         let steps = acts.len().min(episode.len().saturating_sub(1));
         if steps == 0 {
             bail!("{}: no actions", path.display());
@@ -395,7 +376,7 @@ fn controller(
     if blind {
         let loaded_actions: Vec<Vec<Vec<f64>>> = episode_dirs(&run.demos)?
             .iter()
-            .map(|p| episode_actions(p, &Episode::open(p)?, run.actions, &run.action_camera))
+            .map(|p| episode_actions(&Episode::open(p)?, run.actions, &run.action_camera))
             .collect::<anyhow::Result<_>>()?;
         let replay = BlindReplay::from_demonstrations(&loaded_actions);
         return Ok((Box::new(BlindController(replay)), shape));
