@@ -158,7 +158,10 @@ pub fn check_episode(dir: &Path) -> EpisodeCheck {
                 findings.push(finding(
                     Severity::Warning,
                     &meta_path,
-                    format!("camera '{}': horizontal field of view {hfov:.0}° is implausible", camera.name),
+                    format!(
+                        "camera '{}': horizontal field of view {hfov:.0}° is implausible",
+                        camera.name
+                    ),
                 ));
             }
             if !(0.5..=2.0).contains(&(k.fx / k.fy)) {
@@ -183,7 +186,10 @@ pub fn check_episode(dir: &Path) -> EpisodeCheck {
             findings.push(finding(
                 Severity::Error,
                 &meta_path,
-                format!("camera '{}': depth_scale_m {}", camera.name, camera.depth_scale_m),
+                format!(
+                    "camera '{}': depth_scale_m {}",
+                    camera.name, camera.depth_scale_m
+                ),
             ));
         }
 
@@ -296,7 +302,10 @@ pub fn check_episode(dir: &Path) -> EpisodeCheck {
     // Time: strictly increasing, at about the stated rate; sensor stamps monotonic.
     let frames_path = dir.join("frames.jsonl");
     let times: Vec<f64> = episode.frames.iter().map(|f| f.time_s).collect();
-    if let Some(i) = times.windows(2).position(|w| !(w[1] > w[0])) {
+    if let Some(i) = times
+        .windows(2)
+        .position(|w| w[1].partial_cmp(&w[0]) != Some(std::cmp::Ordering::Greater))
+    {
         findings.push(finding(
             Severity::Error,
             &frames_path,
@@ -333,8 +342,11 @@ pub fn check_episode(dir: &Path) -> EpisodeCheck {
             ));
         }
     }
-    let streams: std::collections::BTreeSet<&String> =
-        episode.frames.iter().flat_map(|f| f.stamps_ns.keys()).collect();
+    let streams: std::collections::BTreeSet<&String> = episode
+        .frames
+        .iter()
+        .flat_map(|f| f.stamps_ns.keys())
+        .collect();
     for stream in streams {
         let stamps: Vec<Option<u64>> = episode
             .frames

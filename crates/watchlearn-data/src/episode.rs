@@ -485,7 +485,10 @@ impl Episode {
 
     /// The actions executed after each frame but the last, as recorded (simulated episodes).
     pub fn recorded_actions(&self) -> Vec<Vec<f64>> {
-        self.frames.iter().filter_map(|f| f.action.clone()).collect()
+        self.frames
+            .iter()
+            .filter_map(|f| f.action.clone())
+            .collect()
     }
 
     /// The actions `keypoints track` derived from `camera` (`actions_<camera>.json`), one per
@@ -498,7 +501,10 @@ impl Episode {
         let path = self.dir.join(format!("actions_{camera}.json"));
         let text = fs::read_to_string(&path).map_err(|cause| {
             if cause.kind() == std::io::ErrorKind::NotFound {
-                format_err(&path, "missing (run `keypoints track` on the episode first)")
+                format_err(
+                    &path,
+                    "missing (run `keypoints track` on the episode first)",
+                )
             } else {
                 DataError::Io {
                     path: path.clone(),

@@ -127,7 +127,11 @@ pub fn align_depth_to_color(
         color_stream.intrinsics.width as usize,
         color_stream.intrinsics.height as usize,
     );
-    assert_eq!(depth.len(), dw * dh, "depth buffer does not match its intrinsics");
+    assert_eq!(
+        depth.len(),
+        dw * dh,
+        "depth buffer does not match its intrinsics"
+    );
     let mut out = vec![0u16; cw * ch];
     let to_color_px = |u: f64, v: f64, z: f64| -> Option<([f64; 2], f64)> {
         let p = depth_to_color * depth_stream.deproject(u, v, z);
@@ -176,7 +180,8 @@ pub fn align_depth_to_color(
                     Some((first as usize, last as usize))
                 } else {
                     let centre = ((lo + hi) / 2.0).floor();
-                    (centre >= 0.0 && centre < n as f64).then_some((centre as usize, centre as usize))
+                    (centre >= 0.0 && centre < n as f64)
+                        .then_some((centre as usize, centre as usize))
                 }
             };
             let (Some((u0, u1)), Some((v0, v1))) = (span(a[0], b[0], cw), span(a[1], b[1], ch))

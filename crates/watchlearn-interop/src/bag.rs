@@ -34,8 +34,8 @@ use std::path::{Path, PathBuf};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use rosbag::{ChunkRecord, MessageRecord, RosBag};
 use serde::Serialize;
-use watchlearn_data::{EpisodeMeta, EpisodeWriter, FORMAT_NAME, FORMAT_VERSION, FrameRecord};
 use watchlearn_data::{CameraMeta, PoseRecord};
+use watchlearn_data::{EpisodeMeta, EpisodeWriter, FORMAT_NAME, FORMAT_VERSION, FrameRecord};
 use watchlearn_geometry::{CameraIntrinsics, Distortion, StreamModel, align_depth_to_color};
 
 use crate::ros1::{CameraInfo, Image, Transform, decode_float32};
@@ -140,6 +140,8 @@ fn check_bag_header(path: &Path) -> Result<(), InteropError> {
         }
         at += 4 + field_len;
     }
+    let data_len = u32_at(end).ok_or_else(truncated)?;
+    let chunks_start = (end + 4 + data_len) as u64;
     match index_pos {
         None => Err(invalid(path, "bag header has no index_pos")),
         Some(0) => Err(invalid(
@@ -153,7 +155,10 @@ fn check_bag_header(path: &Path) -> Result<(), InteropError> {
                  (copy interrupted?)"
             ),
         )),
-        Some(pos) if (pos as usize) < end => Err(invalid(path, "bag header: index_pos is inside the header")),
+        Some(pos) if pos < chunks_start => Err(invalid(
+            path,
+            format!("bag header: index_pos {pos} lies inside the header (ends at {chunks_start})"),
+        )),
         Some(_) => Ok(()),
     }
 }
@@ -178,7 +183,9 @@ fn sensor_prefix(stream_prefix: &str) -> &str {
 fn pose_from_transform(t: &Transform) -> Result<Isometry3<f64>, String> {
     let [x, y, z, w] = t.rotation_xyzw;
     let norm = (x * x + y * y + z * z + w * w).sqrt();
-    if !(norm.is_finite() && (norm - 1.0).abs() < 1e-3) || t.translation.iter().any(|v| !v.is_finite()) {
+    if !(norm.is_finite() && (norm - 1.0).abs() < 1e-3)
+        || t.translation.iter().any(|v| !v.is_finite())
+    {
         return Err(format!(
             "extrinsic is not a rigid transform (quaternion norm {norm})"
         ));
@@ -228,7 +235,11 @@ fn dropped(frames: &[Frame]) -> usize {
         .windows(2)
         .map(|w| {
             let gap = (w[1].stamp_ns - w[0].stamp_ns) as f64 / period;
-            if gap > 1.5 { gap.round() as usize - 1 } else { 0 }
+            if gap > 1.5 {
+                gap.round() as usize - 1
+            } else {
+                0
+            }
         })
         .sum()
 }
@@ -347,7 +358,8 @@ pub fn import_bag(
             .map(|(_, p)| p.as_slice())
             .ok_or_else(|| invalid(bag_path, format!("no {what} for {stream}")))
     };
-    let decode_err = |topic: &str, e: &dyn std::fmt::Display| invalid(bag_path, format!("{topic}: {e}"));
+    let decode_err =
+        |topic: &str, e: &dyn std::fmt::Display| invalid(bag_path, format!("{topic}: {e}"));
 
     let color_info_payload = first_payload(&color.info, "camera_info", &color_prefix)?;
     let depth_info_payload = first_payload(&depth.info, "camera_info", &depth_prefix)?;
@@ -362,7 +374,8 @@ pub fn import_bag(
         let tf = Transform::decode(payload).map_err(|e| decode_err(prefix, &e))?;
         pose_from_transform(&tf).map_err(|e| decode_err(prefix, &e))
     };
-    let depth_to_color = extrinsic(color, &color_prefix)? * extrinsic(depth, &depth_prefix)?.inverse();
+    let depth_to_color =
+        extrinsic(color, &color_prefix)? * extrinsic(depth, &depth_prefix)?.inverse();
 
     let depth_sensor = sensor_prefix(&depth_prefix);
     let units_topic = depth_units_topics
@@ -382,26 +395,27 @@ pub fn import_bag(
     };
 
     // Image headers (stamp, seq) in time order; payloads kept for decoding at write time.
-    let frames_of = |topic: &str, records: Vec<(u64, Vec<u8>)>| -> Result<Vec<Frame>, InteropError> {
-        let mut frames = Vec::with_capacity(records.len());
-        for (record_time, payload) in records {
-            let header = Image::decode(&payload)
-                .map_err(|e| decode_err(topic, &e))?
-                .header;
-            let stamp_ns = if header.stamp_ns != 0 {
-                header.stamp_ns
-            } else {
-                record_time
-            };
-            frames.push(Frame {
-                stamp_ns,
-                seq: header.seq,
-                payload,
-            });
-        }
-        frames.sort_by_key(|f| f.stamp_ns);
-        Ok(frames)
-    };
+    let frames_of =
+        |topic: &str, records: Vec<(u64, Vec<u8>)>| -> Result<Vec<Frame>, InteropError> {
+            let mut frames = Vec::with_capacity(records.len());
+            for (record_time, payload) in records {
+                let header = Image::decode(&payload)
+                    .map_err(|e| decode_err(topic, &e))?
+                    .header;
+                let stamp_ns = if header.stamp_ns != 0 {
+                    header.stamp_ns
+                } else {
+                    record_time
+                };
+                frames.push(Frame {
+                    stamp_ns,
+                    seq: header.seq,
+                    payload,
+                });
+            }
+            frames.sort_by_key(|f| f.stamp_ns);
+            Ok(frames)
+        };
     let color_topic = color.image.clone().unwrap_or_default();
     let depth_topic = depth.image.clone().unwrap_or_default();
     let color_records = messages.remove(&color_topic).unwrap_or_default();
@@ -411,7 +425,11 @@ pub fn import_bag(
     let depth_frames = frames_of(&depth_topic, depth_records)?;
 
     let period_ns = median_period_ns(&color_frames);
-    let max_offset_ns = if period_ns > 0 { period_ns / 2 } else { u64::MAX };
+    let max_offset_ns = if period_ns > 0 {
+        period_ns / 2
+    } else {
+        u64::MAX
+    };
     let mut pairs = Vec::new();
     let mut used_depth = vec![false; depth_frames.len()];
     for (ci, c) in color_frames.iter().enumerate() {
@@ -496,8 +514,13 @@ pub fn import_bag(
         let raw_depth = depth_image
             .to_depth_u16()
             .map_err(|e| frame_err(&depth_topic, d.seq, e))?;
-        let aligned =
-            align_depth_to_color(&raw_depth, &depth_model, depth_units_m, &color_model, &depth_to_color);
+        let aligned = align_depth_to_color(
+            &raw_depth,
+            &depth_model,
+            depth_units_m,
+            &color_model,
+            &depth_to_color,
+        );
         let rgb = image::RgbImage::from_raw(cw, ch, rgb).expect("size checked above");
         let aligned = image::ImageBuffer::from_raw(cw, ch, aligned).expect("colour-sized");
         writer.write_images(&options.camera, &rgb, &aligned, None)?;
@@ -505,9 +528,12 @@ pub fn import_bag(
         report.max_pair_offset_ms = report.max_pair_offset_ms.max(offset_ms);
         writer.push_frame(FrameRecord {
             time_s: (c.stamp_ns - t0) as f64 / 1e9,
-            stamps_ns: [("color".to_string(), c.stamp_ns), ("depth".to_string(), d.stamp_ns)]
-                .into_iter()
-                .collect(),
+            stamps_ns: [
+                ("color".to_string(), c.stamp_ns),
+                ("depth".to_string(), d.stamp_ns),
+            ]
+            .into_iter()
+            .collect(),
             ..FrameRecord::default()
         })?;
         progress(n + 1, pairs.len());
@@ -532,7 +558,10 @@ pub fn import_bag(
             jitter: None,
             has_labels: false,
         }],
-        keypoint_names: watchlearn_data::KEYPOINT_NAMES.iter().map(|s| s.to_string()).collect(),
+        keypoint_names: watchlearn_data::KEYPOINT_NAMES
+            .iter()
+            .map(|s| s.to_string())
+            .collect(),
         action_names: Vec::new(),
         labels: BTreeMap::new(),
         units: EpisodeMeta::standard_units(),
@@ -569,7 +598,10 @@ mod tests {
             Some(("Depth", "/device_0/sensor_0/Depth_0", "tf/0"))
         );
         assert_eq!(split_stream_topic("/file_version"), None);
-        assert_eq!(sensor_prefix("/device_0/sensor_0/Depth_0"), "/device_0/sensor_0");
+        assert_eq!(
+            sensor_prefix("/device_0/sensor_0/Depth_0"),
+            "/device_0/sensor_0"
+        );
     }
 
     #[test]

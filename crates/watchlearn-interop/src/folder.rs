@@ -146,7 +146,10 @@ pub fn import_folder(
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<PathBuf, InteropError> {
     if !(options.fps.is_finite() && options.fps > 0.0) {
-        return Err(invalid(dir, format!("fps {} must be positive", options.fps)));
+        return Err(invalid(
+            dir,
+            format!("fps {} must be positive", options.fps),
+        ));
     }
     let intrinsics_path = find_intrinsics(dir)?;
     let intrinsics = FolderIntrinsics::read(&intrinsics_path)?;
@@ -190,7 +193,10 @@ pub fn import_folder(
                 ));
             }
         };
-        for (path, size) in [(rgb_path, rgb.dimensions()), (depth_path, depth.dimensions())] {
+        for (path, size) in [
+            (rgb_path, rgb.dimensions()),
+            (depth_path, depth.dimensions()),
+        ] {
             if size != (w, h) {
                 return Err(invalid(
                     path,
@@ -209,7 +215,11 @@ pub fn import_folder(
             let k = intrinsics.depth_scale * 1000.0;
             ImageBuffer::from_fn(w, h, |x, y| {
                 let mm = (f64::from(depth.get_pixel(x, y)[0]) * k).round();
-                Luma([if mm > f64::from(u16::MAX) { 0 } else { mm as u16 }])
+                Luma([if mm > f64::from(u16::MAX) {
+                    0
+                } else {
+                    mm as u16
+                }])
             })
         };
         writer.write_images(&options.camera, &rgb, &depth_mm, None)?;
@@ -222,7 +232,12 @@ pub fn import_folder(
     let file_names = |files: &[PathBuf]| -> Vec<String> {
         files
             .iter()
-            .map(|p| p.file_name().unwrap_or_default().to_string_lossy().into_owned())
+            .map(|p| {
+                p.file_name()
+                    .unwrap_or_default()
+                    .to_string_lossy()
+                    .into_owned()
+            })
             .collect()
     };
     let meta = EpisodeMeta {

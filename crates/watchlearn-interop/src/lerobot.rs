@@ -28,8 +28,7 @@ use std::sync::Arc;
 
 use arrow_array::builder::{BinaryBuilder, StringBuilder};
 use arrow_array::{
-    ArrayRef, FixedSizeListArray, Float32Array, Int64Array, RecordBatch, StringArray,
-    StructArray,
+    ArrayRef, FixedSizeListArray, Float32Array, Int64Array, RecordBatch, StringArray, StructArray,
 };
 use arrow_schema::{DataType, Field, Fields, Schema};
 use parquet::arrow::ArrowWriter;
@@ -280,7 +279,8 @@ impl VectorStats {
         for col in &mut per_dim {
             col.sort_by(f64::total_cmp);
         }
-        let stat = |f: &dyn Fn(&[f64]) -> f64| -> Vec<f64> { per_dim.iter().map(|c| f(c)).collect() };
+        let stat =
+            |f: &dyn Fn(&[f64]) -> f64| -> Vec<f64> { per_dim.iter().map(|c| f(c)).collect() };
         let mean = |c: &[f64]| c.iter().sum::<f64>() / c.len() as f64;
         let std = |c: &[f64]| {
             let m = mean(c);
@@ -404,7 +404,10 @@ pub fn export_lerobot(
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<LeRobotExportReport, InteropError> {
     if out.exists() {
-        return Err(invalid(out, "already exists; remove it or choose another --out"));
+        return Err(invalid(
+            out,
+            "already exists; remove it or choose another --out",
+        ));
     }
     let Some(first_dir) = episode_dirs.first() else {
         return Err(invalid(out, "no episodes to export"));
@@ -418,10 +421,9 @@ pub fn export_lerobot(
     let action_names = first.meta.action_names.clone();
     let action_dim = if action_names.is_empty() {
         match &options.actions {
-            ActionStream::Tracked { camera } => first
-                .tracked_actions(camera)?
-                .first()
-                .map_or(0, Vec::len),
+            ActionStream::Tracked { camera } => {
+                first.tracked_actions(camera)?.first().map_or(0, Vec::len)
+            }
             ActionStream::Recorded => 0,
         }
     } else {
@@ -533,7 +535,11 @@ fn write_dataset(
                 .iter()
                 .flat_map(|(_, e)| e.state.clone().unwrap_or_default())
                 .collect();
-            fields.push(Field::new("observation.state", vector_type(state_dim), true));
+            fields.push(Field::new(
+                "observation.state",
+                vector_type(state_dim),
+                true,
+            ));
             columns.push(vector_array(&state, state_dim).map_err(arrow_err(&path))?);
         }
         let actions: Vec<Vec<f32>> = pending
@@ -553,7 +559,9 @@ fn write_dataset(
                 task_index.push(task);
             }
         }
-        let index: Vec<i64> = (first_index..first_index + ts.len()).map(|i| i as i64).collect();
+        let index: Vec<i64> = (first_index..first_index + ts.len())
+            .map(|i| i as i64)
+            .collect();
         for (name, array) in [
             ("timestamp", Arc::new(Float32Array::from(ts)) as ArrayRef),
             ("frame_index", Arc::new(Int64Array::from(frame_index))),
@@ -569,14 +577,15 @@ fn write_dataset(
         for key in &image_keys {
             hf.insert(key.clone(), json!({"_type": "Image"}));
         }
-        let vector = |n: usize| {
-            json!({"feature": {"dtype": "float32", "_type": "Value"}, "length": n, "_type": "List"})
-        };
+        let vector = |n: usize| json!({"feature": {"dtype": "float32", "_type": "Value"}, "length": n, "_type": "List"});
         if has_state {
             hf.insert("observation.state".into(), vector(state_dim));
         }
         hf.insert("action".into(), vector(action_dim));
-        hf.insert("timestamp".into(), json!({"dtype": "float32", "_type": "Value"}));
+        hf.insert(
+            "timestamp".into(),
+            json!({"dtype": "float32", "_type": "Value"}),
+        );
         for k in ["frame_index", "episode_index", "index", "task_index"] {
             hf.insert(k.into(), json!({"dtype": "int64", "_type": "Value"}));
         }
@@ -621,7 +630,10 @@ fn write_dataset(
                     Some(s) if s != size => {
                         return Err(invalid(
                             &path,
-                            format!("{}×{} image, earlier frames are {}×{}", size.0, size.1, s.0, s.1),
+                            format!(
+                                "{}×{} image, earlier frames are {}×{}",
+                                size.0, size.1, s.0, s.1
+                            ),
                         ));
                     }
                     Some(_) => {}
@@ -629,13 +641,18 @@ fn write_dataset(
             }
         }
         if let Some(state) = &columns.state {
-            state_stats
-                .rows
-                .extend(state.iter().map(|r| r.iter().map(|&v| f64::from(v)).collect()));
+            state_stats.rows.extend(
+                state
+                    .iter()
+                    .map(|r| r.iter().map(|&v| f64::from(v)).collect()),
+            );
         }
-        action_stats
-            .rows
-            .extend(columns.actions.iter().map(|r| r.iter().map(|&v| f64::from(v)).collect()));
+        action_stats.rows.extend(
+            columns
+                .actions
+                .iter()
+                .map(|r| r.iter().map(|&v| f64::from(v)).collect()),
+        );
         if !tasks.contains(&columns.task) {
             tasks.push(columns.task.clone());
         }
@@ -651,7 +668,13 @@ fn write_dataset(
         pending_bytes += columns.images.iter().flatten().map(Vec::len).sum::<usize>();
         pending.push((ep, columns));
         if pending_bytes > DATA_FILE_TARGET_MB * 1024 * 1024 {
-            flush(&mut pending, file_index, file_first_index, &tasks, has_state.unwrap_or(false))?;
+            flush(
+                &mut pending,
+                file_index,
+                file_first_index,
+                &tasks,
+                has_state.unwrap_or(false),
+            )?;
             file_index += 1;
             file_first_index = total_frames;
             pending_bytes = 0;
@@ -662,7 +685,13 @@ fn write_dataset(
     let data_files = if pending.is_empty() {
         file_index
     } else {
-        flush(&mut pending, file_index, file_first_index, &tasks, has_state)?;
+        flush(
+            &mut pending,
+            file_index,
+            file_first_index,
+            &tasks,
+            has_state,
+        )?;
         file_index + 1
     };
 
@@ -688,7 +717,9 @@ fn write_dataset(
     let batch = RecordBatch::try_new(
         Arc::new(schema),
         vec![
-            Arc::new(Int64Array::from((0..tasks.len() as i64).collect::<Vec<_>>())),
+            Arc::new(Int64Array::from(
+                (0..tasks.len() as i64).collect::<Vec<_>>(),
+            )),
             Arc::new(StringArray::from(tasks.clone())),
         ],
     )
@@ -698,7 +729,9 @@ fn write_dataset(
     // meta/episodes: one row per episode.
     let episodes_path = root.join("meta/episodes/chunk-000/file-000.parquet");
     let int = |f: &dyn Fn(&EpisodeRow) -> usize| -> ArrayRef {
-        Arc::new(Int64Array::from(rows.iter().map(|r| f(r) as i64).collect::<Vec<_>>()))
+        Arc::new(Int64Array::from(
+            rows.iter().map(|r| f(r) as i64).collect::<Vec<_>>(),
+        ))
     };
     let mut task_builder = arrow_array::builder::ListBuilder::new(StringBuilder::new());
     for r in &rows {
@@ -722,8 +755,11 @@ fn write_dataset(
             .map(|(n, a)| Field::new(*n, a.data_type().clone(), true))
             .collect::<Vec<_>>(),
     );
-    let batch = RecordBatch::try_new(Arc::new(schema), columns.into_iter().map(|(_, a)| a).collect())
-        .map_err(arrow_err(&episodes_path))?;
+    let batch = RecordBatch::try_new(
+        Arc::new(schema),
+        columns.into_iter().map(|(_, a)| a).collect(),
+    )
+    .map_err(arrow_err(&episodes_path))?;
     write_parquet(&episodes_path, &batch)?;
 
     // meta/info.json and meta/stats.json.
@@ -768,11 +804,26 @@ fn write_dataset(
     for r in &rows {
         let task = tasks.iter().position(|t| *t == r.task).unwrap_or(0) as f64;
         for i in 0..r.length {
-            bookkeeping.entry("timestamp").or_default().push(vec![i as f64 / fps]);
-            bookkeeping.entry("frame_index").or_default().push(vec![i as f64]);
-            bookkeeping.entry("episode_index").or_default().push(vec![r.index as f64]);
-            bookkeeping.entry("index").or_default().push(vec![(r.from + i) as f64]);
-            bookkeeping.entry("task_index").or_default().push(vec![task]);
+            bookkeeping
+                .entry("timestamp")
+                .or_default()
+                .push(vec![i as f64 / fps]);
+            bookkeeping
+                .entry("frame_index")
+                .or_default()
+                .push(vec![i as f64]);
+            bookkeeping
+                .entry("episode_index")
+                .or_default()
+                .push(vec![r.index as f64]);
+            bookkeeping
+                .entry("index")
+                .or_default()
+                .push(vec![(r.from + i) as f64]);
+            bookkeeping
+                .entry("task_index")
+                .or_default()
+                .push(vec![task]);
         }
     }
     for (k, rows) in bookkeeping {
@@ -795,7 +846,8 @@ fn write_dataset(
         "features": features,
     });
     let write_json = |path: PathBuf, value: &Value| -> Result<(), InteropError> {
-        let text = serde_json::to_string_pretty(value).map_err(|e| invalid(&path, e.to_string()))?;
+        let text =
+            serde_json::to_string_pretty(value).map_err(|e| invalid(&path, e.to_string()))?;
         fs::write(&path, text + "\n").map_err(|e| invalid(&path, e.to_string()))
     };
     write_json(root.join("meta/info.json"), &info)?;
@@ -826,7 +878,9 @@ mod tests {
     #[test]
     fn image_stats_are_per_channel_in_unit_range() {
         let mut s = ImageStats::default();
-        let img = image::RgbImage::from_fn(2, 1, |x, _| image::Rgb([0, 255, if x == 0 { 0 } else { 255 }]));
+        let img = image::RgbImage::from_fn(2, 1, |x, _| {
+            image::Rgb([0, 255, if x == 0 { 0 } else { 255 }])
+        });
         let mut png = Vec::new();
         img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
             .unwrap();

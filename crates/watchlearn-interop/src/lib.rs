@@ -23,9 +23,26 @@ pub enum InteropError {
     Data(#[from] watchlearn_data::DataError),
 }
 
+/// The reason is kept on one line: it can quote bytes of a corrupt file (a topic name, an
+/// encoding), whose control characters are escaped.
 pub(crate) fn invalid(path: &Path, reason: impl Into<String>) -> InteropError {
+    let reason: String = reason.into();
+    let reason = if reason.chars().any(char::is_control) {
+        reason
+            .chars()
+            .map(|c| {
+                if c.is_control() {
+                    c.escape_default().to_string()
+                } else {
+                    c.to_string()
+                }
+            })
+            .collect()
+    } else {
+        reason
+    };
     InteropError::Invalid {
         path: path.to_path_buf(),
-        reason: reason.into(),
+        reason,
     }
 }

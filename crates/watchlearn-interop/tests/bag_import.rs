@@ -63,7 +63,7 @@ fn depth_raw(frame: u32) -> Vec<u16> {
                 1.0,
             );
             // A few pixels without a reading, as a real sensor has; differs per frame.
-            if (u * 7 + v * 3 + frame) % 97 == 0 {
+            if (u * 7 + v * 3 + frame).is_multiple_of(97) {
                 out.push(0);
                 continue;
             }
@@ -78,7 +78,11 @@ fn color_bgr(frame: u32) -> Vec<u8> {
     (0..CW * CH)
         .flat_map(|i| {
             let (u, v) = (i % CW, i / CW);
-            [(u * 4 + frame) as u8, (v * 5) as u8, ((u ^ v) * 3 + 17 * frame) as u8]
+            [
+                (u * 4 + frame) as u8,
+                (v * 5) as u8,
+                ((u ^ v) * 3 + 17 * frame) as u8,
+            ]
         })
         .collect()
 }
@@ -177,7 +181,7 @@ fn realsense_bag(path: &Path, compression: &str) {
                 topic: "/device_0/sensor_1/Color_0/image/data".into(),
                 datatype: "sensor_msgs/Image",
                 time_ns: stamp + 1_000_000,
-                payload: image(i + 1, stamp, CW, CH, "bgr8", 3, CW * 3 + 4, &color_bgr(i)),
+                payload: image(i + 1, stamp, CW, CH, "bgr8", CW * 3 + 4, &color_bgr(i)),
             });
         }
         // Depth runs 3 ms behind colour and has one frame more than colour at the end.
@@ -186,7 +190,7 @@ fn realsense_bag(path: &Path, compression: &str) {
             topic: "/device_0/sensor_0/Depth_0/image/data".into(),
             datatype: "sensor_msgs/Image",
             time_ns: stamp + 4_000_000,
-            payload: image(i + 1, stamp + 3_000_000, DW, DH, "z16", 2, DW * 2, &raw),
+            payload: image(i + 1, stamp + 3_000_000, DW, DH, "z16", DW * 2, &raw),
         });
     }
     write_bag(path, compression, &messages, 5);
@@ -208,13 +212,19 @@ fn lz4_uncompressed_and_bz2_bags_import_to_the_written_frames_and_registered_dep
         let out = tmp.path().join(format!("ep-{compression}"));
         let (dir, report) =
             import_bag(&bag, &out, &BagImportOptions::default(), &mut |_, _| {}).unwrap();
-        assert_eq!(report.chunk_compression, vec![compression.replace("bz2", "bzip2")]);
+        assert_eq!(
+            report.chunk_compression,
+            vec![compression.replace("bz2", "bzip2")]
+        );
         assert_eq!(report.color_messages, (FRAMES - 1) as usize);
         assert_eq!(report.depth_messages, (FRAMES + 1) as usize);
         assert_eq!(report.frames_written, (FRAMES - 1) as usize);
         assert_eq!(report.color_dropped, 1);
         assert_eq!(report.depth_dropped, 0);
-        assert_eq!(report.depth_unused, 2, "the missing colour frame's and the extra one");
+        assert_eq!(
+            report.depth_unused, 2,
+            "the missing colour frame's and the extra one"
+        );
         assert!((report.max_pair_offset_ms - 3.0).abs() < 1e-9);
         assert_eq!(report.fps, 20.0);
         assert!(report.depth_units_recorded && (report.depth_units_m - DEPTH_UNITS_M).abs() < 1e-9);
@@ -224,13 +234,20 @@ fn lz4_uncompressed_and_bz2_bags_import_to_the_written_frames_and_registered_dep
     let camera = &episode.meta.cameras[0];
     assert_eq!(camera.name, "realsense");
     assert_eq!(
-        [camera.intrinsics.fx, camera.intrinsics.fy, camera.intrinsics.cx, camera.intrinsics.cy],
+        [
+            camera.intrinsics.fx,
+            camera.intrinsics.fy,
+            camera.intrinsics.cx,
+            camera.intrinsics.cy
+        ],
         COLOR_K
     );
     assert_eq!(episode.meta.source, "recording");
 
     // Colour: byte-exact, BGR → RGB, row padding removed; frames keep their stamps.
-    let colour_seqs: Vec<u32> = (0..FRAMES).filter(|&i| i != DROPPED_COLOR_SEQ - 1).collect();
+    let colour_seqs: Vec<u32> = (0..FRAMES)
+        .filter(|&i| i != DROPPED_COLOR_SEQ - 1)
+        .collect();
     for (n, &i) in colour_seqs.iter().enumerate() {
         let bgr = color_bgr(i);
         let rgb: Vec<u8> = bgr.chunks(3).flat_map(|p| [p[2], p[1], p[0]]).collect();
@@ -262,9 +279,8 @@ fn lz4_uncompressed_and_bz2_bags_import_to_the_written_frames_and_registered_dep
             for u in 0..CW {
                 let (iu, iv) = (i64::from(u), i64::from(v));
                 let s = surface(iu, iv);
-                let uniform = |r: i64| {
-                    (-r..=r).all(|dv| (-r..=r).all(|du| surface(iu + du, iv + dv) == s))
-                };
+                let uniform =
+                    |r: i64| (-r..=r).all(|dv| (-r..=r).all(|du| surface(iu + du, iv + dv) == s));
                 if !uniform(1) || (s >= 0 && !uniform(2)) {
                     continue;
                 }
@@ -278,7 +294,11 @@ fn lz4_uncompressed_and_bz2_bags_import_to_the_written_frames_and_registered_dep
                         if got != 0 {
                             covered += 1;
                             let err = (f64::from(got) - z * 1000.0).abs();
-                            assert!(err <= 1.0, "pixel ({u}, {v}): {got} mm, reference {:.2}", z * 1000.0);
+                            assert!(
+                                err <= 1.0,
+                                "pixel ({u}, {v}): {got} mm, reference {:.2}",
+                                z * 1000.0
+                            );
                         }
                     }
                     (Some(_), false, _) => {
@@ -292,8 +312,14 @@ fn lz4_uncompressed_and_bz2_bags_import_to_the_written_frames_and_registered_dep
     }
     assert!(checked > 3 * 1500, "only {checked} interior pixels");
     // Every colour pixel whose point the depth camera measured receives a depth.
-    assert!(covered as f64 >= 0.995 * checked as f64, "{covered} of {checked} covered");
-    assert!(hidden > 0 && hidden_ok == hidden, "{hidden_ok} of {hidden} disoccluded pixels empty");
+    assert!(
+        covered as f64 >= 0.995 * checked as f64,
+        "{covered} of {checked} covered"
+    );
+    assert!(
+        hidden > 0 && hidden_ok == hidden,
+        "{hidden_ok} of {hidden} disoccluded pixels empty"
+    );
 }
 
 #[test]
@@ -354,7 +380,7 @@ fn write_no_depth(path: &Path) {
             topic: "/device_0/sensor_1/Color_0/image/data".into(),
             datatype: "sensor_msgs/Image",
             time_ns: 10,
-            payload: image(1, 10, CW, CH, "rgb8", 3, CW * 3, &color_bgr(0)),
+            payload: image(1, 10, CW, CH, "rgb8", CW * 3, &color_bgr(0)),
         },
     ];
     write_bag(path, "none", &messages, 10);

@@ -7,25 +7,42 @@ use watchlearn_data::Episode;
 use watchlearn_interop::folder::{FolderImportOptions, import_folder};
 
 fn rgb(i: u32) -> RgbImage {
-    RgbImage::from_fn(12, 8, |x, y| image::Rgb([(x * 20 + i) as u8, (y * 30) as u8, (i * 50) as u8]))
+    RgbImage::from_fn(12, 8, |x, y| {
+        image::Rgb([(x * 20 + i) as u8, (y * 30) as u8, (i * 50) as u8])
+    })
 }
 
 fn depth(i: u32) -> ImageBuffer<Luma<u16>, Vec<u16>> {
-    ImageBuffer::from_fn(12, 8, |x, y| Luma([if x == 0 { 0 } else { (5000 + x * 10 + y + i) as u16 }]))
+    ImageBuffer::from_fn(12, 8, |x, y| {
+        Luma([if x == 0 {
+            0
+        } else {
+            (5000 + x * 10 + y + i) as u16
+        }])
+    })
 }
 
 fn write_folder(dir: &Path, frames: u32, intrinsics: &str, yaml: bool) {
     std::fs::create_dir_all(dir.join("rgb")).unwrap();
     std::fs::create_dir_all(dir.join("depth")).unwrap();
     for i in 0..frames {
-        rgb(i).save(dir.join(format!("rgb/frame_{i:03}.png"))).unwrap();
-        depth(i).save(dir.join(format!("depth/frame_{i:03}.png"))).unwrap();
+        rgb(i)
+            .save(dir.join(format!("rgb/frame_{i:03}.png")))
+            .unwrap();
+        depth(i)
+            .save(dir.join(format!("depth/frame_{i:03}.png")))
+            .unwrap();
     }
-    let name = if yaml { "intrinsics.yaml" } else { "intrinsics.json" };
+    let name = if yaml {
+        "intrinsics.yaml"
+    } else {
+        "intrinsics.json"
+    };
     std::fs::write(dir.join(name), intrinsics).unwrap();
 }
 
-const YAML: &str = "fx: 10.5\nfy: 10.0\ncx: 5.5\ncy: 3.5\nwidth: 12\nheight: 8\ndepth_scale: 0.0001\n";
+const YAML: &str =
+    "fx: 10.5\nfy: 10.0\ncx: 5.5\ncy: 3.5\nwidth: 12\nheight: 8\ndepth_scale: 0.0001\n";
 
 #[test]
 fn a_folder_imports_with_its_frames_and_millimetre_depth() {
@@ -55,27 +72,44 @@ fn a_folder_imports_with_its_frames_and_millimetre_depth() {
     }
 }
 
+/// Builds a (broken) recording folder.
+type MakeFolder = dyn Fn(&Path);
+
 #[test]
 fn bad_folders_give_one_line_errors_naming_the_file_and_leave_nothing() {
     let tmp = tempfile::tempdir().unwrap();
-    let cases: Vec<(&str, Box<dyn Fn(&Path)>, &str)> = vec![
+    let cases: Vec<(&str, Box<MakeFolder>, &str)> = vec![
         (
             "missing-field",
             Box::new(|d: &Path| {
-                write_folder(d, 2, r#"{"fx": 10, "cx": 5, "cy": 3, "width": 12, "height": 8, "depth_scale": 0.001}"#, false)
+                write_folder(
+                    d,
+                    2,
+                    r#"{"fx": 10, "cx": 5, "cy": 3, "width": 12, "height": 8, "depth_scale": 0.001}"#,
+                    false,
+                )
             }),
             "intrinsics.json: missing field `fy`",
         ),
         (
             "yaml-missing",
-            Box::new(|d: &Path| write_folder(d, 2, "fx: 10\nfy: 10\ncx: 5\ncy: 3\nwidth: 12\nheight: 8\n", true)),
+            Box::new(|d: &Path| {
+                write_folder(
+                    d,
+                    2,
+                    "fx: 10\nfy: 10\ncx: 5\ncy: 3\nwidth: 12\nheight: 8\n",
+                    true,
+                )
+            }),
             "intrinsics.yaml: missing field `depth_scale`",
         ),
         (
             "eight-bit-depth",
             Box::new(|d: &Path| {
                 write_folder(d, 2, YAML, true);
-                GrayImage::new(12, 8).save(d.join("depth/frame_001.png")).unwrap();
+                GrayImage::new(12, 8)
+                    .save(d.join("depth/frame_001.png"))
+                    .unwrap();
             }),
             "frame_001.png: depth must be a 16-bit greyscale PNG, found L8",
         ),
@@ -125,7 +159,13 @@ fn bad_folders_give_one_line_errors_naming_the_file_and_leave_nothing() {
     }
     let hidden = std::fs::read_dir(tmp.path())
         .unwrap()
-        .filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().starts_with('.'))
+        .filter(|e| {
+            e.as_ref()
+                .unwrap()
+                .file_name()
+                .to_string_lossy()
+                .starts_with('.')
+        })
         .count();
     assert_eq!(hidden, 0);
 }

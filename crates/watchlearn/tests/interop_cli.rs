@@ -3,9 +3,9 @@
 //! as COCO and LeRobotDataset v3.0, and LeRobot's own loader (when its venv exists) reads back
 //! the same frames, actions and lengths.
 
-mod common;
 #[path = "../../watchlearn-interop/tests/support/bag_writer.rs"]
 mod bag_writer;
+mod common;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -13,13 +13,13 @@ use std::process::Command;
 use common::{ok, s, stderr_line, watchlearn};
 use watchlearn_data::{Episode, list_episodes};
 
-fn record_place(dir: &Path, episodes: &str) {
+fn record(task: &str, dir: &Path, episodes: &str) {
     ok(&watchlearn(&[
         "-q",
         "demos",
         "record",
         "--task",
-        "place",
+        task,
         "--embodiment",
         "robot",
         "--episodes",
@@ -74,13 +74,13 @@ fn small_bag(path: &Path) {
             topic: "/device_0/sensor_1/Color_0/image/data".into(),
             datatype: "sensor_msgs/Image",
             time_ns: t,
-            payload: image(i + 1, t, w, h, "rgb8", 3, w * 3, &rgb),
+            payload: image(i + 1, t, w, h, "rgb8", w * 3, &rgb),
         });
         m.push(Message {
             topic: "/device_0/sensor_0/Depth_0/image/data".into(),
             datatype: "sensor_msgs/Image",
             time_ns: t,
-            payload: image(i + 1, t + 1_000_000, w, h, "z16", 2, w * 2, &depth),
+            payload: image(i + 1, t + 1_000_000, w, h, "z16", w * 2, &depth),
         });
     }
     write_bag(path, "lz4", &m, 4);
@@ -94,12 +94,24 @@ fn a_bag_and_a_folder_import_and_pass_data_check_and_bad_input_fails_on_one_line
     small_bag(&bag);
     let ep = t.join("bag-episode");
     let out = ok(&watchlearn(&[
-        "-q", "import", "bag", s(&bag), "--out", s(&ep), "--task", "place", "--camera", "front",
+        "-q",
+        "import",
+        "bag",
+        s(&bag),
+        "--out",
+        s(&ep),
+        "--task",
+        "place",
+        "--camera",
+        "front",
     ]));
     assert!(out.contains("4 frames at 20 fps"), "{out}");
     let episode = Episode::open(&ep).unwrap();
     assert_eq!(episode.len(), 4);
-    assert_eq!(episode.depth_mm("front", 2).unwrap().get_pixel(3, 3)[0], 800);
+    assert_eq!(
+        episode.depth_mm("front", 2).unwrap().get_pixel(3, 3)[0],
+        800
+    );
     let check = ok(&watchlearn(&["data", "check", s(&ep)]));
     assert!(check.contains("0 error(s), 0 warning(s)"), "{check}");
 
@@ -110,8 +122,11 @@ fn a_bag_and_a_folder_import_and_pass_data_check_and_bad_input_fails_on_one_line
         let dst = folder.join(stream);
         std::fs::create_dir_all(&dst).unwrap();
         for i in 0..4 {
-            std::fs::copy(episode.frame_path("front", stream, i), dst.join(format!("{i:04}.png")))
-                .unwrap();
+            std::fs::copy(
+                episode.frame_path("front", stream, i),
+                dst.join(format!("{i:04}.png")),
+            )
+            .unwrap();
         }
     }
     std::fs::write(
@@ -120,7 +135,16 @@ fn a_bag_and_a_folder_import_and_pass_data_check_and_bad_input_fails_on_one_line
     )
     .unwrap();
     let ep2 = t.join("folder-episode");
-    ok(&watchlearn(&["-q", "import", "folder", s(&folder), "--out", s(&ep2), "--fps", "20"]));
+    ok(&watchlearn(&[
+        "-q",
+        "import",
+        "folder",
+        s(&folder),
+        "--out",
+        s(&ep2),
+        "--fps",
+        "20",
+    ]));
     let check = ok(&watchlearn(&["data", "check", s(&ep2)]));
     assert!(check.contains("4 frames at 20 fps"), "{check}");
 
@@ -141,9 +165,24 @@ fn a_bag_and_a_folder_import_and_pass_data_check_and_bad_input_fails_on_one_line
     let no_depth = t.join("no-depth");
     std::fs::create_dir_all(no_depth.join("rgb")).unwrap();
     for (args, expected) in [
-        (vec!["import", "bag", s(&truncated), "--out", s(&t.join("x"))], "truncated"),
-        (vec!["import", "bag", s(&t.join("nope.bag")), "--out", s(&t.join("x"))], "nope.bag"),
-        (vec!["import", "folder", s(&no_depth), "--out", s(&t.join("x"))], "no intrinsics"),
+        (
+            vec!["import", "bag", s(&truncated), "--out", s(&t.join("x"))],
+            "truncated",
+        ),
+        (
+            vec![
+                "import",
+                "bag",
+                s(&t.join("nope.bag")),
+                "--out",
+                s(&t.join("x")),
+            ],
+            "nope.bag",
+        ),
+        (
+            vec!["import", "folder", s(&no_depth), "--out", s(&t.join("x"))],
+            "no intrinsics",
+        ),
     ] {
         let out = watchlearn(&args);
         assert!(!out.status.success());
@@ -163,28 +202,92 @@ fn simulated_episodes_round_trip_through_coco_and_lerobot() {
     let tmp = tempfile::tempdir().unwrap();
     let t = tmp.path();
     let demos = t.join("demos");
-    record_place(&demos, "2");
+    record("place", &demos, "2");
+    let pour = t.join("pour");
+    record("pour", &pour, "1");
     let episodes = list_episodes(&demos).unwrap();
 
     let coco = t.join("labels.json");
-    ok(&watchlearn(&["-q", "export", "coco", s(&demos), "--out", s(&coco)]));
+    ok(&watchlearn(&[
+        "-q",
+        "export",
+        "coco",
+        s(&demos),
+        "--out",
+        s(&coco),
+    ]));
     let doc = watchlearn_data::read_coco_keypoints(&coco).unwrap();
-    let frames: usize = episodes.iter().map(|e| Episode::open(e).unwrap().len()).sum();
-    assert!(!doc.is_empty());
-    assert!(doc.len() <= frames * 2);
+    let frames: usize = episodes
+        .iter()
+        .map(|e| Episode::open(e).unwrap().len())
+        .sum();
+    assert!(!doc.is_empty() && doc.len() <= frames * 2);
+    // Every COCO image is an episode frame, and its keypoints are that frame's ground truth.
+    for labelled in &doc {
+        let rgb = std::fs::canonicalize(&labelled.rgb).unwrap();
+        let frame_dir = rgb.parent().unwrap().parent().unwrap(); // EPISODE/<camera>/rgb/N.png
+        let camera = frame_dir.file_name().unwrap().to_str().unwrap();
+        let ep = Episode::open(frame_dir.parent().unwrap()).unwrap();
+        let index: usize = rgb.file_stem().unwrap().to_str().unwrap().parse().unwrap();
+        let truth = &ep.frames[index].keypoints_2d[camera];
+        assert_eq!(labelled.keypoints.len(), truth.len());
+        for (got, want) in labelled.keypoints.iter().zip(truth) {
+            if want.visible {
+                assert!(got.visible);
+                assert!(
+                    (got.uv[0] - want.uv[0]).abs() < 1e-6 && (got.uv[1] - want.uv[1]).abs() < 1e-6
+                );
+            }
+        }
+    }
 
     let dataset = t.join("lerobot");
-    let out = ok(&watchlearn(&["-q", "export", "lerobot", s(&demos), "--out", s(&dataset)]));
-    assert!(out.contains(&format!("2 episodes, {frames} frames")), "{out}");
+    let out = ok(&watchlearn(&[
+        "-q",
+        "export",
+        "lerobot",
+        s(&demos),
+        "--out",
+        s(&dataset),
+    ]));
+    assert!(
+        out.contains(&format!("2 episodes, {frames} frames")),
+        "{out}"
+    );
     let info: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dataset.join("meta/info.json")).unwrap())
             .unwrap();
     assert_eq!(info["codebase_version"], "v3.0");
     assert_eq!(info["total_frames"], frames);
-    assert_eq!(info["features"]["observation.images.front"]["shape"], serde_json::json!([16, 16, 3]));
+    assert_eq!(
+        info["features"]["observation.images.front"]["shape"],
+        serde_json::json!([16, 16, 3])
+    );
     assert!(dataset.join("data/chunk-000/file-000.parquet").is_file());
     let again = watchlearn(&["export", "lerobot", s(&demos), "--out", s(&dataset)]);
     assert!(stderr_line(&again).contains("already exists"));
+    // Pouring: 4-D actions (with the gripper rotation) and θ in the state.
+    let pour_dataset = t.join("lerobot-pour");
+    ok(&watchlearn(&[
+        "-q",
+        "export",
+        "lerobot",
+        s(&pour),
+        "--out",
+        s(&pour_dataset),
+    ]));
+    let info: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(pour_dataset.join("meta/info.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(
+        info["features"]["action"]["names"],
+        serde_json::json!(["dx", "dy", "dz", "dtheta"])
+    );
+    assert_eq!(
+        info["features"]["observation.state"]["shape"],
+        serde_json::json!([4])
+    );
 
     let Some(python) = lerobot_python() else {
         eprintln!(
@@ -193,18 +296,23 @@ fn simulated_episodes_round_trip_through_coco_and_lerobot() {
         return;
     };
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scripts/lerobot-check.py");
-    let mut cmd = Command::new(python);
-    cmd.arg(script).arg(&dataset).args(&episodes);
-    cmd.env("HF_HUB_OFFLINE", "1")
-        .env("HF_DATASETS_CACHE", t.join("hf-cache"))
-        .env("HF_HOME", t.join("hf-home"));
-    let out = cmd.output().unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    eprintln!("{stdout}");
-    assert!(
-        out.status.success(),
-        "LeRobot check failed:\n{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(stdout.contains("OK: "), "{stdout}");
+    for (dataset, episodes) in [
+        (&dataset, episodes),
+        (&pour_dataset, list_episodes(&pour).unwrap()),
+    ] {
+        let mut cmd = Command::new(&python);
+        cmd.arg(&script).arg(dataset).args(&episodes);
+        cmd.env("HF_HUB_OFFLINE", "1")
+            .env("HF_DATASETS_CACHE", t.join("hf-cache"))
+            .env("HF_HOME", t.join("hf-home"));
+        let out = cmd.output().unwrap();
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        eprintln!("{stdout}");
+        assert!(
+            out.status.success(),
+            "LeRobot check failed:\n{stdout}\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(stdout.contains("OK: "), "{stdout}");
+    }
 }

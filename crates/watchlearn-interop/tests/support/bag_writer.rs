@@ -200,7 +200,6 @@ pub fn image(
     width: u32,
     height: u32,
     encoding: &str,
-    bytes_per_pixel: usize,
     step: u32,
     pixels: &[u8],
 ) -> Vec<u8> {
@@ -210,6 +209,11 @@ pub fn image(
     p.extend(string(encoding));
     p.push(0);
     p.extend(step.to_le_bytes());
+    let bytes_per_pixel = match encoding {
+        "z16" | "16UC1" | "mono16" => 2,
+        "rgba8" | "bgra8" => 4,
+        _ => 3,
+    };
     let row = width as usize * bytes_per_pixel;
     let mut data = Vec::new();
     for r in pixels.chunks(row) {

@@ -23,8 +23,8 @@ use watchlearn_sim::env::EnvConfig;
 use watchlearn_sim::task::TaskKind;
 
 use crate::cli::{
-    BcAction, BenchAction, Cli, Command, ConfigAction, DataAction, DemosAction, ExportAction, KeypointsAction,
-    RaqAction, RenderArgs, RobotAction, SimAction, SqilAction, TranslateAction,
+    BcAction, BenchAction, Cli, Command, ConfigAction, DataAction, DemosAction, ExportAction,
+    KeypointsAction, RaqAction, RenderArgs, RobotAction, SimAction, SqilAction, TranslateAction,
 };
 use crate::config::Config;
 
