@@ -263,6 +263,7 @@ fn lz4_uncompressed_and_bz2_bags_import_to_the_written_frames_and_registered_dep
     // Registered depth against the ray-traced colour view.
     let first_depth = depth_raw(0);
     let (mut checked, mut covered, mut hidden_ok, mut hidden) = (0, 0, 0, 0);
+    let mut max_err: f64 = 0.0;
     for e in &episodes {
         let aligned = e.depth_mm("realsense", 0).unwrap();
         let surface = |u: i64, v: i64| -> i64 {
@@ -294,6 +295,7 @@ fn lz4_uncompressed_and_bz2_bags_import_to_the_written_frames_and_registered_dep
                         if got != 0 {
                             covered += 1;
                             let err = (f64::from(got) - z * 1000.0).abs();
+                            max_err = max_err.max(err);
                             assert!(
                                 err <= 1.0,
                                 "pixel ({u}, {v}): {got} mm, reference {:.2}",
@@ -310,6 +312,11 @@ fn lz4_uncompressed_and_bz2_bags_import_to_the_written_frames_and_registered_dep
             }
         }
     }
+    eprintln!(
+        "registered depth: {covered} of {checked} interior pixels covered, largest error \
+         {max_err:.3} mm against the ray-traced reference; {hidden_ok} of {hidden} pixels hidden \
+         from the depth camera empty"
+    );
     assert!(checked > 3 * 1500, "only {checked} interior pixels");
     // Every colour pixel whose point the depth camera measured receives a depth.
     assert!(

@@ -43,6 +43,10 @@ pub struct SacConfig {
     pub actor_update_every: u64,
     pub target_update_every: u64,
     pub actor_log_std_range: [f64; 2],
+    /// Random-shift augmentation of pixel observations in every update (DrQ, Kostrikov et al.
+    /// 2020): each image of `obs` and `next_obs` is padded by this many pixels (edge
+    /// replication) and cropped back at a random offset. 0 = off (SAC-AE as published).
+    pub augment_shift_px: i64,
     pub encoder: EncoderConfig,
 }
 
@@ -62,6 +66,7 @@ impl Default for SacConfig {
             actor_update_every: 2,
             target_update_every: 2,
             actor_log_std_range: [-10.0, 2.0],
+            augment_shift_px: 0,
             encoder: EncoderConfig::default(),
         }
     }
@@ -484,6 +489,21 @@ impl Sac {
     /// One SAC-AE update from `batch`: the critic every call; actor and temperature every
     /// `actor_update_every`, targets every `target_update_every`, the autoencoder every call.
     pub fn update(&mut self, batch: &Batch) -> UpdateStats {
+        let shifted;
+        let pad = self.config.augment_shift_px;
+        let batch = if self.decoder.is_some() && pad > 0 {
+            let shift = |x: &Tensor| crate::augment::random_shift(&x.to_kind(Kind::Float), pad);
+            shifted = Batch {
+                obs: shift(&batch.obs),
+                action: batch.action.shallow_clone(),
+                reward: batch.reward.shallow_clone(),
+                next_obs: shift(&batch.next_obs),
+                not_done: batch.not_done.shallow_clone(),
+            };
+            &shifted
+        } else {
+            batch
+        };
         self.updates += 1;
         let critic_loss = self.update_critic(batch);
         let actor_loss = self
