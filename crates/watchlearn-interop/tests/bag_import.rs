@@ -296,8 +296,11 @@ fn lz4_uncompressed_and_bz2_bags_import_to_the_written_frames_and_registered_dep
                             covered += 1;
                             let err = (f64::from(got) - z * 1000.0).abs();
                             max_err = max_err.max(err);
+                            // Budget: 0.5 mm rounding to mm, 0.125 mm depth quantisation, and
+                            // the depth of the footprint's pixel centre rather than this pixel's
+                            // own point on the plane tilted by the rotation (~0.8 mm here).
                             assert!(
-                                err <= 1.0,
+                                err <= 1.5,
                                 "pixel ({u}, {v}): {got} mm, reference {:.2}",
                                 z * 1000.0
                             );
