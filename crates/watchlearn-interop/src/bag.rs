@@ -34,8 +34,8 @@ use std::path::{Path, PathBuf};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use rosbag::{ChunkRecord, MessageRecord, RosBag};
 use serde::Serialize;
-use watchlearn_data::{CameraMeta, PoseRecord};
-use watchlearn_data::{EpisodeMeta, EpisodeWriter, FORMAT_NAME, FORMAT_VERSION, FrameRecord};
+use watchlearn_data::PoseRecord;
+use watchlearn_data::{EpisodeWriter, FrameRecord};
 use watchlearn_geometry::{CameraIntrinsics, Distortion, StreamModel, align_depth_to_color};
 
 use crate::ros1::{CameraInfo, Image, Transform, decode_float32};
@@ -540,32 +540,14 @@ pub fn import_bag(
     }
     report.frames_written = pairs.len();
 
-    let meta = EpisodeMeta {
-        format: FORMAT_NAME.into(),
-        version: FORMAT_VERSION,
-        task: options.task.clone(),
-        embodiment: options.embodiment.clone(),
-        source: "recording".into(),
-        seed: None,
+    let meta = crate::recording_meta(
+        &options.camera,
+        &options.task,
+        &options.embodiment,
+        options.camera_to_world,
+        color_model.intrinsics,
         fps,
-        frame_count: 0,
-        success: None,
-        cameras: vec![CameraMeta {
-            name: options.camera.clone(),
-            intrinsics: color_model.intrinsics,
-            camera_to_world: options.camera_to_world,
-            depth_scale_m: 0.001,
-            jitter: None,
-            has_labels: false,
-        }],
-        keypoint_names: watchlearn_data::KEYPOINT_NAMES
-            .iter()
-            .map(|s| s.to_string())
-            .collect(),
-        action_names: Vec::new(),
-        labels: BTreeMap::new(),
-        units: EpisodeMeta::standard_units(),
-        config: serde_json::json!({
+        serde_json::json!({
             "import": {
                 "from": "realsense_bag",
                 "file": bag_path.display().to_string(),
@@ -577,8 +559,7 @@ pub fn import_bag(
                 "report": report,
             }
         }),
-        created_by: format!("watchlearn {}", env!("CARGO_PKG_VERSION")),
-    };
+    );
     let dir = writer.finish(meta)?;
     Ok((dir, report))
 }

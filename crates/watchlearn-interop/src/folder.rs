@@ -13,15 +13,11 @@
 //! millimetres. Frames are paired by position in the sorted lists, so the two folders must hold
 //! the same number of frames.
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use image::{DynamicImage, ImageBuffer, Luma};
 use serde::Deserialize;
-use watchlearn_data::{
-    CameraMeta, EpisodeMeta, EpisodeWriter, FORMAT_NAME, FORMAT_VERSION, FrameRecord,
-    KEYPOINT_NAMES, PoseRecord,
-};
+use watchlearn_data::{EpisodeWriter, FrameRecord, PoseRecord};
 use watchlearn_geometry::CameraIntrinsics;
 
 use crate::{InteropError, invalid};
@@ -240,29 +236,14 @@ pub fn import_folder(
             })
             .collect()
     };
-    let meta = EpisodeMeta {
-        format: FORMAT_NAME.into(),
-        version: FORMAT_VERSION,
-        task: options.task.clone(),
-        embodiment: options.embodiment.clone(),
-        source: "recording".into(),
-        seed: None,
-        fps: options.fps,
-        frame_count: 0,
-        success: None,
-        cameras: vec![CameraMeta {
-            name: options.camera.clone(),
-            intrinsics: intrinsics.pinhole(),
-            camera_to_world: options.camera_to_world,
-            depth_scale_m: 0.001,
-            jitter: None,
-            has_labels: false,
-        }],
-        keypoint_names: KEYPOINT_NAMES.iter().map(|s| s.to_string()).collect(),
-        action_names: Vec::new(),
-        labels: BTreeMap::new(),
-        units: EpisodeMeta::standard_units(),
-        config: serde_json::json!({
+    let meta = crate::recording_meta(
+        &options.camera,
+        &options.task,
+        &options.embodiment,
+        options.camera_to_world,
+        intrinsics.pinhole(),
+        options.fps,
+        serde_json::json!({
             "import": {
                 "from": "image_folder",
                 "folder": dir.display().to_string(),
@@ -272,7 +253,6 @@ pub fn import_folder(
                 "depth_files": file_names(&depth_files),
             }
         }),
-        created_by: format!("watchlearn {}", env!("CARGO_PKG_VERSION")),
-    };
+    );
     Ok(writer.finish(meta)?)
 }

@@ -14,6 +14,51 @@ use std::path::{Path, PathBuf};
 
 pub use bag::{BagImportOptions, BagImportReport, import_bag};
 
+use watchlearn_data::{CameraMeta, EpisodeMeta, FORMAT_NAME, FORMAT_VERSION, PoseRecord};
+use watchlearn_geometry::CameraIntrinsics;
+
+/// `meta.json` of an imported recording: one camera whose depth (mm) is registered to its
+/// colour frames, no ground truth, no actions until `keypoints track` adds them; `config` says
+/// where it came from.
+pub(crate) fn recording_meta(
+    camera: &str,
+    task: &str,
+    embodiment: &str,
+    camera_to_world: PoseRecord,
+    intrinsics: CameraIntrinsics,
+    fps: f64,
+    config: serde_json::Value,
+) -> EpisodeMeta {
+    EpisodeMeta {
+        format: FORMAT_NAME.into(),
+        version: FORMAT_VERSION,
+        task: task.into(),
+        embodiment: embodiment.into(),
+        source: "recording".into(),
+        seed: None,
+        fps,
+        frame_count: 0,
+        success: None,
+        cameras: vec![CameraMeta {
+            name: camera.into(),
+            intrinsics,
+            camera_to_world,
+            depth_scale_m: 0.001,
+            jitter: None,
+            has_labels: false,
+        }],
+        keypoint_names: watchlearn_data::KEYPOINT_NAMES
+            .iter()
+            .map(|s| s.to_string())
+            .collect(),
+        action_names: Vec::new(),
+        labels: std::collections::BTreeMap::new(),
+        units: EpisodeMeta::standard_units(),
+        config,
+        created_by: format!("watchlearn {}", env!("CARGO_PKG_VERSION")),
+    }
+}
+
 /// A conversion failure: the file and what is wrong with it, on one line.
 #[derive(Debug, thiserror::Error)]
 pub enum InteropError {
