@@ -56,6 +56,25 @@ impl GlobalArgs {
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// The whole method in one command: record human demonstrations, track keypoints,
+    /// translate images, train BC (and SQIL, RAQ), evaluate at the start offsets, and write
+    /// report.md, report.html and summary.json. Finished stages are cached; a killed run
+    /// resumes where it stopped.
+    Run {
+        /// place, pour or all.
+        #[arg(long, default_value = "place")]
+        task: String,
+        /// quick (CPU, 64², minutes), paper (the paper's sizes, for a GPU), or a profile file
+        /// of the same form (config/profiles/*.toml); `--config FILE` is laid over it.
+        #[arg(long, default_value = "quick")]
+        profile: String,
+        /// Human demonstrations per task (default: the profile's, 20 place / 30 pour).
+        #[arg(long)]
+        demos: Option<usize>,
+        /// Run folder (default: runs/<task>-<profile>).
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+    },
     /// Versions of watchlearn and libtorch, CUDA availability and devices, threads.
     Info {
         /// Print JSON instead of text.
@@ -643,8 +662,11 @@ pub enum KeypointsAction {
         #[arg(long)]
         backbone: Option<watchlearn_nn::efficientnet::EfficientNetVariant>,
         /// Start the backbone from torchvision weights (.safetensors, e.g. ImageNet).
-        #[arg(long, value_name = "FILE")]
+        #[arg(long, value_name = "FILE", conflicts_with = "init_model")]
         init_weights: Option<PathBuf>,
+        /// Start the whole model from an earlier `keypoints train` run (fine-tuning).
+        #[arg(long, value_name = "RUN")]
+        init_model: Option<PathBuf>,
     },
     /// Track keypoints in an episode: writes keypoints_<camera>.jsonl and actions_<camera>.json.
     Track {

@@ -42,6 +42,8 @@ pub struct Config {
     pub online: OnlineConfig,
     /// RAQ's success classifier and query schedule.
     pub raq: RaqConfig,
+    /// What `watchlearn run` records, trains and evaluates (the profiles set it).
+    pub run: crate::commands::pipeline::RunConfig,
 }
 
 impl Config {
@@ -51,6 +53,35 @@ impl Config {
             Some(path) => Self::load(path)?,
             None => Self::default(),
         };
+        if let Some(device) = global.device {
+            config.runtime.device = device;
+        }
+        if let Some(threads) = global.threads {
+            config.runtime.threads = threads;
+        }
+        if let Some(seed) = global.seed {
+            config.runtime.seed = seed;
+        }
+        Ok(config)
+    }
+
+    /// A base file (a `run` profile) with `--config FILE` laid over it key by key (tables
+    /// merge, other values replace), then the flags; returns the config and its TOML.
+    pub fn layered(base_name: &str, base: &str, global: &GlobalArgs) -> anyhow::Result<Self> {
+        let mut table: toml::Table = base
+            .parse()
+            .map_err(|e: toml::de::Error| anyhow::anyhow!("{}", e.message().trim()))
+            .with_context(|| base_name.to_string())?;
+        if let Some(path) = &global.config {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("cannot read config {}", path.display()))?;
+            // Parsed on its own first, so that its errors name its own lines.
+            Self::parse(&text).with_context(|| format!("config {}", path.display()))?;
+            let overlay: toml::Table = text.parse().expect("parsed above");
+            merge(&mut table, overlay);
+        }
+        let text = toml::to_string(&table).expect("TOML tables serialise");
+        let mut config = Self::parse(&text).with_context(|| base_name.to_string())?;
         if let Some(device) = global.device {
             config.runtime.device = device;
         }
@@ -93,9 +124,50 @@ impl Config {
     }
 }
 
+/// Lays `overlay` over `base`: tables merge recursively, everything else is replaced.
+fn merge(base: &mut toml::Table, overlay: toml::Table) {
+    for (key, value) in overlay {
+        match (base.get_mut(&key), value) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (_, value) => {
+                base.insert(key, value);
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_config_file_overlays_a_profile_key_by_key() {
+        let dir = tempfile::tempdir().unwrap();
+        let overlay = dir.path().join("mine.toml");
+        std::fs::write(&overlay, "[bc]\nepochs = 3\n[run]\ntrials = 7\n").unwrap();
+        let global = GlobalArgs {
+            device: None,
+            threads: None,
+            seed: Some(5),
+            config: Some(overlay),
+            verbose: 0,
+            quiet: false,
+        };
+        let base = "[bc]\nepochs = 30\nbatch_size = 8\n[run]\nimage_size = 32\n";
+        let config = Config::layered("profile test", base, &global).unwrap();
+        assert_eq!(config.bc.epochs, 3);
+        assert_eq!(config.bc.batch_size, 8);
+        assert_eq!(config.run.image_size, 32);
+        assert_eq!(config.run.trials, 7);
+        assert_eq!(config.runtime.seed, 5);
+    }
+
+    #[test]
+    fn the_shipped_profiles_parse() {
+        for (name, text) in crate::commands::pipeline::PROFILES {
+            Config::parse(text).unwrap_or_else(|e| panic!("profile {name}: {e}"));
+        }
+    }
 
     #[test]
     fn printed_defaults_parse_back_to_the_same_config() {

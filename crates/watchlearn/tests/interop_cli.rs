@@ -193,8 +193,9 @@ fn a_bag_and_a_folder_import_and_pass_data_check_and_bad_input_fails_on_one_line
 
 fn lerobot_python() -> Option<PathBuf> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    // scripts/setup-lerobot writes the marker last, so a half-installed venv is never used.
     let python = root.join(".venv-lerobot/bin/python");
-    python.is_file().then_some(python)
+    (python.is_file() && root.join(".venv-lerobot/.watchlearn-ready").is_file()).then_some(python)
 }
 
 #[test]
@@ -291,7 +292,7 @@ fn simulated_episodes_round_trip_through_coco_and_lerobot() {
 
     let Some(python) = lerobot_python() else {
         eprintln!(
-            "SKIPPED the LeRobot load check: no .venv-lerobot (run scripts/setup-lerobot to enable it)"
+            "SKIPPED the LeRobot load check: no ready .venv-lerobot (run scripts/setup-lerobot to enable it)"
         );
         return;
     };

@@ -232,6 +232,41 @@ pub struct TrainRequest {
     pub out: PathBuf,
     pub resume: bool,
     pub init_weights: Option<PathBuf>,
+    /// Start from the weights of an earlier `keypoints train` run (a pre-trained module) and
+    /// fine-tune; its model config must be the one configured.
+    pub init_model: Option<PathBuf>,
+}
+
+/// Loads a pre-trained run's weights into `vs`, refusing a run of another architecture.
+fn load_initial_model(
+    vs: &mut nn::VarStore,
+    run: &Path,
+    model: &watchlearn_keypoints::KeypointModelConfig,
+) -> anyhow::Result<()> {
+    let state_path = run.join(STATE);
+    let text = std::fs::read_to_string(&state_path).with_context(|| {
+        format!(
+            "initial model {}: cannot read {} (expected a `keypoints train` run folder)",
+            run.display(),
+            state_path.display()
+        )
+    })?;
+    let state: RunState = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not a keypoint run state", state_path.display()))?;
+    if &state.model != model {
+        bail!(
+            "initial model {}: trained with another model config ({:?} backbone) than the one \
+             configured ({:?}); set [keypoints.model] to the run's",
+            run.display(),
+            state.model.backbone,
+            model.backbone
+        );
+    }
+    let checkpoint = run.join(CHECKPOINT);
+    vs.load(&checkpoint)
+        .with_context(|| format!("cannot load {}", checkpoint.display()))?;
+    tracing::info!("starting from the weights of {}", run.display());
+    Ok(())
 }
 
 /// `watchlearn keypoints train`.
@@ -307,6 +342,8 @@ pub fn train_command(
         optimizer
             .load(&path)
             .with_context(|| format!("cannot load the optimizer state {}", path.display()))?;
+    } else if let Some(run) = &request.init_model {
+        load_initial_model(&mut vs, run, &state.model)?;
     } else if let Some(w) = &request.init_weights {
         load_torchvision_weights(&mut vs, w)?;
     }
@@ -676,6 +713,48 @@ pub fn eval_command(
     runtime: &Runtime,
     json: bool,
 ) -> anyhow::Result<()> {
+    let report = tracking_report(episodes_dir, run, camera, config, runtime)?;
+    if json {
+        return crate::output::println(&serde_json::to_string_pretty(&report)?);
+    }
+    let mut text = format!(
+        "{} episodes, camera {camera}\n| keypoint | 2D error px (mean / p95) | 3D error cm (mean / p95) | frames |\n|---|---|---|---|\n",
+        report["episodes"]
+    );
+    let f = |v: &serde_json::Value| v.as_f64().unwrap_or(f64::NAN);
+    for k in report["keypoints"].as_array().into_iter().flatten() {
+        text += &format!(
+            "| {} | {:.2} / {:.2} | {:.2} / {:.2} | {} |\n",
+            k["name"].as_str().unwrap_or("?"),
+            f(&k["error_2d_px_mean"]),
+            f(&k["error_2d_px_p95"]),
+            f(&k["error_3d_cm_mean"]),
+            f(&k["error_3d_cm_p95"]),
+            k["frames_3d"]
+        );
+    }
+    text += "\nmean total wrist motion per axis (cm): x / y / z\n";
+    for label in ["truth", "naive", "calibrated", "levelled"] {
+        let v = &report["total_motion_cm"][label];
+        text += &format!(
+            "| {label} | {:.2} | {:.2} | {:.2} |\n",
+            f(&v[0]),
+            f(&v[1]),
+            f(&v[2])
+        );
+    }
+    crate::output::print(&text)
+}
+
+/// Tracking of every episode under `episodes_dir` against the simulator's ground truth, as
+/// JSON: 2D/3D error per keypoint and the mean total wrist motion per axis in each frame mode.
+pub fn tracking_report(
+    episodes_dir: &Path,
+    run: &Path,
+    camera: &str,
+    config: &KeypointsConfig,
+    runtime: &Runtime,
+) -> anyhow::Result<serde_json::Value> {
     let dirs = watchlearn_data::list_episodes(episodes_dir)?;
     if dirs.is_empty() {
         bail!("{}: no episodes", episodes_dir.display());
@@ -744,40 +823,14 @@ pub fn eval_command(
     let naive = axis_mean(&|m| m.1);
     let calibrated = axis_mean(&|m| m.2);
     let levelled = axis_mean(&|m| m.3);
-    if json {
-        return crate::output::println(&serde_json::to_string_pretty(&serde_json::json!({
-            "episodes": dirs.len(),
-            "camera": camera,
-            "keypoints": names.iter().enumerate().map(|(k, n)| serde_json::json!({
-                "name": n, "error_2d_px_mean": mean(&err2d[k]), "error_2d_px_p95": p95(&err2d[k]),
-                "error_3d_cm_mean": mean(&err3d[k]), "error_3d_cm_p95": p95(&err3d[k]),
-                "frames_2d": err2d[k].len(), "frames_3d": err3d[k].len(),
-            })).collect::<Vec<_>>(),
-            "total_motion_cm": {"truth": truth, "naive": naive, "calibrated": calibrated, "levelled": levelled},
-        }))?);
-    }
-    let mut text = format!(
-        "{} episodes, camera {camera}\n| keypoint | 2D error px (mean / p95) | 3D error cm (mean / p95) | frames |\n|---|---|---|---|\n",
-        dirs.len()
-    );
-    for (k, n) in names.iter().enumerate() {
-        text += &format!(
-            "| {n} | {:.2} / {:.2} | {:.2} / {:.2} | {} |\n",
-            mean(&err2d[k]),
-            p95(&err2d[k]),
-            mean(&err3d[k]),
-            p95(&err3d[k]),
-            err3d[k].len()
-        );
-    }
-    text += "\nmean total wrist motion per axis (cm): x / y / z\n";
-    for (label, v) in [
-        ("truth", truth),
-        ("naive", naive),
-        ("calibrated", calibrated),
-        ("levelled", levelled),
-    ] {
-        text += &format!("| {label} | {:.2} | {:.2} | {:.2} |\n", v[0], v[1], v[2]);
-    }
-    crate::output::print(&text)
+    Ok(serde_json::json!({
+        "episodes": dirs.len(),
+        "camera": camera,
+        "keypoints": names.iter().enumerate().map(|(k, n)| serde_json::json!({
+            "name": n, "error_2d_px_mean": mean(&err2d[k]), "error_2d_px_p95": p95(&err2d[k]),
+            "error_3d_cm_mean": mean(&err3d[k]), "error_3d_cm_p95": p95(&err3d[k]),
+            "frames_2d": err2d[k].len(), "frames_3d": err3d[k].len(),
+        })).collect::<Vec<_>>(),
+        "total_motion_cm": {"truth": truth, "naive": naive, "calibrated": calibrated, "levelled": levelled},
+    }))
 }

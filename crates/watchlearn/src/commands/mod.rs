@@ -9,10 +9,13 @@ mod import;
 mod info;
 pub mod keypoints;
 mod online;
+pub mod pipeline;
 pub mod policy;
+mod report;
 mod robot;
 mod sim;
 mod smoke;
+mod stages;
 mod translate;
 
 use watchlearn_nn::Runtime;
@@ -42,6 +45,40 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Robot {
             action: RobotAction::Fk { joints },
         } => robot::fk(&joints),
+        Command::Run {
+            task,
+            profile,
+            demos,
+            out,
+        } => {
+            let tasks = match task.as_str() {
+                "all" => TaskKind::ALL.to_vec(),
+                other => match other.parse::<TaskKind>() {
+                    Ok(t) => vec![t],
+                    Err(e) => bail!("--task: {e}, or all"),
+                },
+            };
+            let (profile_name, text) = pipeline::profile_text(&profile)?;
+            let config = Config::layered(&profile_name, &text, &cli.global)?;
+            let runtime = Runtime::init(&config.runtime)?;
+            let short = std::path::Path::new(&profile)
+                .file_stem()
+                .map_or(profile.clone(), |s| s.to_string_lossy().into_owned());
+            let request = pipeline::RunRequest {
+                tasks,
+                profile: profile_name,
+                out: out.unwrap_or_else(|| format!("runs/{task}-{short}").into()),
+                demos,
+            };
+            pipeline::run_command(
+                &config,
+                &config.to_toml(),
+                &request,
+                &runtime,
+                threads(&config),
+                cli.global.quiet,
+            )
+        }
         Command::Info { json } => info::run(&runtime()?, json),
         Command::Smoke => smoke::run(&config.smoke, &runtime()?, cli.global.quiet),
         Command::Demos { action } => demos_command(action, &config, cli.global.quiet),
@@ -55,6 +92,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                     epochs,
                     backbone,
                     init_weights,
+                    init_model,
                 },
         } => {
             let mut kp = config.keypoints.clone();
@@ -69,6 +107,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 out,
                 resume,
                 init_weights,
+                init_model,
             };
             keypoints::train_command(&kp, &request, &runtime()?, cli.global.quiet)
         }

@@ -252,6 +252,11 @@ pub fn train_command(
         info.config.epochs = config.epochs;
         info.config.decay_epochs = config.decay_epochs;
         info.config.checkpoint_every = config.checkpoint_every;
+        tracing::info!(
+            "resuming {} after epoch {done} of {}",
+            out.display(),
+            info.config.epochs + info.config.decay_epochs
+        );
         (info, done)
     } else {
         if run_path.exists() {

@@ -1,0 +1,691 @@
+//! `watchlearn run`: the paper's pipeline (Fig. 2) from simulated human demonstrations to an
+//! evaluated robot policy, as a chain of the stage commands (no second implementation of any
+//! of them): record → keypoints (train, evaluate, track) → CycleGAN (train, select, apply) →
+//! BC and SQIL on (translated image, keypoint action) → evaluation at the start offsets →
+//! report. Every stage goes through [`StageCache`], keyed by its config and its inputs' keys,
+//! so a re-run skips finished stages and a killed run resumes where it stopped.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use serde::{Deserialize, Serialize};
+use watchlearn_nn::Runtime;
+use watchlearn_sim::demonstrator::DemonstratorKind;
+use watchlearn_sim::embodiment::Embodiment;
+use watchlearn_sim::env::EnvConfig;
+use watchlearn_sim::task::TaskKind;
+
+use super::keypoints::FrameMode;
+use super::online::{Method, OnlineRequest};
+use super::policy::{ActionSource, EvalRequest, ImageSource};
+use super::stages::{StageCache, fresh_dir};
+use crate::config::Config;
+
+/// The `[run]` section: what `watchlearn run` records, trains and evaluates. The other
+/// sections (`[keypoints]`, `[translate]`, `[bc]`, `[sac]`, `[online]`, …) configure the stages
+/// themselves; a profile (`config/profiles/*.toml`) sets both.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RunConfig {
+    /// Side of every image in the run (demonstrations, labelled sets, translation, policies).
+    pub image_size: u32,
+    /// Human demonstrations per task.
+    pub place_demos: usize,
+    pub pour_demos: usize,
+    /// Start offsets of the demonstrations, U(±d, ±d, +d) cm: demonstrations from varied
+    /// starts teach the policy to correct an offset (0 = all from the nominal start).
+    pub demo_offset_cm: f64,
+    /// Camera poses perturbed per episode, as if set up by eye (demonstrations and image sets).
+    pub camera_jitter: bool,
+    /// Labelled images per camera from the simulator for the keypoint model (scene variety on).
+    pub keypoint_images: usize,
+    /// Labelled human episodes (scene variety on) added to the keypoint training data.
+    pub keypoint_episodes: usize,
+    /// A pre-trained keypoint model (a `keypoints train` run folder) to fine-tune instead of
+    /// training from scratch; relative paths are from the working directory.
+    pub keypoint_init: Option<PathBuf>,
+    /// Demonstrations of the paper's Table 1 (the hand moves the object by 20, 20, 0 cm),
+    /// placement only; 0 skips Table 1.
+    pub table1_demos: usize,
+    /// States per unpaired CycleGAN training set (each seen by every camera).
+    pub translate_states: usize,
+    /// Paired states for selecting the CycleGAN checkpoint.
+    pub translate_val_states: usize,
+    /// Camera whose tracked keypoints become the actions.
+    pub action_camera: String,
+    /// How that camera's axes become the robot's (`naive` = as set up by eye, the paper's).
+    pub frame_mode: FrameMode,
+    /// SQIL interaction budget in environment steps; 0 skips SQIL.
+    pub sqil_steps: u64,
+    /// RAQ at SQIL's budget (Table 5); needs `sqil_steps` > 0.
+    pub raq: bool,
+    /// Evaluation start offsets, cm.
+    pub offsets_cm: Vec<f64>,
+    /// Evaluation trials per offset (trial i uses seed i).
+    pub trials: usize,
+    /// Rollout GIFs per policy and offset in the report.
+    pub gifs: usize,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        Self {
+            image_size: 64,
+            place_demos: 20,
+            pour_demos: 30,
+            demo_offset_cm: 5.0,
+            camera_jitter: true,
+            keypoint_images: 300,
+            keypoint_episodes: 5,
+            keypoint_init: None,
+            table1_demos: 5,
+            translate_states: 100,
+            translate_val_states: 30,
+            action_camera: "front".into(),
+            frame_mode: FrameMode::Naive,
+            sqil_steps: 0,
+            raq: false,
+            offsets_cm: vec![0.0, 3.0, 5.0],
+            trials: 100,
+            gifs: 1,
+        }
+    }
+}
+
+/// The profiles shipped with watchlearn; `--profile NAME` takes one of these, `--profile FILE`
+/// any file of the same form (copy one to start).
+pub const PROFILES: [(&str, &str); 2] = [
+    (
+        "quick",
+        include_str!("../../../../config/profiles/quick.toml"),
+    ),
+    (
+        "paper",
+        include_str!("../../../../config/profiles/paper.toml"),
+    ),
+];
+
+/// The profile's text: a shipped name or a path.
+pub fn profile_text(profile: &str) -> anyhow::Result<(String, String)> {
+    if let Some((name, text)) = PROFILES.iter().find(|(n, _)| *n == profile) {
+        return Ok((format!("profile {name}"), (*text).to_string()));
+    }
+    let path = Path::new(profile);
+    if !path.is_file() {
+        anyhow::bail!(
+            "--profile {profile}: neither a shipped profile (quick, paper) nor a file that exists"
+        );
+    }
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read profile {}", path.display()))?;
+    Ok((format!("profile {}", path.display()), text))
+}
+
+/// What `watchlearn run` was asked for.
+#[derive(Debug, Clone)]
+pub struct RunRequest {
+    pub tasks: Vec<TaskKind>,
+    pub profile: String,
+    pub out: PathBuf,
+    /// Human demonstrations per task instead of the profile's.
+    pub demos: Option<usize>,
+}
+
+/// Seeds of the run's random streams, all derived from the root seed: every data set gets
+/// its own, so that no two sets share scenes.
+fn seeds(root: u64, task: TaskKind) -> [u64; 7] {
+    // Far from the seeds the experiment scripts use (0..1000), so that a shipped pre-trained
+    // model never saw the run's scenes.
+    let base = 1_000_000 + root * 10_000 + if task == TaskKind::Pour { 5_000 } else { 0 };
+    // demos, labelled images, labelled episodes, table 1, pairs A, pairs B, pairs validation
+    [
+        base + 100,
+        base + 1,
+        base + 300,
+        base + 700,
+        base + 11,
+        base + 12,
+        base + 13,
+    ]
+}
+
+/// A stage key for a file read from outside the run (a pre-trained model): its SHA-256.
+fn file_key(path: &Path) -> anyhow::Result<String> {
+    use sha2::Digest;
+    let bytes = std::fs::read(path).with_context(|| {
+        format!(
+            "[run] keypoint_init: cannot read {} (relative paths are from the working directory)",
+            path.display()
+        )
+    })?;
+    Ok(sha2::Sha256::digest(&bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect())
+}
+
+/// Where one task's stages write.
+struct TaskDirs {
+    root: PathBuf,
+}
+
+impl TaskDirs {
+    fn join(&self, name: &str) -> PathBuf {
+        self.root.join(name)
+    }
+}
+
+/// What the report reads from one task's stages.
+#[derive(Debug, Clone)]
+pub struct TaskOutputs {
+    pub task: TaskKind,
+    pub dir: PathBuf,
+    pub demos: usize,
+    /// SQIL's budget (0: not trained).
+    pub sqil_steps: u64,
+    /// Whether SQIL kept an agent and was evaluated.
+    pub sqil: bool,
+    /// Whether the Table 5 comparison ran.
+    pub raq: bool,
+}
+
+/// `watchlearn run`.
+pub fn run_command(
+    config: &Config,
+    config_text: &str,
+    request: &RunRequest,
+    runtime: &Runtime,
+    threads: usize,
+    quiet: bool,
+) -> anyhow::Result<()> {
+    let run = &config.run;
+    if run.raq && run.sqil_steps == 0 {
+        anyhow::bail!("[run] raq = true compares against SQIL: set [run] sqil_steps > 0");
+    }
+    if !config
+        .cameras
+        .views
+        .iter()
+        .any(|v| v.name() == run.action_camera)
+    {
+        anyhow::bail!(
+            "[run] action_camera = {:?} is not one of [cameras] views",
+            run.action_camera
+        );
+    }
+    std::fs::create_dir_all(&request.out)
+        .with_context(|| format!("cannot create {}", request.out.display()))?;
+    let started = std::time::Instant::now();
+    let mut cache = StageCache::new(&request.out)?;
+    let mut tasks = Vec::new();
+    for &task in &request.tasks {
+        let demos = request.demos.unwrap_or(match task {
+            TaskKind::Place => run.place_demos,
+            TaskKind::Pour => run.pour_demos,
+        });
+        if demos == 0 {
+            anyhow::bail!("--demos must be at least 1");
+        }
+        let dirs = TaskDirs {
+            root: request.out.join(task.name()),
+        };
+        let result = run_task(
+            config, task, demos, &dirs, &mut cache, runtime, threads, quiet,
+        )?;
+        tasks.push(TaskOutputs {
+            task,
+            dir: dirs.root.clone(),
+            demos,
+            sqil_steps: run.sqil_steps,
+            sqil: result.sqil_evaluated,
+            raq: result.raq_compared,
+        });
+    }
+    let report = super::report::Report {
+        out: request.out.clone(),
+        profile: request.profile.clone(),
+        config_text: config_text.to_string(),
+        runtime: *runtime,
+        threads,
+        tasks,
+        stages: cache.summaries.clone(),
+        wall_s: started.elapsed().as_secs_f64(),
+    };
+    let written = report.write()?;
+    crate::output::print(&written)
+}
+
+/// The env of a stage: the config's sections at the run's image size.
+fn env(config: &Config, task: TaskKind, embodiment: Embodiment) -> EnvConfig {
+    let mut env = super::env_config(config, task, embodiment, None);
+    env.cameras.size = config.run.image_size;
+    env
+}
+
+/// A human-side env as the demonstrator's camera sees it: jitter as configured.
+fn human_env(config: &Config, task: TaskKind, variety: bool) -> EnvConfig {
+    let mut env = env(config, task, Embodiment::Human);
+    env.cameras.jitter.enabled |= config.run.camera_jitter;
+    env.variety = variety;
+    env
+}
+
+/// Runs `body` on a fresh `dir` unless a resumable attempt left state behind (`state_file`
+/// in `dir`), in which case it continues it.
+fn resumable(
+    dir: &Path,
+    state_file: &str,
+    resume: bool,
+    body: impl FnOnce(bool) -> anyhow::Result<()>,
+) -> anyhow::Result<()> {
+    let continue_it = resume && dir.join(state_file).is_file();
+    if !continue_it {
+        fresh_dir(dir)?;
+    }
+    body(continue_it)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_task(
+    config: &Config,
+    task: TaskKind,
+    demos: usize,
+    dirs: &TaskDirs,
+    cache: &mut StageCache,
+    runtime: &Runtime,
+    threads: usize,
+    quiet: bool,
+) -> anyhow::Result<TaskResult> {
+    let run = &config.run;
+    let name = task.name();
+    let seed = seeds(runtime.seed, task);
+    let with_seed = |s: u64| Runtime {
+        seed: s,
+        ..*runtime
+    };
+    let record = |env: EnvConfig, episodes: usize, first_seed: u64, out: PathBuf, translate_m| {
+        super::demos::record(
+            &super::demos::RecordRequest {
+                env,
+                demonstrator: DemonstratorKind::Human,
+                motion: config.human,
+                episodes,
+                first_seed,
+                out,
+                translate_m,
+            },
+            quiet,
+        )
+    };
+
+    // 1. The human demonstrations and the data sets the stage models learn from.
+    let demos_dir = dirs.join("demos");
+    let mut demo_env = human_env(config, task, false);
+    demo_env.tasks = demo_env.tasks.with_offset_cm(run.demo_offset_cm);
+    let demos_key = cache.run(
+        name,
+        "demos",
+        serde_json::json!({"env": demo_env, "human": config.human, "episodes": demos, "seed": seed[0]}),
+        |_| {
+            fresh_dir(&demos_dir)?;
+            record(demo_env.clone(), demos, seed[0], demos_dir.clone(), None)
+        },
+    )?;
+    let kp_data = dirs.join("keypoint-data");
+    let kp_env = human_env(config, task, true);
+    let kp_data_key = cache.run(
+        name,
+        "keypoint-data",
+        serde_json::json!({"env": kp_env, "human": config.human, "images": run.keypoint_images,
+            "episodes": run.keypoint_episodes, "seeds": [seed[1], seed[2]]}),
+        |_| {
+            fresh_dir(&kp_data)?;
+            super::sim::images(
+                &kp_env,
+                run.keypoint_images,
+                seed[1],
+                &kp_data.join("images"),
+                quiet,
+            )?;
+            if run.keypoint_episodes > 0 {
+                record(
+                    kp_env.clone(),
+                    run.keypoint_episodes,
+                    seed[2],
+                    kp_data.join("episodes"),
+                    None,
+                )?;
+            }
+            Ok(())
+        },
+    )?;
+    let table1 = (task == TaskKind::Place && run.table1_demos > 0).then(|| dirs.join("table1"));
+    let table1_key = match &table1 {
+        Some(dir) => {
+            let env = human_env(config, task, false);
+            Some(cache.run(
+                name,
+                "table1-demos",
+                serde_json::json!({"env": env, "human": config.human,
+                    "episodes": run.table1_demos, "seed": seed[3]}),
+                |_| {
+                    fresh_dir(dir)?;
+                    record(
+                        env.clone(),
+                        run.table1_demos,
+                        seed[3],
+                        dir.clone(),
+                        Some([0.2, 0.2, 0.0]),
+                    )
+                },
+            )?)
+        }
+        None => None,
+    };
+
+    // 2. Keypoints: train, measure against the simulator's truth, track the demonstrations.
+    let kp_dir = dirs.join("keypoints");
+    let kp_key = cache.run(
+        name,
+        "keypoints-train",
+        serde_json::json!({"data": kp_data_key, "model": config.keypoints.model,
+            "train": config.keypoints.train, "seed": runtime.seed,
+            "init": run.keypoint_init.as_ref().map(|p| file_key(&p.join("checkpoint.safetensors"))).transpose()?}),
+        |resume| {
+            resumable(&kp_dir, "state.json", resume, |resume| {
+                let mut data = vec![kp_data.join("images")];
+                if run.keypoint_episodes > 0 {
+                    data.push(kp_data.join("episodes"));
+                }
+                super::keypoints::train_command(
+                    &config.keypoints,
+                    &super::keypoints::TrainRequest {
+                        data,
+                        out: kp_dir.clone(),
+                        resume,
+                        init_weights: None,
+                        init_model: run.keypoint_init.clone(),
+                    },
+                    runtime,
+                    quiet,
+                )
+            })
+        },
+    )?;
+    let camera = run.action_camera.as_str();
+    cache.run(
+        name,
+        "keypoints-eval",
+        serde_json::json!({"model": kp_key, "demos": demos_key, "table1": table1_key,
+            "camera": camera, "track": config.keypoints.track}),
+        |_| {
+            let report = super::keypoints::tracking_report(
+                &demos_dir,
+                &kp_dir,
+                camera,
+                &config.keypoints,
+                runtime,
+            )?;
+            super::translate::write_json(&kp_dir.join("eval-demos.json"), &report)?;
+            if let Some(dir) = &table1 {
+                let report = super::keypoints::tracking_report(
+                    dir,
+                    &kp_dir,
+                    camera,
+                    &config.keypoints,
+                    runtime,
+                )?;
+                super::translate::write_json(&kp_dir.join("eval-table1.json"), &report)?;
+            }
+            Ok(())
+        },
+    )?;
+    let track_key = cache.run(
+        name,
+        "track",
+        serde_json::json!({"model": kp_key, "demos": demos_key, "camera": camera,
+            "mode": run.frame_mode, "track": config.keypoints.track}),
+        |_| {
+            for episode in watchlearn_data::list_episodes(&demos_dir)? {
+                super::keypoints::track_command(
+                    &episode,
+                    &kp_dir,
+                    camera,
+                    run.frame_mode,
+                    &config.keypoints,
+                    runtime,
+                )?;
+            }
+            Ok(())
+        },
+    )?;
+
+    // 3. CycleGAN: unpaired hand and robot sets, train, select a checkpoint, translate.
+    let pairs = dirs.join("translate-data");
+    let pairs_env = human_env(config, task, false);
+    let pairs_key = cache.run(
+        name,
+        "translate-data",
+        serde_json::json!({"env": pairs_env, "states": run.translate_states,
+            "val_states": run.translate_val_states, "seeds": [seed[4], seed[5], seed[6]]}),
+        |_| {
+            fresh_dir(&pairs)?;
+            for (set, count, s) in [
+                ("a", run.translate_states, seed[4]),
+                ("b", run.translate_states, seed[5]),
+                ("val", run.translate_val_states, seed[6]),
+            ] {
+                super::sim::pairs(&pairs_env, count, s, &pairs.join(set), quiet)?;
+            }
+            Ok(())
+        },
+    )?;
+    let tr_dir = dirs.join("translate");
+    let tr_key = cache.run(
+        name,
+        "translate-train",
+        serde_json::json!({"data": pairs_key, "translate": config.translate,
+            "size": run.image_size, "seed": runtime.seed}),
+        |resume| {
+            resumable(&tr_dir, "run.json", resume, |resume| {
+                super::translate::train_command(
+                    &config.translate,
+                    &super::translate::TrainRequest {
+                        hand: pairs.join("a/hand"),
+                        robot: pairs.join("b/robot"),
+                        out: tr_dir.clone(),
+                        resume,
+                        size: Some(run.image_size),
+                    },
+                    runtime,
+                    quiet,
+                )
+            })?;
+            super::translate::select_command(
+                &tr_dir,
+                &pairs.join("val/hand"),
+                Some(&pairs.join("val/robot")),
+                None,
+                0.5,
+                runtime,
+                false,
+            )?;
+            super::translate::grid_command(
+                &tr_dir,
+                &pairs.join("val/hand"),
+                None,
+                6,
+                &tr_dir.join("grid-selected.png"),
+                runtime,
+            )
+        },
+    )?;
+    let apply_key = cache.run(
+        name,
+        "translate-apply",
+        serde_json::json!({"model": tr_key, "demos": demos_key}),
+        |_| super::translate::apply_command(&demos_dir, &tr_dir, None, runtime, quiet),
+    )?;
+
+    // 4. Policies on (translated image, keypoint action).
+    let policy_inputs = serde_json::json!({"images": apply_key, "actions": track_key,
+        "camera": camera, "seed": runtime.seed});
+    let bc_dir = dirs.join("bc");
+    let bc_key = cache.run(
+        name,
+        "bc-train",
+        serde_json::json!({"demos": policy_inputs, "bc": config.bc}),
+        |resume| {
+            resumable(&bc_dir, "policy.json", resume, |resume| {
+                super::policy::bc_train_command(
+                    &config.bc,
+                    &super::policy::BcRequest {
+                        demos: vec![demos_dir.clone()],
+                        out: bc_dir.clone(),
+                        images: ImageSource::Translated,
+                        actions: ActionSource::Keypoints,
+                        action_camera: camera.to_string(),
+                        resume,
+                    },
+                    runtime,
+                    quiet,
+                )
+            })
+        },
+    )?;
+    let robot_env = env(config, task, Embodiment::Robot);
+    let mut online = config.online.clone();
+    online.steps = run.sqil_steps;
+    let online_train = |method: Method, dir: &Path, resume: bool| {
+        resumable(dir, super::online::ONLINE_JSON, resume, |resume| {
+            super::online::train_command(
+                &robot_env,
+                &config.sac,
+                &online,
+                &config.raq,
+                &OnlineRequest {
+                    method,
+                    task: Some(task),
+                    demos: if method == Method::Sqil {
+                        vec![demos_dir.clone()]
+                    } else {
+                        Vec::new()
+                    },
+                    images: ImageSource::Translated,
+                    actions: ActionSource::Keypoints,
+                    action_camera: camera.to_string(),
+                    size: Some(run.image_size),
+                    positives: None,
+                    out: dir.to_path_buf(),
+                    resume,
+                    checkpoint_every: 1000,
+                },
+                runtime,
+                quiet,
+            )
+        })
+    };
+    let sqil_dir = dirs.join("sqil");
+    let sqil_key = if run.sqil_steps > 0 {
+        Some(cache.run(
+            name,
+            "sqil-train",
+            serde_json::json!({"demos": policy_inputs, "sac": config.sac, "online": online,
+                "env": robot_env}),
+            |resume| online_train(Method::Sqil, &sqil_dir, resume),
+        )?)
+    } else {
+        None
+    };
+    let raq_dir = dirs.join("raq");
+    let raq_key = if run.raq {
+        Some(cache.run(
+            name,
+            "raq-train",
+            serde_json::json!({"sac": config.sac, "online": online, "raq": config.raq,
+                "env": robot_env, "seed": runtime.seed}),
+            |resume| online_train(Method::Raq, &raq_dir, resume),
+        )?)
+    } else {
+        None
+    };
+
+    // 5. Evaluation on the same seeds: the floor (blind replay), BC, SQIL; then Table 5.
+    let eval_dir = dirs.join("eval");
+    let mut policies = vec![
+        format!("blind:{}", bc_dir.display()),
+        bc_dir.display().to_string(),
+    ];
+    // SQIL keeps its best agent once a full success window has been seen; a budget too small
+    // for that leaves nothing to evaluate, which the report says.
+    let sqil_evaluated = sqil_key.is_some() && sqil_dir.join("best").is_dir();
+    if sqil_evaluated {
+        policies.push(sqil_dir.display().to_string());
+    }
+    let eval_request = |policies: Vec<String>, file: &str| EvalRequest {
+        policies,
+        task: Some(task),
+        offsets_cm: run.offsets_cm.clone(),
+        trials: run.trials,
+        batch: 25,
+        json: false,
+        out: Some(eval_dir.join(file)),
+        gifs: run.gifs,
+        gif_camera: Some(camera.to_string()),
+    };
+    let eval_runtime = with_seed(0);
+    cache.run(
+        name,
+        "eval",
+        serde_json::json!({"bc": bc_key, "sqil": sqil_evaluated.then_some(&sqil_key), "offsets": run.offsets_cm,
+            "trials": run.trials, "gifs": run.gifs, "env": robot_env}),
+        |_| {
+            fresh_dir(&eval_dir)?;
+            super::policy::eval_command(
+                &robot_env,
+                &eval_request(policies.clone(), "table"),
+                &eval_runtime,
+                threads,
+                quiet,
+            )
+        },
+    )?;
+    let compare = match (&sqil_key, &raq_key) {
+        (Some(sqil_key), Some(raq_key)) if sqil_evaluated && raq_dir.join("best").is_dir() => {
+            Some((sqil_key, raq_key))
+        }
+        _ => None,
+    };
+    if let Some((sqil_key, raq_key)) = compare {
+        let compare_dir = dirs.join("compare");
+        cache.run(
+            name,
+            "compare",
+            serde_json::json!({"sqil": sqil_key, "raq": raq_key, "offsets": run.offsets_cm,
+                "trials": run.trials, "env": robot_env}),
+            |_| {
+                fresh_dir(&compare_dir)?;
+                let mut request = eval_request(
+                    vec![
+                        sqil_dir.display().to_string(),
+                        raq_dir.display().to_string(),
+                    ],
+                    "table5",
+                );
+                request.out = Some(compare_dir.join("table5"));
+                request.gifs = 0;
+                super::online::compare_command(&robot_env, &request, &eval_runtime, threads, quiet)
+            },
+        )?;
+    }
+    Ok(TaskResult {
+        sqil_evaluated,
+        raq_compared: compare.is_some(),
+    })
+}
+
+/// What happened to the optional stages of a task.
+struct TaskResult {
+    sqil_evaluated: bool,
+    raq_compared: bool,
+}

@@ -1,0 +1,581 @@
+//! The report of `watchlearn run`: `report.md` (figures linked), `report.html` (the same,
+//! self-contained: figures embedded as data URIs) and `summary.json` (every number). It only
+//! reads what the stages wrote; nothing here trains or evaluates.
+
+use std::fmt::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use base64::Engine;
+use watchlearn_eval::CellResult;
+use watchlearn_nn::{LibtorchInfo, Runtime};
+use watchlearn_sim::task::TaskKind;
+
+use super::pipeline::TaskOutputs;
+use super::stages::StageSummary;
+
+/// Everything the report is made from.
+#[derive(Debug)]
+pub struct Report {
+    pub out: PathBuf,
+    pub profile: String,
+    pub config_text: String,
+    pub runtime: Runtime,
+    pub threads: usize,
+    pub tasks: Vec<TaskOutputs>,
+    pub stages: Vec<StageSummary>,
+    pub wall_s: f64,
+}
+
+/// A piece of the report, rendered both as Markdown and as HTML.
+enum Block {
+    Heading(usize, String),
+    Text(String),
+    /// Header row, then rows.
+    Table(Vec<String>, Vec<Vec<String>>),
+    /// A figure, path relative to the run folder.
+    Figure(String, String),
+    Code(String),
+}
+
+/// The paper's Tables 3 and 4 (success %, start offsets 0 / 3 / 5 cm) and Table 5.
+fn paper_rows(task: TaskKind) -> [(&'static str, [f64; 3]); 2] {
+    match task {
+        TaskKind::Place => [("BC", [99.0, 95.0, 88.0]), ("SQIL", [100.0, 98.0, 97.0])],
+        TaskKind::Pour => [("BC", [99.0, 92.0, 88.0]), ("SQIL", [98.0, 95.0, 92.0])],
+    }
+}
+
+fn paper_table5(task: TaskKind) -> (f64, f64) {
+    match task {
+        TaskKind::Place => (100.0, 70.0),
+        TaskKind::Pour => (100.0, 0.0),
+    }
+}
+
+/// The paper's Table 1: mean total wrist motion recovered from 20 demonstrations, cm.
+const PAPER_TABLE1: [f64; 3] = [21.385, 20.455, -1.114];
+
+fn read_json(path: &Path) -> anyhow::Result<serde_json::Value> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: not valid JSON", path.display()))
+}
+
+fn cell_text(c: &CellResult) -> String {
+    format!(
+        "{:.0} % [{:.0}, {:.0}]",
+        100.0 * c.success_rate,
+        100.0 * c.wilson_95[0],
+        100.0 * c.wilson_95[1]
+    )
+}
+
+fn machine() -> serde_json::Value {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|t| {
+            t.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split(':').nth(1))
+                .map(|s| s.trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown".into());
+    let memory_gib = std::fs::read_to_string("/proc/meminfo").ok().and_then(|t| {
+        t.lines()
+            .find(|l| l.starts_with("MemTotal:"))
+            .and_then(|l| l.split_whitespace().nth(1))
+            .and_then(|kb| kb.parse::<f64>().ok())
+            .map(|kb| (kb / 1024.0 / 1024.0 * 10.0).round() / 10.0)
+    });
+    serde_json::json!({
+        "cpu": cpu,
+        "cores": std::thread::available_parallelism().map_or(0, |n| n.get()),
+        "memory_gib": memory_gib,
+        "os": std::env::consts::OS,
+        "arch": std::env::consts::ARCH,
+    })
+}
+
+impl Report {
+    fn rel(&self, path: &Path) -> String {
+        path.strip_prefix(&self.out)
+            .unwrap_or(path)
+            .display()
+            .to_string()
+    }
+
+    /// Writes the three files; returns the text to print (the tables and where they are).
+    pub fn write(&self) -> anyhow::Result<String> {
+        let libtorch = LibtorchInfo::collect();
+        let machine = machine();
+        let mut blocks = vec![
+            Block::Heading(1, "watchlearn run".into()),
+            Block::Text(format!(
+                "Tasks: {}. {}, seed {}, device {}, {} threads; watchlearn {}, libtorch {}; \
+                 machine: {} ({} cores, {} GiB). Wall time of this invocation: {:.0} s.",
+                self.tasks
+                    .iter()
+                    .map(|t| t.task.name())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                self.profile,
+                self.runtime.seed,
+                self.runtime.device_label(),
+                self.threads,
+                env!("CARGO_PKG_VERSION"),
+                libtorch.version,
+                machine["cpu"].as_str().unwrap_or("?"),
+                machine["cores"],
+                machine["memory_gib"],
+                self.wall_s
+            )),
+        ];
+        let mut tasks_json = serde_json::Map::new();
+        let mut printed = String::new();
+        for t in &self.tasks {
+            let (task_blocks, json, text) = self.task_section(t)?;
+            blocks.extend(task_blocks);
+            tasks_json.insert(t.task.name().into(), json);
+            printed += &text;
+        }
+        blocks.push(Block::Heading(2, "Stages".into()));
+        blocks.push(Block::Text(
+            "Wall time per stage; a cached stage shows the time it took when it ran. Stages \
+             are keyed by a hash of their inputs and config (`stages/*.json`)."
+                .into(),
+        ));
+        let mut rows = Vec::new();
+        let mut total = 0.0;
+        for s in &self.stages {
+            total += s.seconds;
+            rows.push(vec![
+                s.task.clone(),
+                s.stage.clone(),
+                format!("{:?}", s.outcome).to_lowercase(),
+                format!("{:.1}", s.seconds),
+                s.attempts.to_string(),
+            ]);
+        }
+        rows.push(vec![
+            "all".into(),
+            "total".into(),
+            String::new(),
+            format!("{total:.1}"),
+            String::new(),
+        ]);
+        blocks.push(Block::Table(
+            ["task", "stage", "this run", "seconds", "attempts"]
+                .map(String::from)
+                .to_vec(),
+            rows,
+        ));
+        blocks.push(Block::Heading(2, "Config".into()));
+        blocks.push(Block::Code(self.config_text.clone()));
+
+        let summary = serde_json::json!({
+            "profile": self.profile,
+            "seed": self.runtime.seed,
+            "device": self.runtime.device_label(),
+            "threads": self.threads,
+            "versions": {"watchlearn": env!("CARGO_PKG_VERSION"), "libtorch": libtorch.version},
+            "machine": machine,
+            "wall_s": self.wall_s,
+            "stages": self.stages,
+            "tasks": tasks_json,
+        });
+        let md = self.markdown(&blocks);
+        let html = self.html(&blocks)?;
+        let json = serde_json::to_string_pretty(&summary)?;
+        for (name, text) in [
+            ("summary.json", &json),
+            ("report.md", &md),
+            ("report.html", &html),
+        ] {
+            let path = self.out.join(name);
+            super::keypoints::write_atomically(&path, |p| Ok(std::fs::write(p, text)?))?;
+        }
+        Ok(format!(
+            "{printed}stages: {:.0} s in all, this invocation {:.0} s\nreport: {} ({}, {})\n",
+            self.stages.iter().map(|s| s.seconds).sum::<f64>(),
+            self.wall_s,
+            self.out.join("report.md").display(),
+            self.out.join("report.html").display(),
+            self.out.join("summary.json").display()
+        ))
+    }
+
+    /// One task's blocks, its summary JSON and the text printed at the end.
+    fn task_section(
+        &self,
+        t: &TaskOutputs,
+    ) -> anyhow::Result<(Vec<Block>, serde_json::Value, String)> {
+        let task = t.task;
+        let dir = &t.dir;
+        let mut blocks = vec![Block::Heading(2, format!("Task: {}", task.name()))];
+        let mut json = serde_json::Map::new();
+        let mut printed = String::new();
+        blocks.push(Block::Text(format!(
+            "{} simulated human demonstrations; policies learn from CycleGAN-translated images \
+             and keypoint-tracked actions, and are evaluated on the simulated robot.",
+            t.demos
+        )));
+
+        // Keypoints (and the paper's Table 1).
+        let kp = dir.join("keypoints");
+        let tracking = read_json(&kp.join("eval-demos.json"))?;
+        blocks.push(Block::Heading(3, "Keypoint tracking".into()));
+        blocks.push(Block::Text(format!(
+            "Tracked on the {} demonstrations (camera {}) against the simulator's truth:",
+            tracking["episodes"],
+            tracking["camera"].as_str().unwrap_or("?")
+        )));
+        let mut rows = Vec::new();
+        for k in tracking["keypoints"].as_array().into_iter().flatten() {
+            rows.push(vec![
+                k["name"].as_str().unwrap_or("?").to_string(),
+                format!(
+                    "{:.2} / {:.2}",
+                    k["error_2d_px_mean"].as_f64().unwrap_or(f64::NAN),
+                    k["error_2d_px_p95"].as_f64().unwrap_or(f64::NAN)
+                ),
+                format!(
+                    "{:.2} / {:.2}",
+                    k["error_3d_cm_mean"].as_f64().unwrap_or(f64::NAN),
+                    k["error_3d_cm_p95"].as_f64().unwrap_or(f64::NAN)
+                ),
+            ]);
+        }
+        blocks.push(Block::Table(
+            [
+                "keypoint",
+                "2D error px (mean / p95)",
+                "3D error cm (mean / p95)",
+            ]
+            .map(String::from)
+            .to_vec(),
+            rows,
+        ));
+        json.insert("keypoints".into(), tracking);
+        let table1_path = kp.join("eval-table1.json");
+        if table1_path.is_file() {
+            let table1 = read_json(&table1_path)?;
+            let m = &table1["total_motion_cm"];
+            let axes = |v: &serde_json::Value| -> Vec<String> {
+                (0..3)
+                    .map(|i| format!("{:.2}", v[i].as_f64().unwrap_or(f64::NAN)))
+                    .collect()
+            };
+            let mut rows = Vec::new();
+            for (label, key) in [
+                ("true", "truth"),
+                ("recovered, naive frame", "naive"),
+                ("recovered, calibrated frame", "calibrated"),
+                ("recovered, levelled frame", "levelled"),
+            ] {
+                let mut row = vec![label.to_string()];
+                row.extend(axes(&m[key]));
+                rows.push(row);
+            }
+            let mut row = vec!["paper (Table 1, 20 demos)".to_string()];
+            row.extend(PAPER_TABLE1.iter().map(|v| format!("{v:.3}")));
+            rows.push(row);
+            blocks.push(Block::Heading(3, "Table 1: wrist motion recovered".into()));
+            blocks.push(Block::Text(format!(
+                "The human moves the held object by (20, 20, 0) cm, camera set up by eye; {} \
+                 demonstrations; mean total wrist motion from the tracked keypoints, cm:",
+                table1["episodes"]
+            )));
+            blocks.push(Block::Table(
+                ["", "x", "y", "z"].map(String::from).to_vec(),
+                rows,
+            ));
+            json.insert("table1".into(), table1);
+        }
+        blocks.push(Block::Figure(
+            self.rel(&kp.join("curves.png")),
+            "keypoint model training curves".into(),
+        ));
+        if let Some(first) = watchlearn_data::list_episodes(&dir.join("demos"))?.first() {
+            let camera = self.config_camera(dir);
+            let path = first.join(format!("trajectory_{camera}.png"));
+            if path.is_file() {
+                blocks.push(Block::Figure(
+                    self.rel(&path),
+                    "tracked wrist motion against the truth, first demonstration".into(),
+                ));
+            }
+        }
+
+        // Translation.
+        let tr = dir.join("translate");
+        let selection = read_json(&tr.join("selection.json"))?;
+        blocks.push(Block::Heading(3, "Image translation (CycleGAN)".into()));
+        blocks.push(Block::Text(format!(
+            "Selected epoch {}: {}. Scores on paired validation images (the same states \
+             rendered with the robot):",
+            selection["selected_epoch"],
+            selection["reason"].as_str().unwrap_or("")
+        )));
+        let mut rows = Vec::new();
+        for s in selection["scores"].as_array().into_iter().flatten() {
+            let f = |k: &str, unit: &str| {
+                s[k].as_f64()
+                    .map_or("–".into(), |v| format!("{v:.3}{unit}"))
+            };
+            rows.push(vec![
+                s["epoch"].to_string(),
+                f("variation_ratio", ""),
+                f("psnr_db", " dB"),
+                f("ssim", ""),
+            ]);
+        }
+        blocks.push(Block::Table(
+            [
+                "epoch",
+                "variation ratio",
+                "PSNR to the true robot image",
+                "SSIM",
+            ]
+            .map(String::from)
+            .to_vec(),
+            rows,
+        ));
+        json.insert("translation".into(), selection);
+        for (file, caption) in [
+            (
+                "grid-selected.png",
+                "input hand image, translated to the robot, reconstructed (selected epoch)",
+            ),
+            ("losses.png", "CycleGAN losses per epoch"),
+        ] {
+            if tr.join(file).is_file() {
+                blocks.push(Block::Figure(self.rel(&tr.join(file)), caption.into()));
+            }
+        }
+
+        // Policies: Tables 3/4.
+        let cells: Vec<CellResult> =
+            serde_json::from_value(read_json(&dir.join("eval/table.json"))?)
+                .context("eval/table.json: not evaluation cells")?;
+        let offsets: Vec<f64> = {
+            let mut o: Vec<f64> = Vec::new();
+            for c in &cells {
+                if !o.contains(&c.offset_cm) {
+                    o.push(c.offset_cm);
+                }
+            }
+            o
+        };
+        let mut labels = vec!["blind replay of the mean demo (floor)", "BC"];
+        if t.sqil {
+            labels.push("SQIL");
+        } else if t.sqil_steps > 0 {
+            blocks.push(Block::Text(format!(
+                "SQIL kept no agent in {} steps (no full success window yet): not evaluated.",
+                t.sqil_steps
+            )));
+        }
+        let table_number = if task == TaskKind::Place { 3 } else { 4 };
+        blocks.push(Block::Heading(
+            3,
+            format!("Table {table_number}: success rate per start offset"),
+        ));
+        let trials = cells.first().map_or(0, |c| c.trials);
+        blocks.push(Block::Text(format!(
+            "{trials} trials per cell, trial i from seed {} + i, the same for every policy; \
+             success % [95 % Wilson interval].",
+            self.runtime.seed
+        )));
+        let mut header = vec!["policy".to_string()];
+        header.extend(offsets.iter().map(|o| format!("±{o} cm")));
+        let mut rows = Vec::new();
+        let mut policies_json = serde_json::Map::new();
+        for (p, label) in labels.iter().enumerate() {
+            let row_cells = &cells
+                [(p * offsets.len()).min(cells.len())..((p + 1) * offsets.len()).min(cells.len())];
+            let mut row = vec![label.to_string()];
+            row.extend(row_cells.iter().map(cell_text));
+            rows.push(row);
+            policies_json.insert(label.to_string(), serde_json::to_value(row_cells)?);
+        }
+        if offsets == [0.0, 3.0, 5.0] {
+            for (name, v) in paper_rows(task) {
+                if name == "SQIL" && !t.sqil {
+                    continue;
+                }
+                let mut row = vec![format!("paper, {name}")];
+                row.extend(v.iter().map(|x| format!("{x:.0} %")));
+                rows.push(row);
+            }
+        }
+        printed += &format!("{} (Table {table_number} layout):\n", task.name());
+        printed += &format!("| {} |\n", header.join(" | "));
+        for r in &rows {
+            printed += &format!("| {} |\n", r.join(" | "));
+        }
+        blocks.push(Block::Table(header.clone(), rows));
+        json.insert(
+            "evaluation".into(),
+            serde_json::Value::Object(policies_json),
+        );
+        for path in [dir.join("bc/losses.png"), dir.join("sqil/curve.png")] {
+            if path.is_file() {
+                let caption = if path.ends_with("curve.png") {
+                    "SQIL: success of the last training episodes against interactions"
+                } else {
+                    "BC training loss"
+                };
+                blocks.push(Block::Figure(self.rel(&path), caption.into()));
+            }
+        }
+        let gifs = dir.join("eval/table-gifs");
+        if gifs.is_dir() {
+            let mut files: Vec<PathBuf> = std::fs::read_dir(&gifs)
+                .with_context(|| format!("cannot list {}", gifs.display()))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.extension().is_some_and(|x| x == "gif"))
+                .collect();
+            files.sort();
+            for f in files {
+                let name = f
+                    .file_name()
+                    .map_or(String::new(), |n| n.to_string_lossy().into_owned());
+                blocks.push(Block::Figure(self.rel(&f), format!("rollout {name}")));
+            }
+        }
+        if t.raq {
+            let table5: Vec<CellResult> =
+                serde_json::from_value(read_json(&dir.join("compare/table5.json"))?)
+                    .context("compare/table5.json: not evaluation cells")?;
+            let (sqil_paper, raq_paper) = paper_table5(task);
+            blocks.push(Block::Heading(
+                3,
+                "Table 5: SQIL and RAQ at the same budget".into(),
+            ));
+            let mut rows = Vec::new();
+            for (p, (label, paper)) in [("SQIL", sqil_paper), ("RAQ", raq_paper)]
+                .into_iter()
+                .enumerate()
+            {
+                let c = &table5[(p * offsets.len()).min(table5.len())
+                    ..((p + 1) * offsets.len()).min(table5.len())];
+                let mut row = vec![label.to_string()];
+                row.extend(c.iter().map(cell_text));
+                row.push(format!("{paper:.0} %"));
+                rows.push(row);
+            }
+            let mut header = header.clone();
+            header.push("paper".into());
+            blocks.push(Block::Table(header, rows));
+            json.insert("table5".into(), serde_json::to_value(&table5)?);
+        }
+        Ok((blocks, serde_json::Value::Object(json), printed))
+    }
+
+    fn config_camera(&self, _dir: &Path) -> String {
+        toml::from_str::<toml::Table>(&self.config_text)
+            .ok()
+            .and_then(|t| {
+                t.get("run")?
+                    .get("action_camera")?
+                    .as_str()
+                    .map(String::from)
+            })
+            .unwrap_or_else(|| "front".into())
+    }
+
+    fn markdown(&self, blocks: &[Block]) -> String {
+        let mut s = String::new();
+        for b in blocks {
+            match b {
+                Block::Heading(level, text) => {
+                    let _ = writeln!(s, "{} {text}\n", "#".repeat(*level));
+                }
+                Block::Text(text) => {
+                    let _ = writeln!(s, "{text}\n");
+                }
+                Block::Table(header, rows) => {
+                    let _ = writeln!(s, "| {} |", header.join(" | "));
+                    let _ = writeln!(s, "|{}", "---|".repeat(header.len()));
+                    for r in rows {
+                        let _ = writeln!(s, "| {} |", r.join(" | "));
+                    }
+                    s.push('\n');
+                }
+                Block::Figure(path, caption) => {
+                    let _ = writeln!(s, "![{caption}]({path})\n");
+                }
+                Block::Code(text) => {
+                    let _ = writeln!(s, "```toml\n{}\n```\n", text.trim_end());
+                }
+            }
+        }
+        s
+    }
+
+    fn html(&self, blocks: &[Block]) -> anyhow::Result<String> {
+        let mut s = String::from(
+            "<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>watchlearn run</title>\
+             <style>body{font-family:sans-serif;max-width:60em;margin:2em auto;padding:0 1em}\
+             table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #bbb;\
+             padding:.25em .6em;text-align:right}td:first-child,th:first-child{text-align:left}\
+             figure{display:inline-block;margin:.5em}figcaption{font-size:.85em;color:#444}\
+             pre{background:#f4f4f4;padding:1em;overflow:auto}</style></head><body>\n",
+        );
+        for b in blocks {
+            match b {
+                Block::Heading(level, text) => {
+                    let _ = writeln!(s, "<h{level}>{}</h{level}>", escape(text));
+                }
+                Block::Text(text) => {
+                    let _ = writeln!(s, "<p>{}</p>", escape(text));
+                }
+                Block::Table(header, rows) => {
+                    s += "<table><tr>";
+                    for h in header {
+                        let _ = write!(s, "<th>{}</th>", escape(h));
+                    }
+                    s += "</tr>\n";
+                    for r in rows {
+                        s += "<tr>";
+                        for c in r {
+                            let _ = write!(s, "<td>{}</td>", escape(c));
+                        }
+                        s += "</tr>\n";
+                    }
+                    s += "</table>\n";
+                }
+                Block::Figure(path, caption) => {
+                    let file = self.out.join(path);
+                    let bytes = std::fs::read(&file)
+                        .with_context(|| format!("cannot read {}", file.display()))?;
+                    let mime = if path.ends_with(".gif") {
+                        "image/gif"
+                    } else {
+                        "image/png"
+                    };
+                    let _ = writeln!(
+                        s,
+                        "<figure><img src=\"data:{mime};base64,{}\" alt=\"{}\"><figcaption>{}</figcaption></figure>",
+                        base64::engine::general_purpose::STANDARD.encode(&bytes),
+                        escape(caption),
+                        escape(caption)
+                    );
+                }
+                Block::Code(text) => {
+                    let _ = writeln!(s, "<pre>{}</pre>", escape(text));
+                }
+            }
+        }
+        s += "</body></html>\n";
+        Ok(s)
+    }
+}
+
+fn escape(text: &str) -> String {
+    text.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
+}

@@ -1,0 +1,232 @@
+//! The stage cache of `watchlearn run`: each stage is keyed by a hash of everything it reads
+//! (its config, its inputs' hashes, the watchlearn version), and counts as done only once its
+//! record says so. The record is written last, atomically, after the stage's outputs, so a
+//! killed run never takes half-written output for finished work: on re-run an unfinished stage
+//! with the same key is resumed (training stages continue from their last checkpoint), a stage
+//! whose key changed is redone from scratch, and a finished one is skipped.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::Context;
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+/// What `stages/<name>.json` says about a stage.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct StageRecord {
+    pub stage: String,
+    /// Hex SHA-256 of the stage's inputs.
+    pub key: String,
+    pub complete: bool,
+    /// Wall time of the attempt that finished the stage, seconds.
+    pub seconds: f64,
+    /// Attempts that started this key (1 = ran once without interruption).
+    pub attempts: u32,
+    /// The inputs the key was made from, for whoever wonders why a stage re-ran.
+    pub inputs: serde_json::Value,
+}
+
+/// How a stage went in this invocation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Outcome {
+    /// Done by an earlier invocation with the same key.
+    Cached,
+    /// Ran from scratch.
+    Ran,
+    /// An interrupted earlier attempt with the same key was continued.
+    Resumed,
+}
+
+/// One stage as the report shows it.
+#[derive(Debug, Clone, Serialize)]
+pub struct StageSummary {
+    pub task: String,
+    pub stage: String,
+    pub key: String,
+    pub outcome: Outcome,
+    /// Wall time of the attempt that finished it (for cached stages: the earlier run's).
+    pub seconds: f64,
+    pub attempts: u32,
+}
+
+/// The stages of one run folder.
+#[derive(Debug)]
+pub struct StageCache {
+    records: PathBuf,
+    pub summaries: Vec<StageSummary>,
+}
+
+/// Hex SHA-256 of a value's JSON (struct fields in declaration order, maps sorted).
+pub fn key_of(value: &serde_json::Value) -> String {
+    let text = serde_json::to_string(value).expect("JSON values serialise");
+    let digest = Sha256::digest(text.as_bytes());
+    digest.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+impl StageCache {
+    pub fn new(run_dir: &Path) -> anyhow::Result<Self> {
+        let records = run_dir.join("stages");
+        std::fs::create_dir_all(&records)
+            .with_context(|| format!("cannot create {}", records.display()))?;
+        Ok(Self {
+            records,
+            summaries: Vec::new(),
+        })
+    }
+
+    fn record_path(&self, task: &str, stage: &str) -> PathBuf {
+        self.records.join(format!("{task}-{stage}.json"))
+    }
+
+    fn read(&self, path: &Path) -> Option<StageRecord> {
+        let text = std::fs::read_to_string(path).ok()?;
+        serde_json::from_str(&text).ok()
+    }
+
+    fn write(&self, path: &Path, record: &StageRecord) -> anyhow::Result<()> {
+        let text = serde_json::to_string_pretty(record)?;
+        super::keypoints::write_atomically(path, |p| Ok(std::fs::write(p, &text)?))
+    }
+
+    /// Runs `body(resume)` unless the stage is already done for these inputs; returns the
+    /// stage's key, which downstream stages include in theirs. `resume` is true when an
+    /// unfinished attempt with the same key exists: the body may continue its work then (it
+    /// must still produce complete outputs), otherwise it starts from nothing.
+    pub fn run(
+        &mut self,
+        task: &str,
+        stage: &str,
+        inputs: serde_json::Value,
+        body: impl FnOnce(bool) -> anyhow::Result<()>,
+    ) -> anyhow::Result<String> {
+        let inputs = serde_json::json!({
+            "watchlearn": env!("CARGO_PKG_VERSION"),
+            "stage": stage,
+            "inputs": inputs,
+        });
+        let key = key_of(&inputs);
+        let path = self.record_path(task, stage);
+        let previous = self.read(&path).filter(|r| r.key == key);
+        if let Some(done) = previous.as_ref().filter(|r| r.complete) {
+            tracing::info!(
+                "{task}: {stage}: cached ({:.0} s when it ran)",
+                done.seconds
+            );
+            self.summaries.push(StageSummary {
+                task: task.into(),
+                stage: stage.into(),
+                key,
+                outcome: Outcome::Cached,
+                seconds: done.seconds,
+                attempts: done.attempts,
+            });
+            return Ok(self.summaries.last().expect("just pushed").key.clone());
+        }
+        let resume = previous.is_some();
+        let attempts = previous.map_or(0, |r| r.attempts) + 1;
+        let mut record = StageRecord {
+            stage: stage.into(),
+            key: key.clone(),
+            complete: false,
+            seconds: 0.0,
+            attempts,
+            inputs,
+        };
+        self.write(&path, &record)?;
+        tracing::info!(
+            "{task}: {stage}: {}",
+            if resume {
+                "resuming an interrupted attempt"
+            } else {
+                "running"
+            }
+        );
+        let start = Instant::now();
+        body(resume).with_context(|| format!("{task}: stage {stage}"))?;
+        record.complete = true;
+        record.seconds = start.elapsed().as_secs_f64();
+        self.write(&path, &record)?;
+        tracing::info!("{task}: {stage}: done in {:.1} s", record.seconds);
+        self.summaries.push(StageSummary {
+            task: task.into(),
+            stage: stage.into(),
+            key: key.clone(),
+            outcome: if resume {
+                Outcome::Resumed
+            } else {
+                Outcome::Ran
+            },
+            seconds: record.seconds,
+            attempts,
+        });
+        Ok(key)
+    }
+}
+
+/// Empties `dir` (creating it), for a stage that starts from nothing.
+pub fn fresh_dir(dir: &Path) -> anyhow::Result<()> {
+    if dir.exists() {
+        std::fs::remove_dir_all(dir).with_context(|| format!("cannot remove {}", dir.display()))?;
+    }
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_finished_stage_is_skipped_an_interrupted_one_resumed_a_changed_one_redone() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut cache = StageCache::new(dir.path()).unwrap();
+        let inputs = serde_json::json!({"n": 1});
+        // Interrupted: the body fails, the record stays incomplete.
+        let err = cache
+            .run("place", "demos", inputs.clone(), |resume| {
+                assert!(!resume);
+                anyhow::bail!("killed")
+            })
+            .unwrap_err();
+        assert!(format!("{err:#}").contains("killed"));
+        // Same inputs again: resumed, then done.
+        let mut resumed = None;
+        let key = cache
+            .run("place", "demos", inputs.clone(), |resume| {
+                resumed = Some(resume);
+                Ok(())
+            })
+            .unwrap();
+        assert_eq!(resumed, Some(true));
+        assert_eq!(cache.summaries.last().unwrap().outcome, Outcome::Resumed);
+        assert_eq!(cache.summaries.last().unwrap().attempts, 2);
+        // Done: skipped, same key.
+        let again = cache
+            .run("place", "demos", inputs, |_| panic!("must not run"))
+            .unwrap();
+        assert_eq!(again, key);
+        assert_eq!(cache.summaries.last().unwrap().outcome, Outcome::Cached);
+        // Changed inputs: a new key, run from scratch.
+        let mut fresh = None;
+        let changed = cache
+            .run("place", "demos", serde_json::json!({"n": 2}), |resume| {
+                fresh = Some(!resume);
+                Ok(())
+            })
+            .unwrap();
+        assert_eq!(fresh, Some(true));
+        assert_ne!(changed, key);
+    }
+
+    #[test]
+    fn keys_do_not_depend_on_map_insertion_order() {
+        let a = serde_json::json!({"a": 1, "b": [1, 2]});
+        let b = serde_json::json!({"b": [1, 2], "a": 1});
+        assert_eq!(key_of(&a), key_of(&b));
+        assert_ne!(
+            key_of(&a),
+            key_of(&serde_json::json!({"a": 2, "b": [1, 2]}))
+        );
+    }
+}
