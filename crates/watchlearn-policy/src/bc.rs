@@ -165,7 +165,7 @@ pub fn recalibrate_batch_norm(policy: &BcPolicy, data: &DemoTensors, passes: usi
 
 /// Forward passes of the recalibration: with batch norm's momentum 0.1 the running averages
 /// have forgotten the old statistics to < 1 % after 44 batches.
-fn recalibration_passes(n: i64, batch: i64) -> usize {
+pub fn recalibration_passes(n: i64, batch: i64) -> usize {
     let batches_per_pass = ((n + batch - 1) / batch).max(1);
     (44 + batches_per_pass - 1).div_euclid(batches_per_pass) as usize
 }

@@ -548,6 +548,15 @@ pub enum BcAction {
         #[arg(long)]
         resume: bool,
     },
+    /// Re-estimate a trained policy's batch-norm statistics on unpaired images of the robot
+    /// (AdaBN): for policies trained on translated images, the statistics of the robot's own.
+    Adapt {
+        /// A `bc train` run (changed in place; policy.json records the images).
+        run: PathBuf,
+        /// Folder of robot images named <anything>_<camera>.png, as `sim pairs` writes robot/.
+        #[arg(long, value_name = "DIR")]
+        images: PathBuf,
+    },
 }
 
 /// What a real recording is of, shared by the importers.

@@ -641,9 +641,21 @@ pub fn track_command(
     config: &KeypointsConfig,
     runtime: &Runtime,
 ) -> anyhow::Result<()> {
-    let episode = watchlearn_data::Episode::open(episode_dir)?;
     let (_vs, model) = load_model(run, runtime.device)?;
-    let track = track_episode(&model, runtime.device, &episode, camera, &config.track)?;
+    track_and_write(episode_dir, &model, camera, mode, config, runtime)
+}
+
+/// Tracks one episode with a loaded model and writes what `keypoints track` writes.
+pub fn track_and_write(
+    episode_dir: &Path,
+    model: &KeypointModel,
+    camera: &str,
+    mode: FrameMode,
+    config: &KeypointsConfig,
+    runtime: &Runtime,
+) -> anyhow::Result<()> {
+    let episode = watchlearn_data::Episode::open(episode_dir)?;
+    let track = track_episode(model, runtime.device, &episode, camera, &config.track)?;
     // Actions first: if they cannot be made, nothing is written.
     let meta = episode.meta.camera(camera).expect("checked while tracking");
     let with_rotation = episode.meta.action_names.len() == 4;

@@ -172,6 +172,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             };
             policy::bc_train_command(&bc, &request, &runtime()?, cli.global.quiet)
         }
+        Command::Bc {
+            action: BcAction::Adapt { run, images },
+        } => policy::adapt_command(&run, &images, &runtime()?),
         Command::Sqil {
             action:
                 SqilAction::Train {
@@ -565,6 +568,7 @@ fn translate_command(
                 out,
                 resume,
                 size,
+                init_model: None,
             };
             translate::train_command(&c, &request, runtime, quiet)
         }

@@ -77,6 +77,9 @@ pub(crate) struct OnlineRun {
     images: ImageSource,
     actions: ActionSource,
     action_camera: String,
+    /// SQIL: demonstration frames resized to this side on loading (None: learn at theirs).
+    #[serde(default)]
+    demo_resize: Option<u32>,
     /// RAQ: labelled frames the classifier was pre-trained on.
     positives: usize,
     sac: SacConfig,
@@ -142,7 +145,19 @@ fn load_demo_sequences(
             let views = cameras
                 .iter()
                 .map(|camera| {
-                    let image = load_image_rgb(&frame_path(&path, camera, run.images, t)?)?;
+                    let mut image = load_image_rgb(&frame_path(&path, camera, run.images, t)?)?;
+                    if let Some(side) = run.demo_resize
+                        && (image.width(), image.height()) != (side, side)
+                    {
+                        // Triangle (bilinear) filtering, as the renderer's images are not
+                        // antialiased either way; a smaller SQIL input keeps online RL cheap.
+                        image = image::imageops::resize(
+                            &image,
+                            side,
+                            side,
+                            image::imageops::FilterType::Triangle,
+                        );
+                    }
                     size = image.width();
                     Ok(Tensor::from_slice(image.as_raw())
                         .view([i64::from(image.height()), i64::from(image.width()), 3])
@@ -303,6 +318,9 @@ pub fn train_command(
             images: request.images,
             actions: request.actions,
             action_camera: request.action_camera.clone(),
+            demo_resize: (request.method == Method::Sqil)
+                .then_some(request.size)
+                .flatten(),
             positives: request.positives.unwrap_or(match task {
                 TaskKind::Place => 248,
                 TaskKind::Pour => 120,

@@ -49,14 +49,28 @@ pub struct RunConfig {
     pub table1_demos: usize,
     /// States per unpaired CycleGAN training set (each seen by every camera).
     pub translate_states: usize,
+    /// A pre-trained CycleGAN (a `translate train` run folder) to fine-tune instead of
+    /// training from scratch; relative paths are from the working directory.
+    pub translate_init: Option<PathBuf>,
     /// Paired states for selecting the CycleGAN checkpoint.
     pub translate_val_states: usize,
-    /// Camera whose tracked keypoints become the actions.
+    /// Camera whose tracked keypoints become the actions. The side camera: in placement the
+    /// front one looks along the main motion, so its depth error lands in the actions (total
+    /// wrist motion recovered 15.6 / 18.9 / −15.4 cm of 20.0 / 21.4 / −20.3 with the front
+    /// camera, 18.6 / 20.5 / −18.1 with the side one, 20 demonstrations at 64²).
     pub action_camera: String,
     /// How that camera's axes become the robot's (`naive` = as set up by eye, the paper's).
     pub frame_mode: FrameMode,
+    /// Re-estimate BC's batch-norm statistics on the translator's unpaired robot images
+    /// (`bc adapt`, AdaBN) after training. Measured on placement with a quick-profile
+    /// translator: 0 / 0 / 0 % without, 100 / 43 / 23 % with (30 trials).
+    pub adapt_batch_norm: bool,
     /// SQIL interaction budget in environment steps; 0 skips SQIL.
     pub sqil_steps: u64,
+    /// Image side for SQIL and RAQ (their demonstrations are resized to it); unset: the run's.
+    /// Online RL steps the simulator and updates SAC-AE every step, so it is the stage that
+    /// most needs small images on a CPU.
+    pub online_image_size: Option<u32>,
     /// RAQ at SQIL's budget (Table 5); needs `sqil_steps` > 0.
     pub raq: bool,
     /// Evaluation start offsets, cm.
@@ -81,9 +95,12 @@ impl Default for RunConfig {
             table1_demos: 5,
             translate_states: 100,
             translate_val_states: 30,
-            action_camera: "front".into(),
+            translate_init: None,
+            action_camera: "side".into(),
             frame_mode: FrameMode::Naive,
+            adapt_batch_norm: true,
             sqil_steps: 0,
+            online_image_size: None,
             raq: false,
             offsets_cm: vec![0.0, 3.0, 5.0],
             trials: 100,
@@ -154,7 +171,7 @@ fn file_key(path: &Path) -> anyhow::Result<String> {
     use sha2::Digest;
     let bytes = std::fs::read(path).with_context(|| {
         format!(
-            "[run] keypoint_init: cannot read {} (relative paths are from the working directory)",
+            "[run] pre-trained module: cannot read {} (relative paths are from the working directory)",
             path.display()
         )
     })?;
@@ -181,6 +198,8 @@ pub struct TaskOutputs {
     pub task: TaskKind,
     pub dir: PathBuf,
     pub demos: usize,
+    /// The camera whose keypoints gave the actions.
+    pub action_camera: String,
     /// SQIL's budget (0: not trained).
     pub sqil_steps: u64,
     /// Whether SQIL kept an agent and was evaluated.
@@ -236,6 +255,7 @@ pub fn run_command(
             task,
             dir: dirs.root.clone(),
             demos,
+            action_camera: run.action_camera.clone(),
             sqil_steps: run.sqil_steps,
             sqil: result.sqil_evaluated,
             raq: result.raq_compared,
@@ -446,10 +466,11 @@ fn run_task(
         serde_json::json!({"model": kp_key, "demos": demos_key, "camera": camera,
             "mode": run.frame_mode, "track": config.keypoints.track}),
         |_| {
+            let (_weights, model) = super::keypoints::load_model(&kp_dir, runtime.device)?;
             for episode in watchlearn_data::list_episodes(&demos_dir)? {
-                super::keypoints::track_command(
+                super::keypoints::track_and_write(
                     &episode,
-                    &kp_dir,
+                    &model,
                     camera,
                     run.frame_mode,
                     &config.keypoints,
@@ -485,7 +506,8 @@ fn run_task(
         name,
         "translate-train",
         serde_json::json!({"data": pairs_key, "translate": config.translate,
-            "size": run.image_size, "seed": runtime.seed}),
+            "size": run.image_size, "seed": runtime.seed,
+            "init": run.translate_init.as_ref().map(|p| file_key(&p.join("state/generators.safetensors"))).transpose()?}),
         |resume| {
             resumable(&tr_dir, "run.json", resume, |resume| {
                 super::translate::train_command(
@@ -496,6 +518,7 @@ fn run_task(
                         out: tr_dir.clone(),
                         resume,
                         size: Some(run.image_size),
+                        init_model: run.translate_init.clone(),
                     },
                     runtime,
                     quiet,
@@ -534,7 +557,8 @@ fn run_task(
     let bc_key = cache.run(
         name,
         "bc-train",
-        serde_json::json!({"demos": policy_inputs, "bc": config.bc}),
+        serde_json::json!({"demos": policy_inputs, "bc": config.bc,
+            "adapt_to": run.adapt_batch_norm.then_some(&pairs_key)}),
         |resume| {
             resumable(&bc_dir, "policy.json", resume, |resume| {
                 super::policy::bc_train_command(
@@ -550,10 +574,15 @@ fn run_task(
                     runtime,
                     quiet,
                 )
-            })
+            })?;
+            if run.adapt_batch_norm {
+                super::policy::adapt_command(&bc_dir, &pairs.join("b/robot"), runtime)?;
+            }
+            Ok(())
         },
     )?;
     let robot_env = env(config, task, Embodiment::Robot);
+    let online_size = run.online_image_size.unwrap_or(run.image_size);
     let mut online = config.online.clone();
     online.steps = run.sqil_steps;
     let online_train = |method: Method, dir: &Path, resume: bool| {
@@ -574,7 +603,7 @@ fn run_task(
                     images: ImageSource::Translated,
                     actions: ActionSource::Keypoints,
                     action_camera: camera.to_string(),
-                    size: Some(run.image_size),
+                    size: Some(online_size),
                     positives: None,
                     out: dir.to_path_buf(),
                     resume,
@@ -591,7 +620,7 @@ fn run_task(
             name,
             "sqil-train",
             serde_json::json!({"demos": policy_inputs, "sac": config.sac, "online": online,
-                "env": robot_env}),
+                "env": robot_env, "size": online_size}),
             |resume| online_train(Method::Sqil, &sqil_dir, resume),
         )?)
     } else {
@@ -603,7 +632,7 @@ fn run_task(
             name,
             "raq-train",
             serde_json::json!({"sac": config.sac, "online": online, "raq": config.raq,
-                "env": robot_env, "seed": runtime.seed}),
+                "env": robot_env, "seed": runtime.seed, "size": online_size}),
             |resume| online_train(Method::Raq, &raq_dir, resume),
         )?)
     } else {

@@ -57,6 +57,9 @@ struct PolicyRun {
     normaliser: ActionNormaliser,
     config: BcConfig,
     epochs_done: usize,
+    /// Unpaired robot images the batch-norm statistics were re-estimated on (`bc adapt`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    adapted_to: Option<PathBuf>,
 }
 
 /// Demonstrations loaded from episodes.
@@ -260,6 +263,7 @@ pub fn bc_train_command(
             normaliser: ActionNormaliser::fit(&rows),
             config: config.clone(),
             epochs_done: 0,
+            adapted_to: None,
         },
     };
     let flat: Vec<f64> = rows.iter().flatten().copied().collect();
@@ -339,6 +343,90 @@ pub fn bc_train_command(
             .last()
             .map_or("-".into(), |l| format!("{l:.5} (normalised actions)")),
         out.display()
+    ))
+}
+
+/// `watchlearn bc adapt RUN --images DIR`: AdaBN (Li et al., "Revisiting batch normalization
+/// for practical domain adaptation", 2017). A policy trained on CycleGAN's translations acts on
+/// the robot's own images, whose statistics differ (the translations are noisier and blurrier);
+/// re-estimating each encoder's batch-norm statistics on unpaired robot images — no actions
+/// needed, the translator's robot training set will do — moves the features back to where the
+/// trained layers expect them. Weights other than the running statistics are unchanged.
+pub fn adapt_command(dir: &Path, images: &Path, runtime: &Runtime) -> anyhow::Result<()> {
+    let run_path = dir.join(POLICY_JSON);
+    let text = std::fs::read_to_string(&run_path).with_context(|| {
+        format!(
+            "cannot read {} (expected a `bc train` run)",
+            run_path.display()
+        )
+    })?;
+    let mut run: PolicyRun = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not a BC run", run_path.display()))?;
+    let mut vs = nn::VarStore::new(runtime.device);
+    let dim = run.normaliser.dim() as i64;
+    let policy = BcPolicy::new(&vs.root(), run.config.clone(), run.cameras.len(), dim);
+    vs.load(dir.join(WEIGHTS))
+        .with_context(|| format!("cannot load {}", dir.join(WEIGHTS).display()))?;
+    let entries: Vec<PathBuf> = std::fs::read_dir(images)
+        .with_context(|| format!("cannot list {}", images.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .collect();
+    let (h, w) = (run.image_size[0] as u32, run.image_size[1] as u32);
+    let mut views = Vec::new();
+    for camera in &run.cameras {
+        let suffix = format!("_{camera}.png");
+        let mut files: Vec<&PathBuf> = entries
+            .iter()
+            .filter(|p| {
+                p.file_name()
+                    .is_some_and(|n| n.to_string_lossy().ends_with(&suffix))
+            })
+            .collect();
+        files.sort();
+        if files.is_empty() {
+            bail!(
+                "{}: no images named *{suffix} (the policy sees camera {camera})",
+                images.display()
+            );
+        }
+        let tensors = files
+            .iter()
+            .map(|f| {
+                let mut image = load_image_rgb(f)?;
+                if image.dimensions() != (w, h) {
+                    image = image::imageops::resize(
+                        &image,
+                        w,
+                        h,
+                        image::imageops::FilterType::Triangle,
+                    );
+                }
+                Ok(rgb_tensor(&image))
+            })
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        views.push(Tensor::stack(&tensors, 0).to_device(runtime.device));
+    }
+    let n = views.iter().map(|v| v.size()[0]).min().unwrap_or(0);
+    let data = DemoTensors {
+        views: views.iter().map(|v| v.narrow(0, 0, n)).collect(),
+        actions: Tensor::zeros([n, dim], (Kind::Float, runtime.device)),
+    };
+    watchlearn_policy::bc::recalibrate_batch_norm(
+        &policy,
+        &data,
+        watchlearn_policy::bc::recalibration_passes(n, run.config.batch_size),
+    );
+    let temp = dir.join(format!(".partial-{WEIGHTS}"));
+    vs.save(&temp)
+        .with_context(|| format!("cannot write {}", temp.display()))?;
+    std::fs::rename(&temp, dir.join(WEIGHTS))
+        .with_context(|| format!("cannot write {}", dir.join(WEIGHTS).display()))?;
+    run.adapted_to = Some(images.to_path_buf());
+    write_json(&run_path, &run)?;
+    crate::output::println(&format!(
+        "re-estimated batch-norm statistics of {} on {n} images per camera from {}",
+        dir.display(),
+        images.display()
     ))
 }
 

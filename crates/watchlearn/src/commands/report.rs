@@ -297,8 +297,7 @@ impl Report {
             "keypoint model training curves".into(),
         ));
         if let Some(first) = watchlearn_data::list_episodes(&dir.join("demos"))?.first() {
-            let camera = self.config_camera(dir);
-            let path = first.join(format!("trajectory_{camera}.png"));
+            let path = first.join(format!("trajectory_{}.png", t.action_camera));
             if path.is_file() {
                 blocks.push(Block::Figure(
                     self.rel(&path),
@@ -471,18 +470,6 @@ impl Report {
             json.insert("table5".into(), serde_json::to_value(&table5)?);
         }
         Ok((blocks, serde_json::Value::Object(json), printed))
-    }
-
-    fn config_camera(&self, _dir: &Path) -> String {
-        toml::from_str::<toml::Table>(&self.config_text)
-            .ok()
-            .and_then(|t| {
-                t.get("run")?
-                    .get("action_camera")?
-                    .as_str()
-                    .map(String::from)
-            })
-            .unwrap_or_else(|| "front".into())
     }
 
     fn markdown(&self, blocks: &[Block]) -> String {

@@ -159,6 +159,9 @@ pub struct TrainRequest {
     pub resume: bool,
     /// Square size to resize to; default: the hand images' own size.
     pub size: Option<u32>,
+    /// Start from the networks of an earlier `translate train` run (a pre-trained module) and
+    /// fine-tune them on these images; its network config must be the one configured.
+    pub init_model: Option<PathBuf>,
 }
 
 fn plot_losses(csv: &Path, png: &Path) -> anyhow::Result<()> {
@@ -307,6 +310,34 @@ pub fn train_command(
     if let Some(dir) = state_dir(out) {
         gan.load_training_state(&dir)
             .with_context(|| format!("cannot load the training state in {}", dir.display()))?;
+    } else if let Some(module) = &request.init_model {
+        let module_info: RunInfo = read_json(&module.join(RUN)).with_context(|| {
+            format!(
+                "initial model {}: not a `translate train` run",
+                module.display()
+            )
+        })?;
+        if module_info.config.network != c.network || module_info.size != info.size {
+            bail!(
+                "initial model {}: trained with another network or image size ({:?}, {}²) than \
+                 configured ({:?}, {}²)",
+                module.display(),
+                module_info.config.network,
+                module_info.size[0],
+                c.network,
+                info.size[0]
+            );
+        }
+        let dir = state_dir(module)
+            .with_context(|| format!("initial model {}: no training state", module.display()))?;
+        for (vs, file) in [
+            (&mut gan.generators, "generators.safetensors"),
+            (&mut gan.discriminators, "discriminators.safetensors"),
+        ] {
+            vs.load(dir.join(file))
+                .with_context(|| format!("cannot load {}", dir.join(file).display()))?;
+        }
+        tracing::info!("starting from the networks of {}", module.display());
     }
     let losses_path = out.join(LOSSES);
     if epochs_done == 0 {
