@@ -32,8 +32,8 @@ pub struct RunConfig {
     /// Human demonstrations per task.
     pub place_demos: usize,
     pub pour_demos: usize,
-    /// Start offsets of the demonstrations, U(±d, ±d, +d) cm: demonstrations from varied
-    /// starts teach the policy to correct an offset (0 = all from the nominal start).
+    /// Start offsets of the demonstrations, U(±d, ±d, +d) cm (0 = all from the nominal start,
+    /// as the paper's; the human's own variation still differs from demo to demo).
     pub demo_offset_cm: f64,
     /// Camera poses perturbed per episode, as if set up by eye (demonstrations and image sets).
     pub camera_jitter: bool,
@@ -87,7 +87,7 @@ impl Default for RunConfig {
             image_size: 64,
             place_demos: 20,
             pour_demos: 30,
-            demo_offset_cm: 5.0,
+            demo_offset_cm: 0.0,
             camera_jitter: true,
             keypoint_images: 300,
             keypoint_episodes: 5,
@@ -507,7 +507,7 @@ fn run_task(
         "translate-train",
         serde_json::json!({"data": pairs_key, "translate": config.translate,
             "size": run.image_size, "seed": runtime.seed,
-            "init": run.translate_init.as_ref().map(|p| file_key(&p.join("state/generators.safetensors"))).transpose()?}),
+            "init": run.translate_init.as_ref().map(|p| super::translate::module_key(p)).transpose()?}),
         |resume| {
             resumable(&tr_dir, "run.json", resume, |resume| {
                 super::translate::train_command(

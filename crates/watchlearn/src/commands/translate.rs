@@ -328,16 +328,22 @@ pub fn train_command(
                 info.size[0]
             );
         }
-        let dir = state_dir(module)
-            .with_context(|| format!("initial model {}: no training state", module.display()))?;
-        for (vs, file) in [
-            (&mut gan.generators, "generators.safetensors"),
-            (&mut gan.discriminators, "discriminators.safetensors"),
-        ] {
-            vs.load(dir.join(file))
-                .with_context(|| format!("cannot load {}", dir.join(file).display()))?;
+        // The module's chosen translator (its selection, else its latest checkpoint); its
+        // discriminators too when it kept its training state, else they start fresh.
+        let (epoch, generators) = chosen_checkpoint(module, None)?;
+        gan.generators
+            .load(&generators)
+            .with_context(|| format!("cannot load {}", generators.display()))?;
+        if let Some(dir) = state_dir(module) {
+            let file = dir.join("discriminators.safetensors");
+            gan.discriminators
+                .load(&file)
+                .with_context(|| format!("cannot load {}", file.display()))?;
         }
-        tracing::info!("starting from the networks of {}", module.display());
+        tracing::info!(
+            "starting from the generators of {} (epoch {epoch})",
+            module.display()
+        );
     }
     let losses_path = out.join(LOSSES);
     if epochs_done == 0 {
@@ -664,6 +670,17 @@ fn chosen_checkpoint(run: &Path, epoch: Option<usize>) -> anyhow::Result<(usize,
         }
     }
     Ok(list.last().expect("checked non-empty").clone())
+}
+
+/// A cache key for a pre-trained translation module: the SHA-256 of its chosen generators.
+pub(crate) fn module_key(module: &Path) -> anyhow::Result<String> {
+    use sha2::Digest;
+    let (_, path) = chosen_checkpoint(module, None)?;
+    let bytes = std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
+    Ok(sha2::Sha256::digest(&bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect())
 }
 
 /// `watchlearn translate apply`: translated frames beside the originals, per camera:
