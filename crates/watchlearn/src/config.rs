@@ -49,20 +49,25 @@ pub struct Config {
 impl Config {
     /// Defaults, overlaid by the file named by `--config` (if any), overlaid by flags.
     pub fn effective(global: &GlobalArgs) -> anyhow::Result<Self> {
-        let mut config = match &global.config {
+        let config = match &global.config {
             Some(path) => Self::load(path)?,
             None => Self::default(),
         };
+        Ok(config.with_flags(global))
+    }
+
+    /// The global flags over the `[runtime]` section.
+    fn with_flags(mut self, global: &GlobalArgs) -> Self {
         if let Some(device) = global.device {
-            config.runtime.device = device;
+            self.runtime.device = device;
         }
         if let Some(threads) = global.threads {
-            config.runtime.threads = threads;
+            self.runtime.threads = threads;
         }
         if let Some(seed) = global.seed {
-            config.runtime.seed = seed;
+            self.runtime.seed = seed;
         }
-        Ok(config)
+        self
     }
 
     /// A base file (a `run` profile) with `--config FILE` laid over it key by key (tables
@@ -81,17 +86,8 @@ impl Config {
             merge(&mut table, overlay);
         }
         let text = toml::to_string(&table).expect("TOML tables serialise");
-        let mut config = Self::parse(&text).with_context(|| base_name.to_string())?;
-        if let Some(device) = global.device {
-            config.runtime.device = device;
-        }
-        if let Some(threads) = global.threads {
-            config.runtime.threads = threads;
-        }
-        if let Some(seed) = global.seed {
-            config.runtime.seed = seed;
-        }
-        Ok(config)
+        let config = Self::parse(&text).with_context(|| base_name.to_string())?;
+        Ok(config.with_flags(global))
     }
 
     pub fn load(path: &Path) -> anyhow::Result<Self> {

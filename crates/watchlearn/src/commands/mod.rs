@@ -51,13 +51,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             demos,
             out,
         } => {
-            let tasks = match task.as_str() {
-                "all" => TaskKind::ALL.to_vec(),
-                other => match other.parse::<TaskKind>() {
-                    Ok(t) => vec![t],
-                    Err(e) => bail!("--task: {e}, or all"),
-                },
-            };
+            let tasks = parse_tasks(&task)?;
             let (profile_name, text) = pipeline::profile_text(&profile)?;
             let config = Config::layered(&profile_name, &text, &cli.global)?;
             let runtime = Runtime::init(&config.runtime)?;
@@ -492,6 +486,17 @@ fn demos_command(action: DemosAction, config: &Config, quiet: bool) -> anyhow::R
     }
 }
 
+/// `--task place|pour|all`.
+fn parse_tasks(task: &str) -> anyhow::Result<Vec<TaskKind>> {
+    match task {
+        "all" => Ok(TaskKind::ALL.to_vec()),
+        other => match other.parse::<TaskKind>() {
+            Ok(t) => Ok(vec![t]),
+            Err(e) => bail!("--task: {e}, or all"),
+        },
+    }
+}
+
 fn sim_command(action: SimAction, config: &Config, quiet: bool) -> anyhow::Result<()> {
     let seed = config.runtime.seed;
     match action {
@@ -501,13 +506,7 @@ fn sim_command(action: SimAction, config: &Config, quiet: bool) -> anyhow::Resul
             steps,
             render,
         } => {
-            let tasks = match task.as_str() {
-                "all" => TaskKind::ALL.to_vec(),
-                other => match other.parse::<TaskKind>() {
-                    Ok(t) => vec![t],
-                    Err(e) => bail!("--task: {e}, or all"),
-                },
-            };
+            let tasks = parse_tasks(&task)?;
             let env = env_config(config, tasks[0], Embodiment::Robot, Some(&render));
             sim::render(&env, &tasks, steps, seed, &out)
         }

@@ -168,17 +168,13 @@ fn seeds(root: u64, task: TaskKind) -> [u64; 7] {
 
 /// A stage key for a file read from outside the run (a pre-trained model): its SHA-256.
 fn file_key(path: &Path) -> anyhow::Result<String> {
-    use sha2::Digest;
     let bytes = std::fs::read(path).with_context(|| {
         format!(
             "[run] pre-trained module: cannot read {} (relative paths are from the working directory)",
             path.display()
         )
     })?;
-    Ok(sha2::Sha256::digest(&bytes)
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect())
+    Ok(super::stages::sha256_hex(&bytes))
 }
 
 /// Where one task's stages write.

@@ -61,8 +61,15 @@ pub struct StageCache {
 /// Hex SHA-256 of a value's JSON (struct fields in declaration order, maps sorted).
 pub fn key_of(value: &serde_json::Value) -> String {
     let text = serde_json::to_string(value).expect("JSON values serialise");
-    let digest = Sha256::digest(text.as_bytes());
-    digest.iter().map(|b| format!("{b:02x}")).collect()
+    sha256_hex(text.as_bytes())
+}
+
+/// Hex SHA-256 of bytes (stage keys, and pre-trained modules' weights inside them).
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
 }
 
 impl StageCache {

@@ -674,13 +674,9 @@ fn chosen_checkpoint(run: &Path, epoch: Option<usize>) -> anyhow::Result<(usize,
 
 /// A cache key for a pre-trained translation module: the SHA-256 of its chosen generators.
 pub(crate) fn module_key(module: &Path) -> anyhow::Result<String> {
-    use sha2::Digest;
     let (_, path) = chosen_checkpoint(module, None)?;
     let bytes = std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
-    Ok(sha2::Sha256::digest(&bytes)
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect())
+    Ok(super::stages::sha256_hex(&bytes))
 }
 
 /// `watchlearn translate apply`: translated frames beside the originals, per camera:
