@@ -1,6 +1,7 @@
 //! Random shift (DrQ, Kostrikov et al. 2020; used by SAC-AE follow-ups): pad each image by
 //! `pad` pixels replicating the border, crop back at a random offset. Cheap, and the most
-//! effective augmentation for image-based control.
+//! effective augmentation for image-based control. Colour jitter for policies that train on
+//! one domain's images and act on another's.
 
 use tch::{Kind, Tensor};
 
@@ -27,6 +28,31 @@ pub fn random_shift(images: &Tensor, pad: i64) -> Tensor {
     Tensor::stack(&crops, 0)
 }
 
+/// Random brightness, contrast and saturation per image, each factor drawn from
+/// U(1 − strength, 1 + strength) (torchvision's `ColorJitter` without hue), clamped to [0, 1].
+/// A policy trained on CycleGAN's translations acts on the robot's own images, whose colours
+/// and contrast the translator only approximates; jitter keeps the policy from keying on them.
+pub fn colour_jitter(images: &Tensor, strength: f64) -> Tensor {
+    if strength <= 0.0 {
+        return images.shallow_clone();
+    }
+    let n = images.size()[0];
+    let options = (images.kind(), images.device());
+    let factor = || Tensor::rand([n, 1, 1, 1], options) * (2.0 * strength) + (1.0 - strength);
+    let grey = |x: &Tensor| {
+        let weights = Tensor::from_slice(&[0.299f32, 0.587, 0.114])
+            .view([1, 3, 1, 1])
+            .to_kind(images.kind())
+            .to_device(images.device());
+        (x * weights).sum_dim_intlist([1i64].as_slice(), true, images.kind())
+    };
+    let bright = (images * factor()).clamp(0.0, 1.0);
+    let mean = grey(&bright).mean_dim([1i64, 2, 3].as_slice(), true, images.kind());
+    let contrast = ((&bright - &mean) * factor() + &mean).clamp(0.0, 1.0);
+    let luma = grey(&contrast);
+    ((&contrast - &luma) * factor() + &luma).clamp(0.0, 1.0)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -49,5 +75,26 @@ mod tests {
             moved += i64::from((y, x) != (8, 8));
         }
         assert!(moved >= 6, "only {moved} of 8 moved");
+    }
+
+    #[test]
+    fn colour_jitter_keeps_range_and_grey_and_varies_per_image() {
+        tch::manual_seed(3);
+        let images = Tensor::rand([16, 3, 8, 8], (Kind::Float, Device::Cpu));
+        let out = colour_jitter(&images, 0.4);
+        assert_eq!(out.size(), images.size());
+        let (lo, hi) = (out.min().double_value(&[]), out.max().double_value(&[]));
+        assert!((0.0..=1.0).contains(&lo) && hi <= 1.0, "range [{lo}, {hi}]");
+        // Per image one brightness/contrast/saturation draw: the mean changes by different
+        // factors, so the images' means are not all moved alike.
+        let ratio = out.mean_dim([1i64, 2, 3].as_slice(), false, Kind::Float)
+            / images.mean_dim([1i64, 2, 3].as_slice(), false, Kind::Float);
+        assert!(ratio.std(true).double_value(&[]) > 0.02, "{ratio}");
+        // A grey image stays grey: saturation and contrast act on luma, not on hue.
+        let grey = Tensor::full([4, 3, 8, 8], 0.5, (Kind::Float, Device::Cpu));
+        let out = colour_jitter(&grey, 0.4);
+        let spread = (out.narrow(1, 0, 1) - out.narrow(1, 2, 1)).abs().max();
+        assert!(spread.double_value(&[]) < 1e-6);
+        assert!(colour_jitter(&images, 0.0).equal(&images));
     }
 }

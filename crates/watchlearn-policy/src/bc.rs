@@ -9,7 +9,7 @@ use tch::{Kind, Tensor};
 use watchlearn_nn::Adam;
 use watchlearn_nn::efficientnet::{EfficientNet, EfficientNetVariant, imagenet_normalise};
 
-use crate::augment::random_shift;
+use crate::augment::{colour_jitter, random_shift};
 
 /// The `[bc]` config.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -23,6 +23,8 @@ pub struct BcConfig {
     pub epochs: usize,
     /// Random-shift padding as a fraction of the image side (4 px at 84², as DrQ).
     pub shift_fraction: f64,
+    /// Colour-jitter strength (brightness, contrast, saturation factors in 1 ± this); 0 = off.
+    pub colour_jitter: f64,
 }
 
 impl Default for BcConfig {
@@ -34,6 +36,7 @@ impl Default for BcConfig {
             batch_size: 32,
             epochs: 30,
             shift_fraction: 0.05,
+            colour_jitter: 0.0,
         }
     }
 }
@@ -202,7 +205,7 @@ pub fn train<E>(
                 .map(|v| {
                     let batch = v.index_select(0, &idx);
                     let pad = (c.shift_fraction * batch.size()[2] as f64).round() as i64;
-                    random_shift(&batch, pad)
+                    colour_jitter(&random_shift(&batch, pad), c.colour_jitter)
                 })
                 .collect();
             let target = data.actions.index_select(0, &idx);

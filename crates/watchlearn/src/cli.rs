@@ -420,6 +420,10 @@ pub enum TranslateAction {
         /// Resize images to this square size (default: the hand images' size).
         #[arg(long, value_name = "PX")]
         size: Option<u32>,
+        /// Fine-tune an earlier run (a pre-trained module): its selected generators, and its
+        /// discriminators when its training state is from that epoch.
+        #[arg(long, value_name = "RUN")]
+        init_model: Option<PathBuf>,
     },
     /// Score every checkpoint of a run (variation ratio; PSNR/SSIM against paired robot images)
     /// and pick one; writes RUN/selection.json.
@@ -533,7 +537,8 @@ pub enum BcAction {
         demos: Vec<PathBuf>,
         #[arg(long, value_name = "DIR")]
         out: PathBuf,
-        /// Frames to learn from: rgb (as recorded) or translated (`translate apply`).
+        /// Frames to learn from: rgb (as recorded), translated (`translate apply`) or
+        /// translated+rgb (each frame in both, the same action).
         #[arg(long, value_enum, default_value = "rgb")]
         images: crate::commands::policy::ImageSource,
         /// Actions to imitate: truth (recorded) or keypoints (`keypoints track`).

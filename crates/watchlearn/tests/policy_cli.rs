@@ -122,4 +122,73 @@ fn bc_trains_resumes_and_is_evaluated_against_its_floor_and_the_oracle() {
         err.contains("run `translate apply` on the episode first"),
         "{err}"
     );
+
+    // translated+rgb: every frame twice (translated, then as recorded) with the same action;
+    // here the "translations" are copies, so only the sample count tells the streams apart.
+    let samples = |out: &std::process::Output| -> usize {
+        let log = String::from_utf8_lossy(&out.stderr).to_string();
+        let at = log
+            .find(" samples from ")
+            .unwrap_or_else(|| panic!("{log}"));
+        let digits: String = log[..at]
+            .chars()
+            .rev()
+            .take_while(|c| c.is_ascii_digit())
+            .collect();
+        digits.chars().rev().collect::<String>().parse().unwrap()
+    };
+    for episode in std::fs::read_dir(&demos).unwrap() {
+        let episode = episode.unwrap().path();
+        if !episode.join("meta.json").is_file() {
+            continue;
+        }
+        for camera in ["side", "front"] {
+            let dir = episode.join(camera);
+            std::fs::create_dir_all(dir.join("translated")).unwrap();
+            for frame in std::fs::read_dir(dir.join("rgb")).unwrap() {
+                let frame = frame.unwrap().path();
+                std::fs::copy(
+                    &frame,
+                    dir.join("translated").join(frame.file_name().unwrap()),
+                )
+                .unwrap();
+            }
+        }
+    }
+    let jitter = r.join("jitter.toml");
+    std::fs::write(
+        &jitter,
+        "[bc]\nbatch_size = 16\nhidden = [16, 16]\ncolour_jitter = 0.3\n",
+    )
+    .unwrap();
+    let train_on = |images: &str, out: &str| {
+        let out = watchlearn(&[
+            "--config",
+            s(&jitter),
+            "bc",
+            "train",
+            "--demos",
+            s(&demos),
+            "--out",
+            s(&r.join(out)),
+            "--epochs",
+            "1",
+            "--images",
+            images,
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        out
+    };
+    let single = samples(&train_on("translated", "run-translated"));
+    let both = samples(&train_on("translated+rgb", "run-both"));
+    assert!(single > 0 && both == 2 * single, "{single} vs {both}");
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(r.join("run-both/policy.json")).unwrap())
+            .unwrap();
+    assert_eq!(meta["images"], "translated+rgb");
+    assert_eq!(meta["config"]["colour_jitter"], 0.3);
 }

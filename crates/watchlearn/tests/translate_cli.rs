@@ -199,6 +199,74 @@ fn cyclegan_trains_resumes_selects_and_translates_an_episode() {
     ]));
     let (w, h) = image::image_dimensions(&grid).unwrap();
     assert_eq!((w, h), (3 * 32 + 4, 3 * 32 + 4));
+
+    // Fine-tuning a pre-trained module: from its selected generators, and from its
+    // discriminators only when its training state is from that epoch (here 3, the last).
+    let module = r.join("module");
+    copy_dir(&run, &module);
+    let mut chosen: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(module.join("selection.json")).unwrap())
+            .unwrap();
+    chosen["selected_epoch"] = 3.into();
+    std::fs::write(module.join("selection.json"), chosen.to_string()).unwrap();
+    let fine_tune = |out: &str| {
+        let out = r.join(out);
+        let o = watchlearn(&[
+            "--config",
+            s(&cfg),
+            "translate",
+            "train",
+            "--hand",
+            s(&hand_dir),
+            "--robot",
+            s(&robot_dir),
+            "--out",
+            s(&out),
+            "--epochs",
+            "1",
+            "--decay-epochs",
+            "0",
+            "--init-model",
+            s(&module),
+        ]);
+        let log = String::from_utf8_lossy(&o.stderr).to_string();
+        assert!(o.status.success(), "{log}");
+        (log, out)
+    };
+    let (log, tuned) = fine_tune("tuned");
+    assert!(log.contains("(epoch 3) and its discriminators"), "{log}");
+    let tensors = |path: std::path::PathBuf| {
+        let mut named = tch::Tensor::read_safetensors(path).unwrap();
+        named.sort_by(|a, b| a.0.cmp(&b.0));
+        named
+    };
+    let start = tensors(tuned.join("checkpoints/epoch_0000.safetensors"));
+    let from = tensors(module.join("checkpoints/epoch_0003.safetensors"));
+    assert_eq!(start.len(), from.len());
+    for ((name, x), (other, y)) in start.iter().zip(&from) {
+        assert!(
+            name == other && x.equal(y),
+            "{name} differs from the module's"
+        );
+    }
+    // A selection other than the state's epoch: the discriminators start fresh.
+    chosen["selected_epoch"] = 2.into();
+    std::fs::write(module.join("selection.json"), chosen.to_string()).unwrap();
+    let (log, _) = fine_tune("tuned2");
+    assert!(log.contains("(epoch 2); discriminators fresh"), "{log}");
+}
+
+fn copy_dir(from: &std::path::Path, to: &std::path::Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let path = entry.unwrap().path();
+        let target = to.join(path.file_name().unwrap());
+        if path.is_dir() {
+            copy_dir(&path, &target);
+        } else {
+            std::fs::copy(&path, &target).unwrap();
+        }
+    }
 }
 
 #[test]

@@ -68,6 +68,9 @@ pub fn lerobot(
         images: match images {
             super::policy::ImageSource::Rgb => ImageStream::Rgb,
             super::policy::ImageSource::Translated => ImageStream::Translated,
+            super::policy::ImageSource::TranslatedAndRgb => {
+                anyhow::bail!("export lerobot: --images takes one stream (rgb or translated)")
+            }
         },
         actions: match actions {
             super::policy::ActionSource::Truth => ActionStream::Recorded,

@@ -332,6 +332,9 @@ pub fn train_command(
         state.model.backbone,
         runtime.device_label()
     );
+    // Seeded here, not only at start-up: inside `watchlearn run` earlier stages draw from the
+    // same generator, so the weights would depend on which stages ran (or were cached) first.
+    tch::manual_seed(runtime.seed as i64 ^ state.epochs_done as i64);
     let mut vs = nn::VarStore::new(runtime.device);
     let model = KeypointModel::new(&vs.root(), state.model.clone());
     let mut optimizer = watchlearn_nn::Adam::new(&vs, state.train.learning_rate);

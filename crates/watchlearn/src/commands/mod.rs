@@ -553,6 +553,7 @@ fn translate_command(
             epochs,
             decay_epochs,
             size,
+            init_model,
         } => {
             let mut c = config.translate.clone();
             if let Some(e) = epochs {
@@ -567,7 +568,7 @@ fn translate_command(
                 out,
                 resume,
                 size,
-                init_model: None,
+                init_model,
             };
             translate::train_command(&c, &request, runtime, quiet)
         }

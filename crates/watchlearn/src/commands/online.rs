@@ -119,6 +119,9 @@ fn load_demo_sequences(
     run: &OnlineRun,
     bounds: &[f64],
 ) -> anyhow::Result<(Vec<DemoSequence>, TaskKind, Vec<String>, u32)> {
+    if run.images.streams().len() != 1 {
+        bail!("SQIL's demonstrations come from one image stream: --images rgb or translated");
+    }
     let mut out = Vec::new();
     let mut shape: Option<(TaskKind, Vec<String>, u32)> = None;
     for path in episode_dirs(&run.demos)? {

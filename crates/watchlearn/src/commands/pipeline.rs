@@ -65,6 +65,9 @@ pub struct RunConfig {
     /// (`bc adapt`, AdaBN) after training. Measured on placement with a quick-profile
     /// translator: 0 / 0 / 0 % without, 100 / 43 / 23 % with (30 trials).
     pub adapt_batch_norm: bool,
+    /// The demonstration frames BC learns from: `translated` (the paper's) or
+    /// `translated+rgb` (each frame also as recorded, with the same action).
+    pub bc_images: ImageSource,
     /// SQIL interaction budget in environment steps; 0 skips SQIL.
     pub sqil_steps: u64,
     /// Image side for SQIL and RAQ (their demonstrations are resized to it); unset: the run's.
@@ -99,6 +102,7 @@ impl Default for RunConfig {
             action_camera: "side".into(),
             frame_mode: FrameMode::Naive,
             adapt_batch_norm: true,
+            bc_images: ImageSource::Translated,
             sqil_steps: 0,
             online_image_size: None,
             raq: false,
@@ -553,7 +557,7 @@ fn run_task(
     let bc_key = cache.run(
         name,
         "bc-train",
-        serde_json::json!({"demos": policy_inputs, "bc": config.bc,
+        serde_json::json!({"demos": policy_inputs, "bc": config.bc, "images": run.bc_images,
             "adapt_to": run.adapt_batch_norm.then_some(&pairs_key)}),
         |resume| {
             resumable(&bc_dir, "policy.json", resume, |resume| {
@@ -562,7 +566,7 @@ fn run_task(
                     &super::policy::BcRequest {
                         demos: vec![demos_dir.clone()],
                         out: bc_dir.clone(),
-                        images: ImageSource::Translated,
+                        images: run.bc_images,
                         actions: ActionSource::Keypoints,
                         action_camera: camera.to_string(),
                         resume,

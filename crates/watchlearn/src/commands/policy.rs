@@ -32,6 +32,24 @@ pub enum ImageSource {
     Rgb,
     /// CycleGAN's robot-domain frames (`<camera>/translated/`, from `translate apply`).
     Translated,
+    /// Both, each frame twice with the same action (BC only): the translated frame and the
+    /// recorded one. Seeing one motion in two embodiments' appearances, the policy keys on
+    /// the scene's geometry rather than on the translator's artefacts (measured: README,
+    /// "The whole method").
+    #[serde(rename = "translated+rgb")]
+    #[value(name = "translated+rgb")]
+    TranslatedAndRgb,
+}
+
+impl ImageSource {
+    /// The single streams this source reads, in order.
+    pub fn streams(self) -> &'static [ImageSource] {
+        match self {
+            ImageSource::Rgb => &[ImageSource::Rgb],
+            ImageSource::Translated => &[ImageSource::Translated],
+            ImageSource::TranslatedAndRgb => &[ImageSource::Translated, ImageSource::Rgb],
+        }
+    }
 }
 
 /// Which actions a policy imitates.
@@ -109,6 +127,12 @@ pub(crate) fn frame_path(
     let folder = match images {
         ImageSource::Rgb => "rgb",
         ImageSource::Translated => "translated",
+        ImageSource::TranslatedAndRgb => {
+            bail!(
+                "{}: translated+rgb is two image streams; pick one",
+                episode.display()
+            )
+        }
     };
     let file = episode
         .join(camera)
@@ -174,13 +198,15 @@ fn load_demos(
             );
         }
         per_view.resize_with(names.len(), Vec::new);
-        for (v, camera) in names.iter().enumerate() {
-            for t in 0..steps {
-                let file = frame_path(&path, camera, images, t)?;
-                per_view[v].push(rgb_tensor(&load_image_rgb(&file)?));
+        for &stream in images.streams() {
+            for (v, camera) in names.iter().enumerate() {
+                for t in 0..steps {
+                    let file = frame_path(&path, camera, stream, t)?;
+                    per_view[v].push(rgb_tensor(&load_image_rgb(&file)?));
+                }
             }
+            all_actions.push(acts[..steps].to_vec());
         }
-        all_actions.push(acts[..steps].to_vec());
     }
     let views = per_view
         .iter()
@@ -281,6 +307,11 @@ pub fn bc_train_command(
             .to_device(runtime.device),
     };
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    // Seeded here, not only at start-up: inside `watchlearn run` earlier stages draw from the
+    // same generator, and BC's transfer to the robot is sensitive to it (two initialisations
+    // on the same data: 100 / 86 / 55 % and 0 / 1 / 2 %), so it must not depend on which
+    // stages ran (or were cached) first.
+    tch::manual_seed(runtime.seed as i64 ^ state.epochs_done as i64);
     let mut vs = nn::VarStore::new(runtime.device);
     let policy = BcPolicy::new(&vs.root(), state.config.clone(), state.cameras.len(), dim);
     let mut adam = Adam::new(&vs, state.config.learning_rate);
@@ -296,9 +327,10 @@ pub fn bc_train_command(
             .with_context(|| format!("cannot write {}", losses_path.display()))?;
     }
     tracing::info!(
-        "{} samples from {} episodes, {} views of {}×{}, {} actions, device {}",
+        "{} samples from {} episodes ({} image stream(s)), {} views of {}×{}, {} actions, device {}",
         data.len(),
-        loaded.actions.len(),
+        loaded.actions.len() / images.streams().len(),
+        images.streams().len(),
         state.cameras.len(),
         size[3],
         size[2],
@@ -362,6 +394,7 @@ pub fn adapt_command(dir: &Path, images: &Path, runtime: &Runtime) -> anyhow::Re
     })?;
     let mut run: PolicyRun = serde_json::from_str(&text)
         .with_context(|| format!("{}: not a BC run", run_path.display()))?;
+    tch::manual_seed(runtime.seed as i64);
     let mut vs = nn::VarStore::new(runtime.device);
     let dim = run.normaliser.dim() as i64;
     let policy = BcPolicy::new(&vs.root(), run.config.clone(), run.cameras.len(), dim);

@@ -215,11 +215,22 @@ impl Report {
         let mut blocks = vec![Block::Heading(2, format!("Task: {}", task.name()))];
         let mut json = serde_json::Map::new();
         let mut printed = String::new();
+        // BC may also learn from the recorded frames (`[run] bc_images`); its run says which.
+        let bc_images = read_json(&dir.join("bc/policy.json"))?["images"]
+            .as_str()
+            .unwrap_or("translated")
+            .to_string();
+        let images = if bc_images == "translated+rgb" {
+            "CycleGAN-translated images (BC: each frame also as recorded)"
+        } else {
+            "CycleGAN-translated images"
+        };
         blocks.push(Block::Text(format!(
-            "{} simulated human demonstrations; policies learn from CycleGAN-translated images \
-             and keypoint-tracked actions, and are evaluated on the simulated robot.",
+            "{} simulated human demonstrations; policies learn from {images} and \
+             keypoint-tracked actions, and are evaluated on the simulated robot.",
             t.demos
         )));
+        json.insert("bc_images".into(), bc_images.into());
 
         // Keypoints (and the paper's Table 1).
         let kp = dir.join("keypoints");

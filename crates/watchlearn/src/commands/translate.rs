@@ -329,20 +329,29 @@ pub fn train_command(
             );
         }
         // The module's chosen translator (its selection, else its latest checkpoint); its
-        // discriminators too when it kept its training state, else they start fresh.
+        // discriminators too when it kept its training state at that epoch, else they start
+        // fresh. Fresh discriminators give the generators little adversarial signal at first,
+        // and the cycle and identity losses pull them back towards the input: one epoch of
+        // fine-tuning from fresh ones turned the module's robot-coloured arm back into the
+        // human's sleeve (and BC on its translations failed, 0 / 0 / 0 %).
         let (epoch, generators) = chosen_checkpoint(module, None)?;
         gan.generators
             .load(&generators)
             .with_context(|| format!("cannot load {}", generators.display()))?;
-        if let Some(dir) = state_dir(module) {
-            let file = dir.join("discriminators.safetensors");
+        let discriminators = module_discriminators(module, epoch)?;
+        if let Some(file) = &discriminators {
             gan.discriminators
-                .load(&file)
+                .load(file)
                 .with_context(|| format!("cannot load {}", file.display()))?;
         }
         tracing::info!(
-            "starting from the generators of {} (epoch {epoch})",
-            module.display()
+            "starting from the generators of {} (epoch {epoch}){}",
+            module.display(),
+            if discriminators.is_some() {
+                " and its discriminators"
+            } else {
+                "; discriminators fresh (the module kept no training state at that epoch)"
+            }
         );
     }
     let losses_path = out.join(LOSSES);
@@ -672,11 +681,27 @@ fn chosen_checkpoint(run: &Path, epoch: Option<usize>) -> anyhow::Result<(usize,
     Ok(list.last().expect("checked non-empty").clone())
 }
 
-/// A cache key for a pre-trained translation module: the SHA-256 of its chosen generators.
+/// A cache key for a pre-trained translation module: the SHA-256 of its chosen generators,
+/// and of its discriminators when fine-tuning starts from them (`module_discriminators`).
 pub(crate) fn module_key(module: &Path) -> anyhow::Result<String> {
-    let (_, path) = chosen_checkpoint(module, None)?;
-    let bytes = std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
+    let (epoch, path) = chosen_checkpoint(module, None)?;
+    let mut bytes =
+        std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
+    if let Some(file) = module_discriminators(module, epoch)? {
+        bytes.extend(
+            std::fs::read(&file).with_context(|| format!("cannot read {}", file.display()))?,
+        );
+    }
     Ok(super::stages::sha256_hex(&bytes))
+}
+
+/// A module's discriminators if its training state is from `epoch`, the chosen one.
+fn module_discriminators(module: &Path, epoch: usize) -> anyhow::Result<Option<PathBuf>> {
+    let Some(dir) = state_dir(module) else {
+        return Ok(None);
+    };
+    let done = read_json::<Progress>(&dir.join(PROGRESS))?.epochs_done;
+    Ok((done == epoch).then(|| dir.join("discriminators.safetensors")))
 }
 
 /// `watchlearn translate apply`: translated frames beside the originals, per camera:
