@@ -49,9 +49,10 @@ fn cyclegan_trains_resumes_selects_and_translates_an_episode() {
     std::fs::write(&cfg, TINY).unwrap();
     let run = r.join("run");
     let (hand_dir, robot_dir) = (r.join("a/hand"), r.join("b/robot"));
-    let train = |extra: &[&str]| {
-        let mut args = vec![
-            "-q",
+    // `translate train` on the tiny sets into `out`; quiet, or with its log on stderr.
+    let train_to = |out: &std::path::Path, quiet: bool, extra: &[&str]| {
+        let mut args = if quiet { vec!["-q"] } else { Vec::new() };
+        args.extend([
             "--config",
             s(&cfg),
             "translate",
@@ -61,11 +62,12 @@ fn cyclegan_trains_resumes_selects_and_translates_an_episode() {
             "--robot",
             s(&robot_dir),
             "--out",
-            s(&run),
-        ];
+            s(out),
+        ]);
         args.extend_from_slice(extra);
         watchlearn(&args)
     };
+    let train = |extra: &[&str]| train_to(&run, true, extra);
     let stdout = ok(&train(&["--epochs", "1"]));
     assert!(stdout.contains("trained epochs 1..2"), "{stdout}");
     let err = stderr_line(&train(&[]));
@@ -211,24 +213,18 @@ fn cyclegan_trains_resumes_selects_and_translates_an_episode() {
     std::fs::write(module.join("selection.json"), chosen.to_string()).unwrap();
     let fine_tune = |out: &str| {
         let out = r.join(out);
-        let o = watchlearn(&[
-            "--config",
-            s(&cfg),
-            "translate",
-            "train",
-            "--hand",
-            s(&hand_dir),
-            "--robot",
-            s(&robot_dir),
-            "--out",
-            s(&out),
-            "--epochs",
-            "1",
-            "--decay-epochs",
-            "0",
-            "--init-model",
-            s(&module),
-        ]);
+        let o = train_to(
+            &out,
+            false,
+            &[
+                "--epochs",
+                "1",
+                "--decay-epochs",
+                "0",
+                "--init-model",
+                s(&module),
+            ],
+        );
         let log = String::from_utf8_lossy(&o.stderr).to_string();
         assert!(o.status.success(), "{log}");
         (log, out)
