@@ -81,14 +81,18 @@ impl Environment for SimEnvironment {
     }
 }
 
-/// A SAC-AE agent (SQIL or RAQ) acting deterministically (the mean action), one frame stack
-/// per environment, batched over environments.
+/// A SAC-AE agent (SQIL or RAQ), one frame stack per environment, batched over
+/// environments: the mean action, or (`sampled`) actions drawn from the policy as in training.
 #[derive(Debug)]
 pub struct SacController {
     pub agent: Sac,
     pub views: Vec<usize>,
     pub frame_stack: usize,
     pub label: String,
+    /// Seed of the action noise: libtorch's generator is seeded with it plus the batch's
+    /// number at each batch's first step, so a table is reproducible run to run.
+    pub sampled: Option<u64>,
+    batches: u64,
     stacks: Vec<FrameStack>,
 }
 
@@ -99,6 +103,8 @@ impl SacController {
             views,
             frame_stack,
             label,
+            sampled: None,
+            batches: 0,
             stacks: Vec::new(),
         }
     }
@@ -115,6 +121,10 @@ impl Controller for SacController {
             .map(|o| observation_frame(o, &self.views))
             .collect();
         if step == 0 || self.stacks.len() != obs.len() {
+            if let Some(seed) = self.sampled {
+                tch::manual_seed(seed.wrapping_add(self.batches) as i64);
+            }
+            self.batches += 1;
             self.stacks = (0..obs.len())
                 .map(|_| FrameStack::new(self.frame_stack))
                 .collect();
@@ -136,7 +146,7 @@ impl Controller for SacController {
         );
         let actions = self
             .agent
-            .act(&batch, true)
+            .act(&batch, self.sampled.is_none())
             .to_device(Device::Cpu)
             .to_kind(Kind::Double);
         let dim = actions.size()[1] as usize;

@@ -22,6 +22,8 @@ pub struct ReplayBuffer {
     reward: Tensor,
     not_done: Tensor,
     success: Vec<bool>,
+    /// Every transition is a demonstration (SQIL's demo buffer): batches say so row by row.
+    demonstrations: bool,
     capacity: i64,
     len: i64,
     next: i64,
@@ -41,10 +43,17 @@ impl ReplayBuffer {
             reward: Tensor::zeros([capacity, 1], float),
             not_done: Tensor::zeros([capacity, 1], float),
             success: vec![false; capacity as usize],
+            demonstrations: false,
             capacity,
             len: 0,
             next: 0,
         }
+    }
+
+    /// Marks every transition of this buffer as a demonstration (`Batch::demonstration`).
+    pub fn of_demonstrations(mut self) -> Self {
+        self.demonstrations = true;
+        self
     }
 
     pub fn len(&self) -> usize {
@@ -100,6 +109,11 @@ impl ReplayBuffer {
             reward: pick(&self.reward),
             next_obs: pick(&self.next_obs),
             not_done: pick(&self.not_done),
+            demonstration: Tensor::full(
+                [indices.len() as i64, 1],
+                if self.demonstrations { 1.0 } else { 0.0 },
+                (Kind::Float, device),
+            ),
         }
     }
 
@@ -198,6 +212,7 @@ pub fn concat_batches(parts: &[Batch]) -> Batch {
         reward: cat(|b| &b.reward),
         next_obs: cat(|b| &b.next_obs),
         not_done: cat(|b| &b.not_done),
+        demonstration: cat(|b| &b.demonstration),
     }
 }
 
@@ -216,7 +231,7 @@ impl SqilReplay {
     pub fn new(demos: ReplayBuffer, agent_capacity: usize, spec: ObservationSpec) -> Self {
         let dim = demos.action.size()[1];
         Self {
-            demos,
+            demos: demos.of_demonstrations(),
             agent: ReplayBuffer::new(agent_capacity, spec, dim),
         }
     }
@@ -325,12 +340,19 @@ mod tests {
             let batch = sqil.sample(n, &mut rng, Device::Cpu);
             let reward: Vec<f32> = Vec::try_from(batch.reward.flatten(0, -1)).unwrap();
             let marker: Vec<f32> = Vec::try_from(batch.obs.select(1, 0)).unwrap();
+            let demonstration: Vec<f32> =
+                Vec::try_from(batch.demonstration.flatten(0, -1)).unwrap();
             assert_eq!(reward.len(), n);
             let demo_rows = reward.iter().filter(|&&r| r == 1.0).count();
             assert_eq!(demo_rows, n.div_ceil(2), "batch of {n}");
             assert!(reward.iter().all(|&r| r == 0.0 || r == 1.0));
-            for (r, m) in reward.iter().zip(&marker) {
+            for ((r, m), d) in reward.iter().zip(&marker).zip(&demonstration) {
                 assert_eq!(*r == 1.0, *m == 1.0, "a reward label on the wrong source");
+                assert_eq!(
+                    *d == 1.0,
+                    *m == 1.0,
+                    "a demonstration mark on the wrong source"
+                );
             }
         }
     }

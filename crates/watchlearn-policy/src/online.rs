@@ -121,6 +121,10 @@ pub trait RewardScheme {
     fn queries(&self) -> &[crate::raq::Query] {
         &[]
     }
+    /// Demonstration transitions held (SQIL; none for the others).
+    fn demonstrations(&self) -> usize {
+        0
+    }
 }
 
 /// Plain SAC: the environment's own reward.
@@ -161,6 +165,10 @@ impl RewardScheme for SqilReplay {
         self.agent.len()
     }
 
+    fn demonstrations(&self) -> usize {
+        self.demos.len()
+    }
+
     fn sample(&mut self, n: usize, rng: &mut StdRng, device: Device) -> Batch {
         SqilReplay::sample(self, n, rng, device)
     }
@@ -185,6 +193,13 @@ pub struct OnlineConfig {
     pub random_steps: u64,
     /// Updates start once this many interactions are stored.
     pub updates_after: u64,
+    /// Updates from the demonstrations alone before the first interaction (a scheme without
+    /// demonstrations skips them). With `[sac] bc_weight` this starts the actor from
+    /// behaviour cloning; 0 = SQIL as published.
+    pub pretrain_updates: u64,
+    /// One learning rate for the networks during pretraining (unset: the `[sac]` ones), so
+    /// that a fast start can precede gentle online updates.
+    pub pretrain_lr: Option<f64>,
     pub frame_stack: usize,
     pub replay_capacity: usize,
     /// Stop when the success rate of the last `success_window` episodes exceeds
@@ -199,6 +214,8 @@ impl Default for OnlineConfig {
             steps: 50_000,
             random_steps: 1000,
             updates_after: 1000,
+            pretrain_updates: 0,
+            pretrain_lr: None,
             frame_stack: 3,
             replay_capacity: 100_000,
             success_window: 10,
@@ -281,6 +298,15 @@ pub fn train_online<E>(
     let mut obs = stack.reset(&env.reset(seed + progress.episodes as u64));
     let (mut length, mut env_return) = (0usize, 0.0);
     let mut last_stats: Option<UpdateStats> = None;
+    if progress.steps == 0 && scheme.demonstrations() > 0 {
+        // Before any interaction the scheme's batches are all demonstrations.
+        agent.override_learning_rates(config.pretrain_lr);
+        for _ in 0..config.pretrain_updates {
+            let batch = scheme.sample(agent.config.batch_size as usize, &mut rng, device);
+            last_stats = Some(agent.update(&batch));
+        }
+        agent.override_learning_rates(None);
+    }
     while progress.steps < config.steps {
         progress.steps += 1;
         let step = progress.steps;

@@ -47,6 +47,11 @@ pub struct SacConfig {
     /// 2020): each image of `obs` and `next_obs` is padded by this many pixels (edge
     /// replication) and cropped back at a random offset. 0 = off (SAC-AE as published).
     pub augment_shift_px: i64,
+    /// Weight of a behaviour-cloning term in the actor's loss: the squared error between the
+    /// policy's action and the demonstrated action on a batch's demonstration rows, times the
+    /// batch's mean |Q| (TD3+BC, Fujimoto & Gu 2021: 1/λ, 0.4 for their λ = 2.5; DDPGfD and
+    /// Nair et al. 2018 use such a term with demonstrations). 0 = off: SQIL as published.
+    pub bc_weight: f64,
     pub encoder: EncoderConfig,
 }
 
@@ -67,6 +72,7 @@ impl Default for SacConfig {
             target_update_every: 2,
             actor_log_std_range: [-10.0, 2.0],
             augment_shift_px: 0,
+            bc_weight: 0.0,
             encoder: EncoderConfig::default(),
         }
     }
@@ -134,6 +140,8 @@ pub struct Batch {
     pub next_obs: Tensor,
     /// 1 − done, so that the TD target bootstraps only from non-terminal states.
     pub not_done: Tensor,
+    /// 1 for a demonstration's transition, else 0 (N×1): the rows `bc_weight` clones.
+    pub demonstration: Tensor,
 }
 
 /// Losses and temperature of one update, for logs and curves.
@@ -444,6 +452,20 @@ impl Sac {
         self.updates
     }
 
+    /// Sets one learning rate for actor, critic, encoder and decoder (the temperature's
+    /// stays); `None` restores the configured ones.
+    pub fn override_learning_rates(&mut self, rate: Option<f64>) {
+        let c = &self.config;
+        self.actor_opt.learning_rate = rate.unwrap_or(c.actor_lr);
+        self.critic_opt.learning_rate = rate.unwrap_or(c.critic_lr);
+        if let Some(opt) = self.encoder_opt.as_mut() {
+            opt.learning_rate = rate.unwrap_or(c.encoder.lr);
+        }
+        if let Some(opt) = self.decoder_opt.as_mut() {
+            opt.learning_rate = rate.unwrap_or(c.encoder.decoder_lr);
+        }
+    }
+
     pub fn alpha(&self) -> f64 {
         self.log_alpha.exp().double_value(&[0])
     }
@@ -499,6 +521,7 @@ impl Sac {
                 reward: batch.reward.shallow_clone(),
                 next_obs: shift(&batch.next_obs),
                 not_done: batch.not_done.shallow_clone(),
+                demonstration: batch.demonstration.shallow_clone(),
             };
             &shifted
         } else {
@@ -509,7 +532,7 @@ impl Sac {
         let actor_loss = self
             .updates
             .is_multiple_of(self.config.actor_update_every)
-            .then(|| self.update_actor_and_alpha(&batch.obs));
+            .then(|| self.update_actor_and_alpha(batch));
         if self.updates.is_multiple_of(self.config.target_update_every) {
             self.update_targets();
         }
@@ -542,8 +565,10 @@ impl Sac {
     }
 
     /// The actor's loss only moves the actor (its head and MLP) and then the temperature;
-    /// the critic sees the actor's actions through detached features.
-    pub fn update_actor_and_alpha(&mut self, obs: &Tensor) -> f64 {
+    /// the critic sees the actor's actions through detached features. With `bc_weight` > 0
+    /// the loss also pulls the mean action towards the batch's demonstrated actions.
+    pub fn update_actor_and_alpha(&mut self, batch: &Batch) -> f64 {
+        let obs = &batch.obs;
         // One conv pass serves both heads: neither may send gradient into the convs.
         let conv = tch::no_grad(|| self.critic.conv_features(obs));
         let actor_features = match &self.actor_projection {
@@ -556,8 +581,24 @@ impl Sac {
             None => conv.shallow_clone(),
         });
         let (q1, q2) = self.critic.q(&features, &action);
+        let q = q1.minimum(&q2);
         let alpha = self.log_alpha.exp().detach();
-        let loss = (&alpha * &log_prob - q1.minimum(&q2)).mean(Kind::Float);
+        let mut loss = (&alpha * &log_prob - &q).mean(Kind::Float);
+        let demo_rows = batch.demonstration.sum(Kind::Float).double_value(&[]);
+        if self.config.bc_weight > 0.0 && demo_rows > 0.0 {
+            // TD3+BC's normalisation (Fujimoto & Gu 2021): the squared error is scaled by the
+            // batch's mean |Q|, so the weight means the same whatever the return scale (SQIL's
+            // Q grows towards 1 / (1 − γ) on demonstrations). The sampled action, not the mean:
+            // its error is (mean − a)² + spread², so where there are demonstrations the term
+            // also holds the spread down against the entropy bonus — before interactions,
+            // when the critic is flat, the bonus alone would widen the policy to uniform.
+            let squared = (&action - &batch.action)
+                .square()
+                .mean_dim(-1, true, Kind::Float);
+            let bc = (squared * &batch.demonstration).sum(Kind::Float) / demo_rows;
+            let scale = q.abs().mean(Kind::Float).detach().clamp_min(1.0);
+            loss += bc * scale * self.config.bc_weight;
+        }
         self.actor_opt.backward_step(&loss);
         let target_entropy = -(self.action_dim as f64);
         let alpha_loss =
@@ -690,6 +731,14 @@ mod tests {
             reward: Tensor::rand([n, 1], (Kind::Float, Device::Cpu)),
             next_obs,
             not_done: Tensor::ones([n, 1], (Kind::Float, Device::Cpu)),
+            // The first half are demonstrations (what SQIL's replay gives).
+            demonstration: Tensor::cat(
+                &[
+                    Tensor::ones([n / 2, 1], (Kind::Float, Device::Cpu)),
+                    Tensor::zeros([n - n / 2, 1], (Kind::Float, Device::Cpu)),
+                ],
+                0,
+            ),
         }
     }
 
@@ -706,11 +755,16 @@ mod tests {
             channels: 9,
             size: 32,
         };
-        let mut agent = Sac::new(small(), spec, 3, Device::Cpu);
+        // With the behaviour-cloning term on, which must not reach the convs either.
+        let config = SacConfig {
+            bc_weight: 1.0,
+            ..small()
+        };
+        let mut agent = Sac::new(config, spec, 3, Device::Cpu);
         let batch = pixel_batch(8, 9, 32);
         let convs = agent.encoder_conv_weights();
         let before: Vec<(String, Tensor)> = agent.variables();
-        agent.update_actor_and_alpha(&batch.obs);
+        agent.update_actor_and_alpha(&batch);
         let after = agent.variables();
         for (a, b) in convs.iter().zip(agent.encoder_conv_weights()) {
             assert!(a.equal(&b), "a conv weight moved under the actor's loss");
@@ -736,6 +790,49 @@ mod tests {
             .zip(agent.encoder_conv_weights())
             .any(|(a, b)| !a.equal(&b));
         assert!(moved, "critic and decoder updates left the convs alone");
+    }
+
+    #[test]
+    fn the_behaviour_cloning_term_pulls_the_mean_action_to_the_demonstrated_one() {
+        tch::manual_seed(5);
+        let spec = ObservationSpec::State { dim: 4 };
+        let n = 32;
+        let demonstrated = Tensor::from_slice(&[0.5f32, -0.3]).expand([n, 2], false);
+        let batch = Batch {
+            obs: Tensor::randn([n, 4], (Kind::Float, Device::Cpu)),
+            action: demonstrated.copy(),
+            reward: Tensor::ones([n, 1], (Kind::Float, Device::Cpu)),
+            next_obs: Tensor::randn([n, 4], (Kind::Float, Device::Cpu)),
+            not_done: Tensor::ones([n, 1], (Kind::Float, Device::Cpu)),
+            demonstration: Tensor::ones([n, 1], (Kind::Float, Device::Cpu)),
+        };
+        let error = |agent: &Sac| {
+            (agent.act(&batch.obs, true) - &demonstrated)
+                .square()
+                .mean(Kind::Float)
+                .double_value(&[])
+        };
+        let mut errors = Vec::new();
+        for bc_weight in [0.0, 1.0, 10.0] {
+            tch::manual_seed(6);
+            let config = SacConfig {
+                bc_weight,
+                ..small()
+            };
+            let mut agent = Sac::new(config, spec, 2, Device::Cpu);
+            for _ in 0..300 {
+                agent.update_actor_and_alpha(&batch);
+            }
+            errors.push(error(&agent));
+        }
+        // Without the term the actor follows an untrained critic; with it, the demonstrations,
+        // the closer the heavier the term weighs against the critic and the entropy bonus.
+        eprintln!("mean action errors for weights 0, 1, 10: {errors:?}");
+        assert!(errors[2] < 0.01, "errors {errors:?}");
+        assert!(
+            errors[0] > 10.0 * errors[2] && errors[1] < errors[0],
+            "errors {errors:?}"
+        );
     }
 
     #[test]
@@ -769,6 +866,7 @@ mod tests {
             reward: Tensor::ones([n, 1], (Kind::Float, Device::Cpu)),
             next_obs: Tensor::randn([n, 4], (Kind::Float, Device::Cpu)),
             not_done: Tensor::ones([n, 1], (Kind::Float, Device::Cpu)),
+            demonstration: Tensor::zeros([n, 1], (Kind::Float, Device::Cpu)),
         };
         let online_before = agent.vs.variables()["critic.q1.l1.weight"].copy();
         let target_before = agent.target_vs.variables()["critic.q1.l1.weight"].copy();

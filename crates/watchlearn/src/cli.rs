@@ -145,8 +145,10 @@ pub enum Command {
     /// Success rates in the simulator per start offset (the paper's Tables 3–4 layout), for
     /// one or more policies on the same seeds.
     Eval {
-        /// `oracle`, `blind:RUN` (replay the mean demonstration of BC run RUN, no images) or a
-        /// `bc train` run; repeatable.
+        /// `oracle`, `blind:RUN` (replay the mean demonstration of BC run RUN, no images), a
+        /// `bc train` run, a `sqil train`/`raq train` run (its mean action) or `sampled:RUN`
+        /// (that run's actions drawn from its policy, as in training; noise seeded by --seed);
+        /// repeatable.
         #[arg(long = "policy", value_name = "POLICY", required = true)]
         policies: Vec<String>,
         /// Task (needed for `oracle`; BC runs know theirs).

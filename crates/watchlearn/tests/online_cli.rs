@@ -173,6 +173,92 @@ fn sqil_and_raq_train_resume_and_are_compared() {
     assert_eq!(gifs, vec!["0-sqil-0cm-trial0.gif"]);
     let gif = image::open(r.join("eval-gifs").join(&gifs[0])).unwrap();
     assert_eq!((gif.width(), gif.height()), (16, 16));
+    // The same run acting with sampled actions, beside its mean action, in one table.
+    let sampled = format!("sampled:{}", s(&sqil));
+    let stdout = ok(&watchlearn(&[
+        "-q",
+        "--config",
+        s(&cfg),
+        "eval",
+        "--policy",
+        &sampled,
+        "--policy",
+        s(&sqil),
+        "--offsets",
+        "0",
+        "--trials",
+        "2",
+    ]));
+    assert!(
+        stdout.contains("sampled actions") && stdout.lines().count() >= 4,
+        "{stdout}"
+    );
+    let err = stderr_line(&watchlearn(&[
+        "-q",
+        "eval",
+        "--policy",
+        &format!("sampled:{}", s(&demos)),
+        "--trials",
+        "1",
+    ]));
+    assert!(
+        err.contains("sampled: takes a `sqil train`/`raq train` run"),
+        "{err}"
+    );
+
+    // A behaviour-cloning start: updates from the demonstrations before the first step.
+    let bc_cfg = r.join("online-bc.toml");
+    let bc_config = CONFIG
+        .replace("[sac]\n", "[sac]\nbc_weight = 1.0\n")
+        .replace(
+            "[online]\n",
+            "[online]\npretrain_updates = 5\npretrain_lr = 1e-3\n",
+        );
+    std::fs::write(&bc_cfg, bc_config).unwrap();
+    let pretrained = r.join("sqil-bc");
+    ok(&watchlearn(&[
+        "-q",
+        "--config",
+        s(&bc_cfg),
+        "sqil",
+        "train",
+        "--demos",
+        s(&demos),
+        "--out",
+        s(&pretrained),
+        "--steps",
+        "20",
+        "--no-early-stop",
+    ]));
+    let run: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(pretrained.join("online.json")).unwrap())
+            .unwrap();
+    assert_eq!(run["online"]["pretrain_updates"], 5);
+    assert_eq!(run["sac"]["bc_weight"], 1.0);
+    let err = stderr_line(&watchlearn(&[
+        "-q",
+        "--config",
+        s(&bc_cfg),
+        "raq",
+        "train",
+        "--task",
+        "place",
+        "--size",
+        "16",
+        "--positives",
+        "2",
+        "--out",
+        s(&r.join("raq-bc")),
+        "--no-early-stop",
+    ]));
+    assert!(
+        err.contains("pretrain_updates needs demonstrations"),
+        "{err}"
+    );
+    assert!(
+        !r.join("raq-bc").exists(),
+        "a refused run left a folder behind"
+    );
 
     let err = stderr_line(&watchlearn(&[
         "-q",

@@ -419,6 +419,16 @@ pub fn train_command(
             Box::new(raq)
         }
     };
+    if run.online.pretrain_updates > 0 && run.progress.steps == 0 {
+        if scheme.demonstrations() == 0 {
+            bail!("[online] pretrain_updates needs demonstrations: SQIL only");
+        }
+        tracing::info!(
+            "pretraining: {} updates from the demonstrations alone (behaviour-cloning weight {})",
+            run.online.pretrain_updates,
+            run.sac.bc_weight
+        );
+    }
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let episodes_csv = out.join(EPISODES_CSV);
     if request.resume && run.progress.steps > 0 {

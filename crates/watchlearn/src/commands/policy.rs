@@ -476,9 +476,19 @@ fn controller(
     if spec == "oracle" {
         return Ok((Box::new(OracleController), None));
     }
-    if super::online::is_online_run(Path::new(spec)) {
-        let (c, task, size) = super::online::controller(Path::new(spec), env_cameras, runtime)?;
+    let sampled = spec.strip_prefix("sampled:");
+    let online = sampled.unwrap_or(spec);
+    if super::online::is_online_run(Path::new(online)) {
+        let (mut c, task, size) =
+            super::online::controller(Path::new(online), env_cameras, runtime)?;
+        if sampled.is_some() {
+            c.sampled = Some(runtime.seed);
+            c.label = format!("{}, sampled actions", c.label);
+        }
         return Ok((Box::new(c), Some((task, [i64::from(size); 2]))));
+    }
+    if sampled.is_some() {
+        bail!("--policy {spec}: sampled: takes a `sqil train`/`raq train` run");
     }
     let (blind, dir) = match spec.strip_prefix("blind:") {
         Some(d) => (true, PathBuf::from(d)),
@@ -487,7 +497,7 @@ fn controller(
     let path = dir.join(POLICY_JSON);
     let text = std::fs::read_to_string(&path).with_context(|| {
         format!(
-            "--policy {spec}: cannot read {} (expected oracle, blind:RUN, a `bc train` run or a `sqil train`/`raq train` run)",
+            "--policy {spec}: cannot read {} (expected oracle, blind:RUN, a `bc train` run, a `sqil train`/`raq train` run or sampled:RUN)",
             path.display()
         )
     })?;
