@@ -584,8 +584,7 @@ impl Sac {
         let q = q1.minimum(&q2);
         let alpha = self.log_alpha.exp().detach();
         let mut loss = (&alpha * &log_prob - &q).mean(Kind::Float);
-        let demo_rows = batch.demonstration.sum(Kind::Float).double_value(&[]);
-        if self.config.bc_weight > 0.0 && demo_rows > 0.0 {
+        if self.config.bc_weight > 0.0 {
             // TD3+BC's normalisation (Fujimoto & Gu 2021): the squared error is scaled by the
             // batch's mean |Q|, so the weight means the same whatever the return scale (SQIL's
             // Q grows towards 1 / (1 − γ) on demonstrations). The sampled action, not the mean:
@@ -595,6 +594,9 @@ impl Sac {
             let squared = (&action - &batch.action)
                 .square()
                 .mean_dim(-1, true, Kind::Float);
+            // Kept on the device (no host read per update); a batch without demonstrations
+            // adds zero.
+            let demo_rows = batch.demonstration.sum(Kind::Float).clamp_min(1.0);
             let bc = (squared * &batch.demonstration).sum(Kind::Float) / demo_rows;
             let scale = q.abs().mean(Kind::Float).detach().clamp_min(1.0);
             loss += bc * scale * self.config.bc_weight;
