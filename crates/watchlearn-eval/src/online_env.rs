@@ -1,6 +1,8 @@
 //! The simulator behind the policy crate's `Environment` trait (for SQIL and RAQ), and the
 //! controller that drives a SAC-AE agent during evaluation.
 
+use std::borrow::Borrow;
+
 use tch::{Device, Kind, Tensor};
 use watchlearn_policy::{EnvStep, Environment, FrameStack, ObservationSpec, Sac};
 use watchlearn_sim::env::{Env, EnvConfig, EnvError, Obs};
@@ -83,9 +85,10 @@ impl Environment for SimEnvironment {
 
 /// A SAC-AE agent (SQIL or RAQ), one frame stack per environment, batched over
 /// environments: the mean action, or (`sampled`) actions drawn from the policy as in training.
+/// It owns its agent (`eval`) or borrows one (`&Sac`: evaluation episodes during training).
 #[derive(Debug)]
-pub struct SacController {
-    pub agent: Sac,
+pub struct SacController<A = Sac> {
+    pub agent: A,
     pub views: Vec<usize>,
     pub frame_stack: usize,
     pub label: String,
@@ -96,8 +99,8 @@ pub struct SacController {
     stacks: Vec<FrameStack>,
 }
 
-impl SacController {
-    pub fn new(agent: Sac, views: Vec<usize>, frame_stack: usize, label: String) -> Self {
+impl<A: Borrow<Sac>> SacController<A> {
+    pub fn new(agent: A, views: Vec<usize>, frame_stack: usize, label: String) -> Self {
         Self {
             agent,
             views,
@@ -110,7 +113,7 @@ impl SacController {
     }
 }
 
-impl Controller for SacController {
+impl<A: Borrow<Sac>> Controller for SacController<A> {
     fn name(&self) -> String {
         self.label.clone()
     }
@@ -146,6 +149,7 @@ impl Controller for SacController {
         );
         let actions = self
             .agent
+            .borrow()
             .act(&batch, self.sampled.is_none())
             .to_device(Device::Cpu)
             .to_kind(Kind::Double);

@@ -206,6 +206,17 @@ pub struct OnlineConfig {
     /// `stop_success_rate` (the paper: 75 % of the last 10).
     pub success_window: usize,
     pub stop_success_rate: Option<f64>,
+    /// Evaluation episodes (mean action, no learning, apart from training) every this many
+    /// steps, and once before the first interaction; 0 = none, and the agent kept is the one
+    /// with the best training window (the paper's rule). The binding runs them and keeps the
+    /// agent that scores best there instead: the training window measures the noisy policy
+    /// and lags its changes.
+    pub eval_every: u64,
+    /// Episodes per evaluation.
+    pub eval_episodes: usize,
+    /// The start perturbation of evaluation episodes, cm (the binding applies it; with a fixed
+    /// start every episode of a deterministic policy would be the same one).
+    pub eval_offset_cm: f64,
 }
 
 impl Default for OnlineConfig {
@@ -220,6 +231,9 @@ impl Default for OnlineConfig {
             replay_capacity: 100_000,
             success_window: 10,
             stop_success_rate: Some(0.75),
+            eval_every: 0,
+            eval_episodes: 10,
+            eval_offset_cm: 5.0,
         }
     }
 }
@@ -250,6 +264,9 @@ pub struct OnlineProgress {
     pub recent: Vec<bool>,
     /// Steps and episodes when the success window first exceeded the stop rate.
     pub reached_stop_rate_at: Option<(u64, usize)>,
+    /// Steps at the last evaluation (`eval_every`); none before the first.
+    #[serde(default)]
+    pub evaluated_at: Option<u64>,
 }
 
 impl OnlineProgress {
@@ -280,8 +297,13 @@ impl std::fmt::Debug for EpisodeEnd<'_> {
 
 /// Runs the loop on from `progress` (default for a new run; a checkpoint's to resume) until
 /// `config.steps` or the stop rate, with episode `e` seeded `seed + e` and the sampling
-/// generator seeded from `seed` and the step count. `on_episode` runs after every episode
-/// (checkpoints, logs); an error there stops the run. Returns the final progress.
+/// generator seeded from `seed` and the step count. With `config.eval_every` > 0,
+/// `evaluate(agent, progress)` runs before the first interaction (after any pretraining) and
+/// then at the first episode end `eval_every` steps after the last; `on_episode` runs after
+/// every episode (checkpoints, logs). An error in either stops the run. Returns the final
+/// progress.
+// Two hooks rather than a trait object: each caller's closures borrow only what they need.
+#[allow(clippy::too_many_arguments)]
 pub fn train_online<E>(
     agent: &mut Sac,
     env: &mut dyn Environment,
@@ -289,6 +311,7 @@ pub fn train_online<E>(
     config: &OnlineConfig,
     seed: u64,
     mut progress: OnlineProgress,
+    mut evaluate: impl FnMut(&Sac, &OnlineProgress) -> Result<(), E>,
     mut on_episode: impl FnMut(EpisodeEnd) -> Result<(), E>,
 ) -> Result<OnlineProgress, E> {
     let mut rng = StdRng::seed_from_u64(seed ^ 0x5ac0_0000 ^ progress.steps.rotate_left(32));
@@ -306,6 +329,10 @@ pub fn train_online<E>(
             last_stats = Some(agent.update(&batch));
         }
         agent.override_learning_rates(None);
+    }
+    if config.eval_every > 0 && progress.evaluated_at.is_none() {
+        evaluate(agent, &progress)?;
+        progress.evaluated_at = Some(progress.steps);
     }
     while progress.steps < config.steps {
         progress.steps += 1;
@@ -350,6 +377,14 @@ pub fn train_online<E>(
         });
         if stop && progress.reached_stop_rate_at.is_none() {
             progress.reached_stop_rate_at = Some((step, progress.episodes));
+        }
+        if config.eval_every > 0
+            && progress
+                .evaluated_at
+                .is_none_or(|at| step >= at + config.eval_every)
+        {
+            evaluate(agent, &progress)?;
+            progress.evaluated_at = Some(step);
         }
         on_episode(EpisodeEnd {
             record: &record,

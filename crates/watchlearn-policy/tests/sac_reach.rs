@@ -42,6 +42,7 @@ fn sac_reaches_point_mass_goals_within_a_fixed_budget() {
         &online,
         1,
         Default::default(),
+        |_: &Sac, _: &_| Ok(()),
         |end| {
             returns.push(end.record.env_return);
             Ok::<(), ()>(())

@@ -57,6 +57,7 @@ fn pretraining_with_the_bc_term_imitates_the_demonstrations_before_any_interacti
         &online,
         1,
         Default::default(),
+        |_: &Sac, _: &_| Ok(()),
         |_| Ok::<(), ()>(()),
     )
     .unwrap();

@@ -206,13 +206,14 @@ fn sqil_and_raq_train_resume_and_are_compared() {
         "{err}"
     );
 
-    // A behaviour-cloning start: updates from the demonstrations before the first step.
+    // A behaviour-cloning start: updates from the demonstrations before the first step; the
+    // agent kept chosen by evaluation episodes (before the first step, then every 20 steps).
     let bc_cfg = r.join("online-bc.toml");
     let bc_config = CONFIG
         .replace("[sac]\n", "[sac]\nbc_weight = 1.0\n")
         .replace(
             "[online]\n",
-            "[online]\npretrain_updates = 5\npretrain_lr = 1e-3\n",
+            "[online]\npretrain_updates = 5\npretrain_lr = 1e-3\neval_every = 20\neval_episodes = 2\neval_offset_cm = 3.0\n",
         );
     std::fs::write(&bc_cfg, bc_config).unwrap();
     let pretrained = r.join("sqil-bc");
@@ -227,7 +228,7 @@ fn sqil_and_raq_train_resume_and_are_compared() {
         "--out",
         s(&pretrained),
         "--steps",
-        "20",
+        "40",
         "--no-early-stop",
     ]));
     let run: serde_json::Value =
@@ -235,6 +236,52 @@ fn sqil_and_raq_train_resume_and_are_compared() {
             .unwrap();
     assert_eq!(run["online"]["pretrain_updates"], 5);
     assert_eq!(run["sac"]["bc_weight"], 1.0);
+    // Episodes of 20 steps: evaluations at steps 0, 20 and 40, two episodes each.
+    let evaluations = std::fs::read_to_string(pretrained.join("evaluations.csv")).unwrap();
+    let at: Vec<&str> = evaluations
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap())
+        .collect();
+    assert_eq!(at, ["0", "20", "40"], "{evaluations}");
+    assert!(
+        evaluations.lines().skip(1).all(|l| l.contains(",2,")),
+        "{evaluations}"
+    );
+    let kept = &run["best"];
+    assert!(kept["evaluation_success_rate"].is_number(), "{run}");
+    assert!(pretrained.join("best").is_dir());
+    ok(&watchlearn(&[
+        "-q",
+        "eval",
+        "--policy",
+        s(&pretrained),
+        "--trials",
+        "1",
+        "--offsets",
+        "0",
+    ]));
+    let no_episodes = r.join("online-no-eval-episodes.toml");
+    std::fs::write(
+        &no_episodes,
+        std::fs::read_to_string(&bc_cfg)
+            .unwrap()
+            .replace("eval_episodes = 2", "eval_episodes = 0"),
+    )
+    .unwrap();
+    let err = stderr_line(&watchlearn(&[
+        "-q",
+        "--config",
+        s(&no_episodes),
+        "sqil",
+        "train",
+        "--demos",
+        s(&demos),
+        "--out",
+        s(&r.join("sqil-no-eval")),
+    ]));
+    assert!(err.contains("eval_every needs eval_episodes"), "{err}");
+    assert!(!r.join("sqil-no-eval").exists());
     let err = stderr_line(&watchlearn(&[
         "-q",
         "--config",

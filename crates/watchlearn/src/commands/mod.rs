@@ -192,6 +192,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 out: common.out.clone(),
                 resume: common.resume,
                 checkpoint_every: common.checkpoint_every,
+                threads: threads(&config),
             };
             online_train(&config, &common, &request, &runtime()?, cli.global.quiet)
         }
@@ -216,6 +217,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 out: common.out.clone(),
                 resume: common.resume,
                 checkpoint_every: common.checkpoint_every,
+                threads: threads(&config),
             };
             online_train(&config, &common, &request, &runtime()?, cli.global.quiet)
         }

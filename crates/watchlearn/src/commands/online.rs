@@ -37,6 +37,11 @@ use super::translate::{replace_dir, write_json};
 pub(crate) const ONLINE_JSON: &str = "online.json";
 const EPISODES_CSV: &str = "episodes.csv";
 const QUERIES_CSV: &str = "queries.csv";
+const EVALUATIONS_CSV: &str = "evaluations.csv";
+/// Seeds of evaluation episodes during training (the same episodes every time, so that
+/// evaluations compare agents, not starts), apart from training (0…), RAQ's goal images
+/// (1,000,000…) and `eval`'s default seeds.
+const EVALUATION_SEED: u64 = 2_000_000;
 const BEST: &str = "best";
 const STATE: &str = "state";
 
@@ -62,6 +67,10 @@ struct Best {
     recent_success_rate: f64,
     steps: u64,
     episode: usize,
+    /// Success of the evaluation episodes that chose it (`[online] eval_every`); none when
+    /// the training window did.
+    #[serde(default)]
+    evaluation_success_rate: Option<f64>,
 }
 
 /// What an online run records about itself.
@@ -105,6 +114,8 @@ pub struct OnlineRequest {
     pub out: PathBuf,
     pub resume: bool,
     pub checkpoint_every: u64,
+    /// Threads of evaluation episodes' environments.
+    pub threads: usize,
 }
 
 /// One demonstration as stacked observations (uint8, 3·V×S×S) and actions in (−1, 1).
@@ -429,6 +440,15 @@ pub fn train_command(
             run.sac.bc_weight
         );
     }
+    if run.online.eval_every > 0 {
+        if run.online.eval_episodes == 0 {
+            bail!("[online] eval_every needs eval_episodes of at least 1");
+        }
+        let offset = run.online.eval_offset_cm;
+        if !(0.0..=10.0).contains(&offset) {
+            bail!("[online] eval_offset_cm = {offset}: must be in [0, 10] cm");
+        }
+    }
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let episodes_csv = out.join(EPISODES_CSV);
     if request.resume && run.progress.steps > 0 {
@@ -458,41 +478,110 @@ pub fn train_command(
     let wall_before = run.wall_s;
     let mut last_checkpoint = run.progress.steps;
     let every = request.checkpoint_every.max(1);
+    let evaluations_csv = out.join(EVALUATIONS_CSV);
+    if run.online.eval_every > 0 {
+        if request.resume && run.progress.steps > 0 {
+            truncate_evaluations(&evaluations_csv, run.progress.evaluated_at)?;
+        } else {
+            std::fs::write(
+                &evaluations_csv,
+                "steps,episodes,successes,trials,success_rate\n",
+            )
+            .with_context(|| format!("cannot write {}", evaluations_csv.display()))?;
+        }
+    }
+    let mut evaluation_config = env_config.clone();
+    evaluation_config.tasks = evaluation_config
+        .tasks
+        .with_offset_cm(run.online.eval_offset_cm);
+    let (online, seed, start) = (run.online.clone(), run.seed, run.progress.clone());
+    // Both hooks record into the run, one at a time.
+    let shared = std::cell::RefCell::new(run);
     let progress = train_online(
         &mut agent,
         &mut env,
         scheme.as_mut(),
-        &run.online.clone(),
-        run.seed,
-        run.progress.clone(),
+        &online,
+        seed,
+        start,
+        |agent: &Sac, progress: &OnlineProgress| {
+            let mut run = shared.borrow_mut();
+            let episodes = run.online.eval_episodes;
+            let mut controller =
+                SacController::new(agent, views.clone(), run.online.frame_stack, String::new());
+            let cells = watchlearn_eval::evaluate(
+                &evaluation_config,
+                &mut controller,
+                &[run.online.eval_offset_cm],
+                episodes,
+                EVALUATION_SEED,
+                episodes,
+                request.threads,
+                || {},
+            )?;
+            let (successes, rate) = (cells[0].successes, cells[0].success_rate);
+            append_line(
+                &evaluations_csv,
+                &format!(
+                    "{},{},{successes},{episodes},{rate:.3}",
+                    progress.steps, progress.episodes
+                ),
+            )?;
+            let better = run
+                .best
+                .as_ref()
+                .is_none_or(|b| b.evaluation_success_rate.is_none_or(|e| rate > e));
+            if better {
+                replace_dir(&out.join(BEST), |dir| Ok(agent.save(dir)?))?;
+                run.best = Some(Best {
+                    recent_success_rate: progress.recent_success_rate(),
+                    steps: progress.steps,
+                    episode: progress.episodes,
+                    evaluation_success_rate: Some(rate),
+                });
+                // The run's progress stays at its last checkpoint; only `best` moves.
+                write_json(&run_path, &*run)?;
+            }
+            tracing::info!(
+                "evaluation at step {}: {successes} / {episodes} episodes succeeded from ±{} cm{}",
+                progress.steps,
+                run.online.eval_offset_cm,
+                if better { " (kept)" } else { "" }
+            );
+            anyhow::Ok(())
+        },
         |end: EpisodeEnd| {
+            let mut run = shared.borrow_mut();
             let r = end.record;
-            let mut csv = std::fs::OpenOptions::new()
-                .append(true)
-                .open(&episodes_csv)
-                .with_context(|| format!("cannot write {}", episodes_csv.display()))?;
             let opt = |v: Option<f64>| v.map_or(String::new(), |x| format!("{x:.6}"));
-            writeln!(
-                csv,
-                "{},{},{},{},{:.3},{},{}",
-                r.episode,
-                r.steps,
-                r.length,
-                u8::from(r.success),
-                r.recent_success_rate,
-                opt(r.critic_loss),
-                opt(r.alpha)
+            append_line(
+                &episodes_csv,
+                &format!(
+                    "{},{},{},{},{:.3},{},{}",
+                    r.episode,
+                    r.steps,
+                    r.length,
+                    u8::from(r.success),
+                    r.recent_success_rate,
+                    opt(r.critic_loss),
+                    opt(r.alpha)
+                ),
             )?;
             let better = run
                 .best
                 .as_ref()
                 .is_none_or(|b| r.recent_success_rate > b.recent_success_rate);
-            if better && end.progress.recent.len() == run.online.success_window {
+            // With evaluation episodes they choose the agent kept, not the training window.
+            if run.online.eval_every == 0
+                && better
+                && end.progress.recent.len() == run.online.success_window
+            {
                 replace_dir(&out.join(BEST), |dir| Ok(end.agent.save(dir)?))?;
                 run.best = Some(Best {
                     recent_success_rate: r.recent_success_rate,
                     steps: r.steps,
                     episode: r.episode,
+                    evaluation_success_rate: None,
                 });
             }
             let finished = end.progress.reached_stop_rate_at.is_some()
@@ -505,7 +594,7 @@ pub fn train_command(
                 last_checkpoint = end.progress.steps;
                 run.progress = end.progress.clone();
                 run.wall_s = wall_before + started.elapsed().as_secs_f64();
-                write_json(&run_path, &run)?;
+                write_json(&run_path, &*run)?;
             }
             bar.set_position(r.steps);
             tracing::info!(
@@ -519,7 +608,9 @@ pub fn train_command(
             );
             anyhow::Ok(())
         },
-    )?;
+    );
+    let mut run = shared.into_inner();
+    let progress = progress?;
     bar.finish_and_clear();
     // Steps after the last episode end are not in a checkpoint: the run stands where the
     // last episode ended (resuming re-runs the partial episode).
@@ -537,9 +628,14 @@ pub fn train_command(
     if run.method == Method::Raq {
         write_queries(&out.join(QUERIES_CSV), scheme.queries())?;
     }
-    plot_curve(&episodes_csv, &out.join("curve.png"), run.method.label())?;
+    plot_curve(
+        &episodes_csv,
+        (run.online.eval_every > 0).then_some(evaluations_csv.as_path()),
+        &out.join("curve.png"),
+        run.method.label(),
+    )?;
     crate::output::println(&format!(
-        "{}: {} steps, {} episodes{}; best success window {}; run in {}",
+        "{}: {} steps, {} episodes{}; {}; run in {}",
         run.method.label(),
         progress.steps,
         progress.episodes,
@@ -550,11 +646,22 @@ pub fn train_command(
                 run.online.success_window,
                 100.0 * run.online.stop_success_rate.unwrap_or(0.0)
             )),
-        run.best.as_ref().map_or("none yet".into(), |b| format!(
-            "{:.0} % at step {}",
-            100.0 * b.recent_success_rate,
-            b.steps
-        )),
+        run.best
+            .as_ref()
+            .map_or("best success window none yet".into(), |b| {
+                match b.evaluation_success_rate {
+                    Some(e) => format!(
+                        "agent kept: step {}, {:.0} % of its evaluation episodes",
+                        b.steps,
+                        100.0 * e
+                    ),
+                    None => format!(
+                        "best success window {:.0} % at step {}",
+                        100.0 * b.recent_success_rate,
+                        b.steps
+                    ),
+                }
+            }),
         out.display()
     ))
 }
@@ -567,6 +674,26 @@ fn write_queries(path: &Path, queries: &[Query]) -> anyhow::Result<()> {
     write_atomically(path, |p| Ok(std::fs::write(p, &text)?))
 }
 
+fn append_line(path: &Path, line: &str) -> anyhow::Result<()> {
+    let mut file = std::fs::OpenOptions::new()
+        .append(true)
+        .open(path)
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    writeln!(file, "{line}").with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// Keeps the header and the rows of evaluations up to step `until` (none: only the header).
+fn truncate_evaluations(path: &Path, until: Option<u64>) -> anyhow::Result<()> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut kept: Vec<&str> = text.lines().take(1).collect();
+    kept.extend(text.lines().skip(1).filter(|line| {
+        let steps = line.split(',').next().and_then(|s| s.parse::<u64>().ok());
+        matches!((steps, until), (Some(s), Some(u)) if s <= u)
+    }));
+    write_atomically(path, |p| Ok(std::fs::write(p, kept.join("\n") + "\n")?))
+}
+
 /// Keeps the header and the first `episodes` rows.
 fn truncate_csv(path: &Path, episodes: usize) -> anyhow::Result<()> {
     let text =
@@ -575,18 +702,30 @@ fn truncate_csv(path: &Path, episodes: usize) -> anyhow::Result<()> {
     write_atomically(path, |p| Ok(std::fs::write(p, kept.join("\n") + "\n")?))
 }
 
-fn plot_curve(csv: &Path, png: &Path, label: &str) -> anyhow::Result<()> {
+/// Success of the last training episodes against steps, and of the evaluation episodes where
+/// the run had them (`evaluations`: their CSV).
+fn plot_curve(
+    csv: &Path,
+    evaluations: Option<&Path>,
+    png: &Path,
+    label: &str,
+) -> anyhow::Result<()> {
     use crate::plots::{Series, line_panels, read_csv_rows};
     let rows = read_csv_rows(csv)?;
-    let points = rows.iter().map(|r| (r[1], r[4])).collect::<Vec<_>>();
+    let mut series = vec![Series {
+        label,
+        points: rows.iter().map(|r| (r[1], r[4])).collect(),
+    }];
+    if let Some(path) = evaluations {
+        series.push(Series {
+            label: "evaluation episodes",
+            points: read_csv_rows(path)?.iter().map(|r| (r[0], r[4])).collect(),
+        });
+    }
     line_panels(
         png,
         "environment steps",
-        &[(
-            "success rate of the last episodes",
-            "success rate",
-            vec![Series { label, points }],
-        )],
+        &[("success rate of the last episodes", "success rate", series)],
     )
 }
 

@@ -608,6 +608,7 @@ fn run_task(
                     out: dir.to_path_buf(),
                     resume,
                     checkpoint_every: 1000,
+                    threads,
                 },
                 runtime,
                 quiet,
