@@ -207,7 +207,7 @@ pub struct OnlineConfig {
     pub success_window: usize,
     pub stop_success_rate: Option<f64>,
     /// Evaluation episodes (mean action, no learning, apart from training) every this many
-    /// steps, and once before the first interaction; 0 = none, and the agent kept is the one
+    /// steps, once before the first interaction and once at the stop; 0 = none, and the agent kept is the one
     /// with the best training window (the paper's rule). The binding runs them and keeps the
     /// agent that scores best there instead: the training window measures the noisy policy
     /// and lags its changes.
@@ -298,8 +298,9 @@ impl std::fmt::Debug for EpisodeEnd<'_> {
 /// Runs the loop on from `progress` (default for a new run; a checkpoint's to resume) until
 /// `config.steps` or the stop rate, with episode `e` seeded `seed + e` and the sampling
 /// generator seeded from `seed` and the step count. With `config.eval_every` > 0,
-/// `evaluate(agent, progress)` runs before the first interaction (after any pretraining) and
-/// then at the first episode end `eval_every` steps after the last; `on_episode` runs after
+/// `evaluate(agent, progress)` runs before the first interaction (after any pretraining),
+/// then at the first episode end `eval_every` steps after the last and at the episode end
+/// that passes the stop rate; `on_episode` runs after
 /// every episode (checkpoints, logs). An error in either stops the run. Returns the final
 /// progress.
 // Two hooks rather than a trait object: each caller's closures borrow only what they need.
@@ -378,10 +379,12 @@ pub fn train_online<E>(
         if stop && progress.reached_stop_rate_at.is_none() {
             progress.reached_stop_rate_at = Some((step, progress.episodes));
         }
+        // The agent that passes the stop rate is evaluated too, whenever the last evaluation was.
         if config.eval_every > 0
-            && progress
-                .evaluated_at
-                .is_none_or(|at| step >= at + config.eval_every)
+            && (stop
+                || progress
+                    .evaluated_at
+                    .is_none_or(|at| step >= at + config.eval_every))
         {
             evaluate(agent, &progress)?;
             progress.evaluated_at = Some(step);

@@ -1,14 +1,16 @@
 //! Evaluation episodes during online training (`[online] eval_every`): one before the first
 //! interaction, after any pretraining, then at the first episode end `eval_every` steps after
-//! the last — and a resumed run carries on the schedule instead of starting it again.
+//! the last, and at the stop — and a resumed run carries on the schedule instead of starting
+//! it again.
 
 mod common;
 
 use common::{HORIZON, PointMassReach};
-use tch::Device;
+use tch::{Device, Kind, Tensor};
 use watchlearn_policy::online::{EnvironmentReward, OnlineProgress};
 use watchlearn_policy::{
-    ObservationSpec, OnlineConfig, ReplayBuffer, Sac, SacConfig, SqilReplay, train_online,
+    EnvStep, Environment, ObservationSpec, OnlineConfig, ReplayBuffer, Sac, SacConfig, SqilReplay,
+    train_online,
 };
 
 const SPEC: ObservationSpec = ObservationSpec::State { dim: 4 };
@@ -36,7 +38,7 @@ fn evaluations_follow_pretraining_then_every_eval_every_steps_at_episode_ends() 
     // Demonstrations make the pretraining run: any stored transitions will do here.
     let mut replay = SqilReplay::new(ReplayBuffer::new(8, SPEC, 2), 1000, SPEC);
     let mut env = PointMassReach::default();
-    let obs = watchlearn_policy::Environment::reset(&mut env, 0);
+    let obs = env.reset(0);
     for _ in 0..8 {
         replay.push_demo(&obs, &[0.5, -0.5], &obs, false);
     }
@@ -105,4 +107,61 @@ fn evaluations_follow_pretraining_then_every_eval_every_steps_at_episode_ends() 
     )
     .unwrap();
     assert!(!called);
+
+    // A run that passes the stop rate is evaluated at that episode end too.
+    let mut always = AlwaysSucceeds::default();
+    let mut plain = EnvironmentReward(ReplayBuffer::new(100, SPEC, 2));
+    evaluations.clear();
+    let stopped = train_online(
+        &mut agent,
+        &mut always,
+        &mut plain,
+        &OnlineConfig {
+            success_window: 2,
+            stop_success_rate: Some(0.5),
+            eval_every: 50,
+            ..online
+        },
+        1,
+        OnlineProgress::default(),
+        |_: &Sac, p: &OnlineProgress| {
+            evaluations.push((p.steps, 0));
+            Ok::<(), ()>(())
+        },
+        |_| Ok(()),
+    )
+    .unwrap();
+    assert_eq!(stopped.reached_stop_rate_at, Some((10, 2)));
+    assert_eq!(evaluations, vec![(0, 0), (10, 0)]);
+}
+
+/// Five-step episodes that always end in success.
+#[derive(Debug, Default)]
+struct AlwaysSucceeds {
+    t: usize,
+}
+
+impl Environment for AlwaysSucceeds {
+    fn frame_spec(&self) -> ObservationSpec {
+        SPEC
+    }
+
+    fn action_dim(&self) -> i64 {
+        2
+    }
+
+    fn reset(&mut self, _seed: u64) -> Tensor {
+        self.t = 0;
+        Tensor::zeros([4], (Kind::Float, Device::Cpu))
+    }
+
+    fn step(&mut self, _action: &[f64]) -> EnvStep {
+        self.t += 1;
+        EnvStep {
+            obs: Tensor::zeros([4], (Kind::Float, Device::Cpu)),
+            reward: 0.0,
+            done: self.t == 5,
+            success: true,
+        }
+    }
 }
