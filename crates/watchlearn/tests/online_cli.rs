@@ -251,7 +251,7 @@ fn sqil_and_raq_train_resume_and_are_compared() {
     let kept = &run["best"];
     assert!(kept["evaluation_success_rate"].is_number(), "{run}");
     assert!(pretrained.join("best").is_dir());
-    ok(&watchlearn(&[
+    let table = ok(&watchlearn(&[
         "-q",
         "eval",
         "--policy",
@@ -261,6 +261,7 @@ fn sqil_and_raq_train_resume_and_are_compared() {
         "--offsets",
         "0",
     ]));
+    assert!(table.contains("kept by evaluation at step"), "{table}");
     let no_episodes = r.join("online-no-eval-episodes.toml");
     std::fs::write(
         &no_episodes,

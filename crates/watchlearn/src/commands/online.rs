@@ -760,8 +760,12 @@ pub(crate) fn controller(
         )
     })?;
     let steps = run.best.as_ref().map_or(0, |b| b.steps);
+    let chosen_by = match run.best.as_ref().and_then(|b| b.evaluation_success_rate) {
+        Some(_) => "kept by evaluation",
+        None => "best",
+    };
     let label = format!(
-        "{} ({}, best at step {steps})",
+        "{} ({}, {chosen_by} at step {steps})",
         run.method.label(),
         dir.display()
     );
