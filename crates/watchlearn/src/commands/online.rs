@@ -5,8 +5,9 @@
 //! A run folder holds `online.json` (what was run, where it stands), `episodes.csv` (one row
 //! per episode), `curve.png` (success of the last episodes against environment steps, like
 //! the paper's Figs. 10–13), `best/` (the agent with the best success window so far, which
-//! evaluation uses, as the paper kept the best parameters) and `state/` (everything to resume,
-//! replaced atomically at episode ends every `checkpoint_every` steps).
+//! evaluation uses, as the paper kept the best parameters — or, with `[online] eval_every`,
+//! the one that did best in evaluation episodes, logged in `evaluations.csv`) and `state/`
+//! (everything to resume, replaced atomically at episode ends every `checkpoint_every` steps).
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
