@@ -207,10 +207,10 @@ pub struct OnlineConfig {
     pub success_window: usize,
     pub stop_success_rate: Option<f64>,
     /// Evaluation episodes (mean action, no learning, apart from training) every this many
-    /// steps, once before the first interaction and once at the stop; 0 = none, and the agent kept is the one
-    /// with the best training window (the paper's rule). The binding runs them and keeps the
-    /// agent that scores best there instead: the training window measures the noisy policy
-    /// and lags its changes.
+    /// steps, once before the first interaction and once at the stop; 0 = none, and the agent
+    /// kept is the one with the best training window (the paper's rule). The binding runs
+    /// them and keeps the agent that scores best there instead: the training window measures
+    /// the noisy policy and lags its changes.
     pub eval_every: u64,
     /// Episodes per evaluation.
     pub eval_episodes: usize,
@@ -300,9 +300,8 @@ impl std::fmt::Debug for EpisodeEnd<'_> {
 /// generator seeded from `seed` and the step count. With `config.eval_every` > 0,
 /// `evaluate(agent, progress)` runs before the first interaction (after any pretraining),
 /// then at the first episode end `eval_every` steps after the last and at the episode end
-/// that passes the stop rate; `on_episode` runs after
-/// every episode (checkpoints, logs). An error in either stops the run. Returns the final
-/// progress.
+/// that passes the stop rate; `on_episode` runs after every episode (checkpoints, logs). An
+/// error in either stops the run. Returns the final progress.
 // Two hooks rather than a trait object: each caller's closures borrow only what they need.
 #[allow(clippy::too_many_arguments)]
 pub fn train_online<E>(
