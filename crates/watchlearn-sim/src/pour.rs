@@ -2,6 +2,10 @@
 //! must pour at least 80 % of them into a tray on a raised platform. Action: Δ(x, y, z) of the
 //! end effector and Δθ, the rotation of the gripper about its (horizontal) approach axis that
 //! tilts the cup — the angle the front camera sees between thumb and index finger.
+//!
+//! A particle counts as poured only once it has come out of the cup (over the rim or outside
+//! the wall, in the cup's own frame): the held cup is kinematic and passes through the tray,
+//! so without that rule lowering an upright cup into the tray "poured" (issue 17).
 
 use std::f64::consts::PI;
 
@@ -248,6 +252,15 @@ impl PourTaskConfig {
         ]
     }
 
+    /// Whether a particle centre (world) is out of the cup posed at `cup` (the cup frame:
+    /// axis +z, centre at mid-height): above the rim's plane or beyond the outer wall. A
+    /// particle pushed out through the base by a kinematic cup sunk into something stays "in".
+    pub fn outside_cup(&self, cup: &Isometry3<f64>, p: &Vector3<f64>) -> bool {
+        let local = cup.inverse_transform_point(&nalgebra::Point3::from(*p));
+        let radial = local.x.hypot(local.y);
+        local.z > self.cup_height_m / 2.0 || radial > self.cup_inner_radius_m + self.cup_wall_m
+    }
+
     /// Whether a particle centre lies inside the tray.
     pub fn in_tray(&self, p: &Vector3<f64>) -> bool {
         let [cx, cy] = self.tray_centre_m;
@@ -301,6 +314,8 @@ pub struct PourTask {
     theta: f64,
     steps: usize,
     success: bool,
+    /// Per particle: has it been out of the cup at any control step so far?
+    left_cup: Vec<bool>,
 }
 
 /// How far the oracle rolls the wrist to pour (about 130°).
@@ -356,6 +371,7 @@ impl PourTask {
             theta: 0.0,
             steps: 0,
             success: false,
+            left_cup: vec![false; config.particle_count],
         })
     }
 
@@ -370,11 +386,7 @@ impl PourTask {
             theta: self.theta,
             tcp: self.effector.tcp_pose().translation.vector,
             cup: self.workcell.object_pose(),
-            particles_in_tray: self
-                .workcell
-                .particle_positions()
-                .filter(|p| self.config.in_tray(p))
-                .count(),
+            particles_in_tray: self.poured(),
             particle_count: self.config.particle_count,
             time_s,
             success: self.success,
@@ -400,17 +412,30 @@ impl PourTask {
             |poses, tcp| workcell.substep(poses, tcp),
         );
         self.steps += 1;
+        let cup = self.workcell.object_pose();
+        for (left, p) in self
+            .left_cup
+            .iter_mut()
+            .zip(self.workcell.particle_positions())
+        {
+            *left |= self.config.outside_cup(&cup, &p);
+        }
         if !self.success {
-            let inside = self
-                .workcell
-                .particle_positions()
-                .filter(|p| self.config.in_tray(p))
-                .count();
+            let inside = self.poured();
             let needed =
                 (self.config.success_fraction * self.config.particle_count as f64).ceil() as usize;
             self.success = inside >= needed && self.workcell.max_particle_speed() < SETTLED_M_S;
         }
         self.state()
+    }
+
+    /// Particles in the tray that got there by leaving the cup.
+    fn poured(&self) -> usize {
+        self.workcell
+            .particle_positions()
+            .zip(&self.left_cup)
+            .filter(|(p, left)| **left && self.config.in_tray(p))
+            .count()
     }
 }
 

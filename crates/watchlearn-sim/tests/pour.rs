@@ -74,3 +74,46 @@ fn invalid_pour_config_names_the_field() {
         "{err}"
     );
 }
+
+#[test]
+fn an_upright_cup_lowered_into_the_tray_does_not_pour() {
+    // The exploit issue 17 found: carry the cup over the tray (24 × +1 cm in y) and lower it
+    // (20 × −0.75 cm in z) without tilting. The kinematic cup sinks into the tray with its
+    // particles, which then lie inside the tray's box, but they never left the cup.
+    for (offset_cm, seed) in [(0.0, 0), (3.0, 1), (3.0, 2)] {
+        let config = PourTaskConfig {
+            offset_cm,
+            ..Default::default()
+        };
+        let mut task = PourTask::reset(&config, Embodiment::Robot, seed).unwrap();
+        let mut state = task.state();
+        let script = std::iter::repeat_n([0.0, 0.01, 0.0, 0.0], 24)
+            .chain(std::iter::repeat_n([0.0, 0.0, -0.0075, 0.0], 20))
+            .chain(std::iter::repeat([0.0; 4]));
+        for action in script {
+            if state.done {
+                break;
+            }
+            state = task.step(action);
+        }
+        let in_tray_box = task
+            .workcell
+            .particle_positions()
+            .filter(|p| config.in_tray(p))
+            .count();
+        println!(
+            "offset {offset_cm} seed {seed}: {in_tray_box} particle centres in the tray's box, \
+             {} poured",
+            state.particles_in_tray
+        );
+        assert!(
+            in_tray_box >= 24,
+            "the script should bring the particles into the tray's box (the exploit), got {in_tray_box}"
+        );
+        assert!(
+            !state.success,
+            "offset {offset_cm} seed {seed}: upright cup counted as a pour"
+        );
+        assert_eq!(state.particles_in_tray, 0);
+    }
+}
