@@ -1,6 +1,9 @@
 //! Rollouts: `trials` episodes per start offset in a vectorised environment (seeds
 //! `seed + i`, the same for every controller, so policies are compared on the same starts),
-//! each run until the task reports done (success or time limit).
+//! each run until the task reports done (success or time limit). Every trial's episode is
+//! fingerprinted (its first observation and every action), so a cell says how many of its
+//! trials were distinct episodes: where none can differ (a deterministic policy from one
+//! start), its rate is one episode's outcome, n = 1, however many trials ran.
 
 use serde::{Deserialize, Serialize};
 use watchlearn_sim::env::{EnvConfig, EnvError, Obs, VecEnv};
@@ -32,6 +35,38 @@ pub struct CellResult {
     pub wilson_95: [f64; 2],
     /// Mean steps to success over the successful trials.
     pub mean_steps_to_success: Option<f64>,
+    /// How many of the trials were distinct episodes (by their first observation and every
+    /// action); 0 in tables written before this was counted.
+    #[serde(default)]
+    pub distinct_episodes: usize,
+}
+
+impl CellResult {
+    /// Whether the trials could not differ: every one was the same episode.
+    pub fn single_episode(&self) -> bool {
+        self.distinct_episodes == 1 && self.trials > 1
+    }
+}
+
+/// A running fingerprint of one episode.
+fn fingerprint_start(obs: &Obs) -> std::hash::DefaultHasher {
+    use std::hash::Hash;
+    // `DefaultHasher::new()` is the same function in every process: fingerprints compare.
+    let mut h = std::hash::DefaultHasher::new();
+    for v in &obs.views {
+        v.rgb.hash(&mut h);
+    }
+    for x in obs.proprio {
+        x.to_bits().hash(&mut h);
+    }
+    h
+}
+
+fn fingerprint_action(h: &mut std::hash::DefaultHasher, action: &[f64]) {
+    use std::hash::Hash;
+    for x in action {
+        x.to_bits().hash(h);
+    }
 }
 
 /// Evaluates `controller` at each offset; `batch` environments run at a time on `threads`
@@ -81,6 +116,7 @@ pub fn evaluate_observed(
             ..base.clone()
         };
         let (mut successes, mut steps_sum) = (0, 0usize);
+        let mut fingerprints = std::collections::BTreeSet::new();
         let mut start = 0;
         while start < trials {
             let n = batch.max(1).min(trials - start);
@@ -90,10 +126,16 @@ pub fn evaluate_observed(
             for (i, o) in obs.iter().enumerate() {
                 on_frame(offset_cm, start + i, o);
             }
+            let mut hashes: Vec<_> = obs.iter().map(fingerprint_start).collect();
             let mut finished: Vec<Option<(bool, usize)>> = vec![None; n];
             let mut step = 0;
             while finished.iter().any(Option::is_none) {
                 let actions = controller.act(&vec.envs, &obs, step);
+                for ((h, a), f) in hashes.iter_mut().zip(&actions).zip(&finished) {
+                    if f.is_none() {
+                        fingerprint_action(h, a);
+                    }
+                }
                 let results = vec.step(&actions).map_err(|cause| EvalError::Action {
                     controller: controller.name(),
                     cause,
@@ -111,6 +153,7 @@ pub fn evaluate_observed(
                     obs.push(r.obs);
                 }
             }
+            fingerprints.extend(hashes.iter().map(std::hash::Hasher::finish));
             for (success, steps) in finished.into_iter().flatten() {
                 if success {
                     successes += 1;
@@ -128,13 +171,15 @@ pub fn evaluate_observed(
             success_rate: successes as f64 / trials.max(1) as f64,
             wilson_95: [lo, hi],
             mean_steps_to_success: (successes > 0).then(|| steps_sum as f64 / successes as f64),
+            distinct_episodes: fingerprints.len(),
         });
     }
     Ok(cells)
 }
 
 /// The paper's Tables 3–4 layout: one row per controller, one column per offset, each cell
-/// "success % [95 % Wilson interval]".
+/// "success % [95 % Wilson interval]" — or "success % (n = 1)" where every trial was the same
+/// episode, since an interval over copies of one outcome would claim what was not measured.
 pub fn markdown_table(cells: &[CellResult]) -> String {
     let mut offsets: Vec<f64> = Vec::new();
     let mut rows: Vec<String> = Vec::new();
@@ -160,6 +205,9 @@ pub fn markdown_table(cells: &[CellResult]) -> String {
                 .iter()
                 .find(|c| &c.controller == r && c.offset_cm == *o)
             {
+                Some(c) if c.single_episode() => {
+                    text += &format!(" {:.0} % (n = 1) |", 100.0 * c.success_rate)
+                }
                 Some(c) => {
                     text += &format!(
                         " {:.0} % [{:.0}, {:.0}] |",
@@ -215,11 +263,21 @@ mod tests {
             actions: vec![],
             dim: 3,
         });
-        let cells = evaluate(&config, &mut still, &[0.0], 2, 7, 2, 2, || {}).unwrap();
+        assert_eq!(
+            cells[1].distinct_episodes, 4,
+            "starts spread over 5 cm differ"
+        );
+        let cells = evaluate(&config, &mut still, &[0.0, 5.0], 2, 7, 2, 2, || {}).unwrap();
         assert_eq!(cells[0].successes, 0);
         assert!(cells[0].wilson_95[1] < 0.85);
+        // From the nominal start with no jitter the two trials are one episode: n = 1.
+        assert_eq!(cells[0].distinct_episodes, 1);
+        assert_eq!(cells[1].distinct_episodes, 2);
         let table = markdown_table(&cells);
-        assert!(table.contains("| blind replay | 0 % [0, 66] |"), "{table}");
+        assert!(
+            table.contains("| blind replay | 0 % (n = 1) | 0 % [0, 66] |"),
+            "{table}"
+        );
         // A controller with the wrong action length is an error, not a panic.
         let mut wrong = BlindController(BlindReplay {
             actions: vec![],

@@ -1,9 +1,17 @@
-//! From keypoint tracks to robot actions (paper §3.3, Table 2): translation a_t = k_{t+1} − k_t
-//! of the wrist, expressed in the robot's frame, and the gripper rotation from the thumb→index
-//! direction in the image — an atan2, which is what Table 2's quadrant rule computes — unwrapped
-//! across ±π and taken as the change between consecutive detections.
+//! From keypoint tracks to robot actions (paper §3.3, Table 2).
+//!
+//! Two ways. [`grasp_actions`], the pipeline's: the actions of the *grasp* — the point between
+//! thumb and index tips that the robot's TCP stands for — and of the hand's rotation about the
+//! task's axis, both from the three 3D keypoints. The hand's roll about the axis is the
+//! least-squares rotation that carries the first frame's keypoint triangle onto each frame's
+//! (so it uses every keypoint and any camera that sees them in 3D); the grasp is the wrist plus
+//! the wrist→grasp offset turned by that roll. A tilt of the hand about the grasp therefore
+//! gives a rotation and no translation, where the wrist point alone would swing by the offset
+//! (≈ 10 cm) times the angle. [`actions`], the paper's literal reading: differences of the
+//! wrist point and the thumb→index angle in one camera's image (an atan2, which is what
+//! Table 2's quadrant rule computes), unwrapped across ±π.
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Matrix3, Rotation3, Unit, Vector3};
 
 /// Angle of the thumb→index line in the image, radians in (−π, π].
 pub fn finger_angle(thumb_uv: [f64; 2], index_uv: [f64; 2]) -> f64 {
@@ -52,6 +60,158 @@ pub fn actions(
         .collect()
 }
 
+/// Which actions tracking makes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ActionMethod {
+    /// The grasp point's motion and the roll about the task's axis ([`grasp_actions`]).
+    #[default]
+    Grasp,
+    /// The wrist point's motion and the image finger angle ([`actions`]).
+    Wrist,
+}
+
+/// The `[keypoints.actions]` config.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ActionConfig {
+    pub method: ActionMethod,
+    /// Wrist→grasp distance, m (grasp method); unset: calibrated per demonstration.
+    pub wrist_to_grasp_m: Option<f64>,
+}
+
+/// How [`grasp_actions`] models the hand.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GraspModel {
+    /// The task's rotation axis in the robot frame (unit), or none for tasks without a
+    /// rotation action (the hand is then taken not to turn).
+    pub rotation_axis: Option<Unit<Vector3<f64>>>,
+    /// Distance from the wrist keypoint to the grasp point, m; none: calibrated from the
+    /// demonstration as the median distance from the wrist to the midpoint of the fingertips.
+    pub wrist_to_grasp_m: Option<f64>,
+}
+
+/// The hand's motion recovered from a demonstration, robot frame (axes; the origin is the
+/// camera's, which differences do not see).
+#[derive(Debug, Clone, PartialEq)]
+pub struct GraspTrack {
+    /// Grasp point per frame.
+    pub grasp: Vec<Vector3<f64>>,
+    /// Roll about the task's axis per frame, relative to the first frame, rad (unwrapped).
+    pub roll: Vec<f64>,
+    /// The wrist→grasp distance used, m.
+    pub wrist_to_grasp_m: f64,
+    /// The wrist→grasp direction at the first frame's roll (unit).
+    pub approach: Vector3<f64>,
+}
+
+impl GraspTrack {
+    /// Actions a_t = (g_{t+1} − g_t, and with a rotation axis θ_{t+1} − θ_t).
+    pub fn actions(&self, with_rotation: bool) -> Vec<Vec<f64>> {
+        (0..self.grasp.len().saturating_sub(1))
+            .map(|t| {
+                let d = self.grasp[t + 1] - self.grasp[t];
+                let mut a = vec![d.x, d.y, d.z];
+                if with_rotation {
+                    a.push(self.roll[t + 1] - self.roll[t]);
+                }
+                a
+            })
+            .collect()
+    }
+}
+
+/// The least-squares rotation angle about `axis` that carries the centred points `from` onto
+/// the centred points `to` (the one-axis case of Procrustes: maximise Σ to_i · R(θ) from_i).
+fn roll_about(axis: &Unit<Vector3<f64>>, from: &[Vector3<f64>; 3], to: &[Vector3<f64>; 3]) -> f64 {
+    let centre = |p: &[Vector3<f64>; 3]| (p[0] + p[1] + p[2]) / 3.0;
+    let (cf, ct) = (centre(from), centre(to));
+    let (mut sin, mut cos) = (0.0, 0.0);
+    for (f, t) in from.iter().zip(to) {
+        let (f, t) = (f - cf, t - ct);
+        // Components perpendicular to the axis; R(θ)f⊥ = cos θ f⊥ + sin θ (n × f⊥).
+        let f_perp = f - axis.into_inner() * axis.dot(&f);
+        cos += t.dot(&f_perp);
+        sin += t.dot(&axis.cross(&f_perp));
+    }
+    sin.atan2(cos)
+}
+
+fn median(mut v: Vec<f64>) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    Some(v[v.len() / 2])
+}
+
+/// The grasp's motion from per-frame camera-frame keypoints (wrist, thumb tip, index tip),
+/// `robot_from_camera` turning camera axes into the robot's. Every frame needs all three
+/// keypoints (the tracker fills gaps); none for an empty track.
+pub fn grasp_track(
+    keypoints_cam: &[[[f64; 3]; 3]],
+    robot_from_camera: &Matrix3<f64>,
+    model: &GraspModel,
+) -> Option<GraspTrack> {
+    let frames: Vec<[Vector3<f64>; 3]> = keypoints_cam
+        .iter()
+        .map(|k| k.map(|p| robot_from_camera * Vector3::from(p)))
+        .collect();
+    let first = frames.first()?;
+    let roll: Vec<f64> = match &model.rotation_axis {
+        Some(axis) => unwrap_angles(
+            &frames
+                .iter()
+                .map(|f| roll_about(axis, first, f))
+                .collect::<Vec<_>>(),
+        ),
+        None => vec![0.0; frames.len()],
+    };
+    let turn = |theta: f64| match &model.rotation_axis {
+        Some(axis) => Rotation3::from_axis_angle(axis, theta),
+        None => Rotation3::identity(),
+    };
+    // The wrist→grasp direction, turned back to the first frame's roll and averaged over the
+    // demonstration: the fingertips' depth errors are large at thin fingers, the mean of many
+    // frames is not.
+    let mid = |f: &[Vector3<f64>; 3]| (f[1] + f[2]) / 2.0;
+    let mut approach = Vector3::zeros();
+    for (f, &theta) in frames.iter().zip(&roll) {
+        let u = mid(f) - f[0];
+        if let Some(u) = u.try_normalize(1e-9) {
+            approach += turn(-theta) * u;
+        }
+    }
+    let approach = approach.try_normalize(1e-9)?;
+    let length = match model.wrist_to_grasp_m {
+        Some(l) => l,
+        None => median(frames.iter().map(|f| (mid(f) - f[0]).norm()).collect())?,
+    };
+    let grasp = frames
+        .iter()
+        .zip(&roll)
+        .map(|(f, &theta)| f[0] + turn(theta) * approach * length)
+        .collect();
+    Some(GraspTrack {
+        grasp,
+        roll,
+        wrist_to_grasp_m: length,
+        approach,
+    })
+}
+
+/// Actions of the grasp ([`grasp_track`]): the grasp point's displacement per step (robot
+/// frame) and, with a rotation axis, the change of the roll about it.
+pub fn grasp_actions(
+    keypoints_cam: &[[[f64; 3]; 3]],
+    robot_from_camera: &Matrix3<f64>,
+    model: &GraspModel,
+) -> Vec<Vec<f64>> {
+    grasp_track(keypoints_cam, robot_from_camera, model)
+        .map(|t| t.actions(model.rotation_axis.is_some()))
+        .unwrap_or_default()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -82,5 +242,95 @@ mod tests {
         let close = |x: &[f64], y: &[f64]| x.iter().zip(y).all(|(p, q)| (p - q).abs() < 1e-12);
         assert!(close(&a[0], &[0.02, -0.01, 0.0, -0.1]), "{:?}", a[0]);
         assert!(close(&a[1], &[0.0, 0.0, 0.02, -0.2]), "{:?}", a[1]);
+    }
+
+    /// A hand like the simulator's: wrist 10.34 cm behind the grasp along the approach axis,
+    /// fingertips ±2 cm across it (the grasp is their midpoint), posed by a rotation about
+    /// world x through the grasp.
+    fn hand(grasp: Vector3<f64>, roll: f64) -> [[f64; 3]; 3] {
+        let r = Rotation3::from_axis_angle(&Vector3::x_axis(), roll);
+        // Downward hand: approach −z, fingers open along y.
+        let local = [
+            Vector3::new(0.0, 0.0, 0.1034),
+            Vector3::new(0.0, 0.02, 0.0),
+            Vector3::new(0.0, -0.02, 0.0),
+        ];
+        local.map(|p| (grasp + r * p).into())
+    }
+
+    #[test]
+    fn a_pure_tilt_about_the_grasp_gives_rotation_and_no_translation() {
+        let grasp = Vector3::new(0.45, 0.12, 0.25);
+        let track: Vec<_> = (0..=20).map(|t| hand(grasp, -0.115 * t as f64)).collect();
+        let model = GraspModel {
+            rotation_axis: Some(Vector3::x_axis()),
+            wrist_to_grasp_m: None,
+        };
+        let a = grasp_actions(&track, &Matrix3::identity(), &model);
+        assert_eq!(a.len(), 20);
+        let (mut moved, mut turned) = (Vector3::zeros(), 0.0);
+        for step in &a {
+            moved += Vector3::new(step[0], step[1], step[2]);
+            turned += step[3];
+        }
+        assert!(moved.norm() < 1e-9, "grasp moved {moved:?}");
+        assert!((turned + 2.3).abs() < 1e-9, "turned {turned}");
+        // The wrist point alone swings by ≈ the offset times the angle: what this replaces.
+        let wrist: Vec<[f64; 3]> = track.iter().map(|k| k[0]).collect();
+        let naive = actions(&wrist, None, &Matrix3::identity(), 1.0);
+        let swing: Vector3<f64> = naive.iter().map(|s| Vector3::new(s[0], s[1], s[2])).sum();
+        assert!(swing.norm() > 0.15, "{swing:?}");
+    }
+
+    #[test]
+    fn grasp_actions_follow_a_moving_turning_hand_seen_from_a_rotated_camera() {
+        // A camera looking along robot −x (front camera); keypoints in its frame.
+        let robot_from_camera = Matrix3::new(0.0, 0.0, -1.0, -1.0, 0.0, 0.0, 0.0, -1.0, 0.0);
+        let camera_from_robot = robot_from_camera.transpose();
+        let path = |t: f64| Vector3::new(0.0, 0.01 * t, -0.004 * t);
+        let roll = |t: f64| -0.1 * t;
+        let track: Vec<[[f64; 3]; 3]> = (0..=15)
+            .map(|t| {
+                hand(path(t as f64), roll(t as f64))
+                    .map(|p| (camera_from_robot * Vector3::from(p)).into())
+            })
+            .collect();
+        let model = GraspModel {
+            rotation_axis: Some(Vector3::x_axis()),
+            wrist_to_grasp_m: Some(0.1034),
+        };
+        for (t, a) in grasp_actions(&track, &robot_from_camera, &model)
+            .iter()
+            .enumerate()
+        {
+            let d = path(t as f64 + 1.0) - path(t as f64);
+            let want = [d.x, d.y, d.z, roll(t as f64 + 1.0) - roll(t as f64)];
+            for (x, y) in a.iter().zip(want) {
+                assert!((x - y).abs() < 1e-9, "step {t}: {a:?} vs {want:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn without_a_rotation_axis_the_grasp_moves_with_the_wrist() {
+        let track: Vec<_> = (0..5)
+            .map(|t| hand(Vector3::new(0.01 * t as f64, 0.0, 0.0), 0.0))
+            .collect();
+        let model = GraspModel {
+            rotation_axis: None,
+            wrist_to_grasp_m: None,
+        };
+        let t = grasp_track(&track, &Matrix3::identity(), &model).unwrap();
+        assert!(
+            (t.wrist_to_grasp_m - 0.1034).abs() < 1e-3,
+            "{}",
+            t.wrist_to_grasp_m
+        );
+        let a = t.actions(false);
+        assert!(
+            a.iter()
+                .all(|s| s.len() == 3 && (s[0] - 0.01).abs() < 1e-12)
+        );
+        assert!(grasp_track(&[], &Matrix3::identity(), &model).is_none());
     }
 }

@@ -23,4 +23,5 @@ pub struct KeypointsConfig {
     pub model: KeypointModelConfig,
     pub train: train::TrainConfig,
     pub track: track::TrackConfig,
+    pub actions: actions::ActionConfig,
 }

@@ -17,11 +17,19 @@ fn venv_python() -> Option<PathBuf> {
     ok.then_some(python)
 }
 
-/// Runs the reference script for `variant` at `size`; its output folder (None: skipped).
+/// Runs the reference script for `variant` at `size`; its output folder (None: skipped on
+/// purpose with `WATCHLEARN_SKIP_TORCHVISION=1`).
 fn torchvision_reference(variant: &str, size: u32) -> Option<tempfile::TempDir> {
-    let Some(python) = venv_python() else {
-        eprintln!("SKIPPED: .venv has no torchvision/safetensors; run scripts/setup");
+    // Never a silent skip: without the venv the check fails unless the opt-out is explicit.
+    if std::env::var("WATCHLEARN_SKIP_TORCHVISION").as_deref() == Ok("1") {
+        eprintln!("SKIPPED the torchvision cross-check: WATCHLEARN_SKIP_TORCHVISION=1");
         return None;
+    }
+    let Some(python) = venv_python() else {
+        panic!(
+            ".venv has no torchvision/safetensors for the torchvision cross-check: run \
+             scripts/setup, or set WATCHLEARN_SKIP_TORCHVISION=1 to skip it on purpose"
+        );
     };
     let out = tempfile::tempdir().unwrap();
     let script = Path::new(env!("CARGO_MANIFEST_DIR"))

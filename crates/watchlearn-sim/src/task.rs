@@ -35,6 +35,15 @@ impl TaskKind {
         }
     }
 
+    /// The world axis the rotation action turns the gripper about (`pour_orientation`'s), or
+    /// none for a task without one.
+    pub fn rotation_axis(self) -> Option<nalgebra::Unit<nalgebra::Vector3<f64>>> {
+        match self {
+            Self::Place => None,
+            Self::Pour => Some(nalgebra::Vector3::x_axis()),
+        }
+    }
+
     /// Names of the action components, in order.
     pub fn action_names(self) -> &'static [&'static str] {
         match self {

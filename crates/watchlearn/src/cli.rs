@@ -141,6 +141,10 @@ pub enum Command {
         /// Rollout GIFs of the first N trials per run and offset, in FILE-gifs/.
         #[arg(long, default_value_t = 0, value_name = "N")]
         gifs: usize,
+        /// Seed block of the trials (docs/evaluation.md): `test` for tables, `validation`
+        /// for anything that chooses.
+        #[arg(long, value_enum, default_value = "test")]
+        trial_seeds: TrialSeeds,
     },
     /// Success rates in the simulator per start offset (the paper's Tables 3–4 layout), for
     /// one or more policies on the same seeds.
@@ -173,6 +177,10 @@ pub enum Command {
         /// Camera of the GIFs (default: the first of [cameras] views).
         #[arg(long)]
         gif_camera: Option<String>,
+        /// Seed block of the trials (docs/evaluation.md): `test` for tables, `validation`
+        /// for anything that chooses.
+        #[arg(long, value_enum, default_value = "test")]
+        trial_seeds: TrialSeeds,
     },
     /// Bring real recordings in as episodes (RealSense bags, image folders).
     Import {
@@ -709,4 +717,22 @@ pub enum KeypointsAction {
         #[arg(long)]
         json: bool,
     },
+}
+
+/// Which of the protocol's trial blocks an evaluation draws its starts from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum TrialSeeds {
+    Test,
+    Validation,
+}
+
+impl TrialSeeds {
+    /// Seed of trial 0 (trial i uses this plus i).
+    pub fn first(self, trials: usize) -> anyhow::Result<u64> {
+        let block = match self {
+            Self::Test => watchlearn_eval::SeedBlock::Test,
+            Self::Validation => watchlearn_eval::SeedBlock::Validation,
+        };
+        Ok(block.trials(trials)?.start)
+    }
 }

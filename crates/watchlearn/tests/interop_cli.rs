@@ -290,11 +290,16 @@ fn simulated_episodes_round_trip_through_coco_and_lerobot() {
         serde_json::json!([4])
     );
 
-    let Some(python) = lerobot_python() else {
-        eprintln!(
-            "SKIPPED the LeRobot load check: no ready .venv-lerobot (run scripts/setup-lerobot to enable it)"
-        );
+    // The check never skips on its own: a missing venv fails unless the opt-out is explicit.
+    if std::env::var("WATCHLEARN_SKIP_LEROBOT").as_deref() == Ok("1") {
+        eprintln!("SKIPPED the LeRobot load check: WATCHLEARN_SKIP_LEROBOT=1");
         return;
+    }
+    let Some(python) = lerobot_python() else {
+        panic!(
+            "no ready .venv-lerobot for the LeRobot load check: run scripts/setup-lerobot, or \
+             set WATCHLEARN_SKIP_LEROBOT=1 to skip this one check on purpose"
+        );
     };
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scripts/lerobot-check.py");
     for (dataset, episodes) in [

@@ -538,26 +538,87 @@ pub fn track_episode(
     Ok(lift_and_filter(&detections, &depths, &k, config))
 }
 
+/// The task's rotation axis for an episode with a rotation action.
+fn episode_rotation_axis(
+    episode: &watchlearn_data::Episode,
+) -> anyhow::Result<Option<nalgebra::Unit<nalgebra::Vector3<f64>>>> {
+    if episode.meta.action_names.len() != 4 {
+        return Ok(None);
+    }
+    let task: watchlearn_sim::task::TaskKind = episode.meta.task.parse().map_err(|e| {
+        anyhow::anyhow!(
+            "{}: a rotation action needs the task's axis: {e}",
+            episode.dir.display()
+        )
+    })?;
+    Ok(task.rotation_axis())
+}
+
+/// Actions from a track: by `config.method`, the grasp's (translation of the grasp point and,
+/// with `rotation_axis`, the roll about it) or the wrist point's (and the image finger angle).
 fn tracked_actions(
     track: &[Vec<watchlearn_keypoints::track::TrackedKeypoint>],
     robot_from_camera: &nalgebra::Matrix3<f64>,
-    with_rotation: bool,
+    rotation_axis: Option<nalgebra::Unit<nalgebra::Vector3<f64>>>,
+    config: &watchlearn_keypoints::actions::ActionConfig,
 ) -> anyhow::Result<Vec<Vec<f64>>> {
-    use watchlearn_keypoints::actions::{actions, finger_angle};
-    let wrist: Option<Vec<[f64; 3]>> = track.iter().map(|f| f[0].xyz_cam).collect();
-    let Some(wrist) = wrist else {
-        bail!("the wrist was never found in this camera's frames");
-    };
-    let angles: Vec<f64> = track
-        .iter()
-        .map(|f| finger_angle(f[1].uv, f[2].uv))
-        .collect();
-    Ok(actions(
-        &wrist,
-        with_rotation.then_some(angles.as_slice()),
+    use watchlearn_keypoints::actions::{ActionMethod, actions, finger_angle};
+    match config.method {
+        ActionMethod::Grasp => Ok(
+            grasp_track(track, robot_from_camera, rotation_axis, config)?
+                .actions(rotation_axis.is_some()),
+        ),
+        ActionMethod::Wrist => {
+            let wrist: Option<Vec<[f64; 3]>> = track.iter().map(|f| f[0].xyz_cam).collect();
+            let Some(wrist) = wrist else {
+                bail!("the wrist was never found in this camera's frames");
+            };
+            let angles: Vec<f64> = track
+                .iter()
+                .map(|f| finger_angle(f[1].uv, f[2].uv))
+                .collect();
+            Ok(actions(
+                &wrist,
+                rotation_axis.is_some().then_some(angles.as_slice()),
+                robot_from_camera,
+                ROTATION_SIGN,
+            ))
+        }
+    }
+}
+
+/// The grasp's motion from a track (every frame needs all three keypoints in 3D; the tracker
+/// fills gaps between detections).
+fn grasp_track(
+    track: &[Vec<watchlearn_keypoints::track::TrackedKeypoint>],
+    robot_from_camera: &nalgebra::Matrix3<f64>,
+    rotation_axis: Option<nalgebra::Unit<nalgebra::Vector3<f64>>>,
+    config: &watchlearn_keypoints::actions::ActionConfig,
+) -> anyhow::Result<watchlearn_keypoints::actions::GraspTrack> {
+    use watchlearn_keypoints::actions::GraspModel;
+    let names = watchlearn_sim::embodiment::KEYPOINT_NAMES;
+    let mut keypoints = Vec::with_capacity(track.len());
+    for frame in track {
+        let mut k = [[0.0; 3]; 3];
+        for (i, slot) in k.iter_mut().enumerate() {
+            *slot = frame[i].xyz_cam.with_context(|| {
+                format!(
+                    "the {} was never found in this camera's frames (grasp actions need all three keypoints)",
+                    names[i]
+                )
+            })?;
+        }
+        keypoints.push(k);
+    }
+    watchlearn_keypoints::actions::grasp_track(
+        &keypoints,
         robot_from_camera,
-        ROTATION_SIGN,
-    ))
+        &GraspModel {
+            rotation_axis,
+            wrist_to_grasp_m: config.wrist_to_grasp_m,
+        },
+    )
+    .context("no frames, or the wrist and fingertips coincide: no grasp to track")
 }
 
 /// The front camera faces the hand, so the image angle turns opposite to the wrist roll.
@@ -661,12 +722,13 @@ pub fn track_and_write(
     let track = track_episode(model, runtime.device, &episode, camera, &config.track)?;
     // Actions first: if they cannot be made, nothing is written.
     let meta = episode.meta.camera(camera).expect("checked while tracking");
-    let with_rotation = episode.meta.action_names.len() == 4;
     let acts = tracked_actions(
         &track,
         &robot_from_camera(&episode, meta, mode)?,
-        with_rotation,
-    )?;
+        episode_rotation_axis(&episode)?,
+        &config.actions,
+    )
+    .with_context(|| format!("{}: camera {camera}", episode_dir.display()))?;
     let path = episode_dir.join(format!("keypoints_{camera}.jsonl"));
     let mut text = String::new();
     for (i, frame) in track.iter().enumerate() {
@@ -678,6 +740,7 @@ pub fn track_and_write(
     let json = serde_json::to_string_pretty(&serde_json::json!({
         "mode": mode,
         "camera": camera,
+        "method": config.actions.method,
         "action_names": episode.meta.action_names,
         "actions": acts,
     }))?;
@@ -748,6 +811,28 @@ pub fn eval_command(
             k["frames_3d"]
         );
     }
+    let g = &report["grasp_motion_cm"];
+    text += &format!(
+        "\nmean total grasp motion (cm, naive frame): true TCP {:.2} / {:.2} / {:.2}, tracked {:.2} / {:.2} / {:.2} (largest per-episode error {:.2} / {:.2} / {:.2}); wrist→grasp {:.2} cm\n",
+        f(&g["true_tcp"][0]),
+        f(&g["true_tcp"][1]),
+        f(&g["true_tcp"][2]),
+        f(&g["tracked"][0]),
+        f(&g["tracked"][1]),
+        f(&g["tracked"][2]),
+        f(&g["max_abs_error"][0]),
+        f(&g["max_abs_error"][1]),
+        f(&g["max_abs_error"][2]),
+        f(&g["wrist_to_grasp_cm_mean"]),
+    );
+    let r = &report["peak_roll_deg"];
+    if r["episodes"].as_u64().unwrap_or(0) > 0 {
+        text += &format!(
+            "mean peak roll about the task axis (deg): true {:.1}, tracked {:.1}\n",
+            f(&r["truth"]),
+            f(&r["tracked"])
+        );
+    }
     text += "\nmean total wrist motion per axis (cm): x / y / z\n";
     for label in ["truth", "naive", "calibrated", "levelled"] {
         let v = &report["total_motion_cm"][label];
@@ -778,6 +863,9 @@ pub fn tracking_report(
     let mut err2d: [Vec<f64>; 3] = Default::default();
     let mut err3d: [Vec<f64>; 3] = Default::default();
     let mut motion: Vec<Motion> = Vec::new();
+    let mut grasp_motion: Vec<([f64; 3], [f64; 3])> = Vec::new();
+    let mut wrist_to_grasp: Vec<f64> = Vec::new();
+    let mut roll_deg: Vec<(f64, f64)> = Vec::new();
     for dir in &dirs {
         let episode = watchlearn_data::Episode::open(dir)?;
         let track = track_episode(&model, runtime.device, &episode, camera, &config.track)?;
@@ -817,7 +905,11 @@ pub fn tracking_report(
             let truth: [f64; 3] = std::array::from_fn(|i| (b[i] - a[i]) * 100.0);
             let total = |mode| -> anyhow::Result<[f64; 3]> {
                 let rotation = robot_from_camera(&episode, meta, mode)?;
-                let acts = tracked_actions(&track, &rotation, false)?;
+                let wrist = watchlearn_keypoints::actions::ActionConfig {
+                    method: watchlearn_keypoints::actions::ActionMethod::Wrist,
+                    ..config.actions
+                };
+                let acts = tracked_actions(&track, &rotation, None, &wrist)?;
                 Ok(std::array::from_fn(|i| {
                     acts.iter().map(|x| x[i]).sum::<f64>() * 100.0
                 }))
@@ -828,6 +920,33 @@ pub fn tracking_report(
                 total(FrameMode::Calibrated)?,
                 total(FrameMode::Levelled)?,
             ));
+        }
+        // The grasp against the TCP it stands for (naive frame, the pipeline's), and the roll.
+        if let (Some(a), Some(b)) = (&first.ee, &last.ee) {
+            let axis = episode_rotation_axis(&episode)?;
+            let rotation = robot_from_camera(&episode, meta, FrameMode::Naive)?;
+            let tracked = grasp_track(&track, &rotation, axis, &config.actions)?;
+            let (g0, g1) = (tracked.grasp[0], tracked.grasp[tracked.grasp.len() - 1]);
+            grasp_motion.push((
+                std::array::from_fn(|i| (b.pos[i] - a.pos[i]) * 100.0),
+                std::array::from_fn(|i| (g1[i] - g0[i]) * 100.0),
+            ));
+            wrist_to_grasp.push(tracked.wrist_to_grasp_m * 100.0);
+            if let Some(t0) = first.theta {
+                // The largest roll reached, truth and tracked (the pour tilts and comes back).
+                let extreme = |v: &mut dyn Iterator<Item = f64>| {
+                    v.fold(0.0_f64, |m, x| if x.abs() > m.abs() { x } else { m })
+                };
+                let truth = extreme(
+                    &mut episode
+                        .frames
+                        .iter()
+                        .filter_map(|f| f.theta)
+                        .map(|t| t - t0),
+                );
+                let seen = extreme(&mut tracked.roll.iter().copied());
+                roll_deg.push((truth.to_degrees(), seen.to_degrees()));
+            }
         }
     }
     let names = ["wrist", "thumb_tip", "index_tip"];
@@ -847,5 +966,17 @@ pub fn tracking_report(
             "frames_2d": err2d[k].len(), "frames_3d": err3d[k].len(),
         })).collect::<Vec<_>>(),
         "total_motion_cm": {"truth": truth, "naive": naive, "calibrated": calibrated, "levelled": levelled},
+        "grasp_motion_cm": {
+            "method": config.actions.method,
+            "true_tcp": std::array::from_fn::<f64, 3, _>(|i| mean(&grasp_motion.iter().map(|m| m.0[i]).collect::<Vec<_>>())),
+            "tracked": std::array::from_fn::<f64, 3, _>(|i| mean(&grasp_motion.iter().map(|m| m.1[i]).collect::<Vec<_>>())),
+            "max_abs_error": std::array::from_fn::<f64, 3, _>(|i| grasp_motion.iter().map(|m| (m.1[i] - m.0[i]).abs()).fold(0.0, f64::max)),
+            "wrist_to_grasp_cm_mean": mean(&wrist_to_grasp),
+        },
+        "peak_roll_deg": {
+            "truth": mean(&roll_deg.iter().map(|r| r.0).collect::<Vec<_>>()),
+            "tracked": mean(&roll_deg.iter().map(|r| r.1).collect::<Vec<_>>()),
+            "episodes": roll_deg.len(),
+        },
     }))
 }

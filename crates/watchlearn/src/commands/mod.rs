@@ -228,6 +228,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             batch,
             out,
             gifs,
+            trial_seeds,
         } => {
             let runtime = runtime()?;
             let env = env_config(&config, TaskKind::Place, Embodiment::Robot, None);
@@ -242,6 +243,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 out,
                 gifs,
                 gif_camera: None,
+                first_seed: trial_seeds.first(trials)?,
             };
             online::compare_command(&env, &request, &runtime, threads, cli.global.quiet)
         }
@@ -255,6 +257,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             json,
             gifs,
             gif_camera,
+            trial_seeds,
         } => {
             let runtime = runtime()?;
             let env = env_config(
@@ -273,6 +276,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 out,
                 gifs,
                 gif_camera,
+                first_seed: trial_seeds.first(trials)?,
             };
             let threads = std::thread::available_parallelism().map_or(2, |n| n.get());
             policy::eval_command(&env, &request, &runtime, threads, cli.global.quiet)

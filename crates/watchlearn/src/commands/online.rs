@@ -39,10 +39,10 @@ pub(crate) const ONLINE_JSON: &str = "online.json";
 const EPISODES_CSV: &str = "episodes.csv";
 const QUERIES_CSV: &str = "queries.csv";
 const EVALUATIONS_CSV: &str = "evaluations.csv";
-/// Seeds of evaluation episodes during training (the same episodes every time, so that
-/// evaluations compare agents, not starts), apart from training (0…), RAQ's goal images
-/// (1,000,000…) and `eval`'s default seeds.
-const EVALUATION_SEED: u64 = 2_000_000;
+/// Seeds of evaluation episodes during training: they choose the agent kept, so they are the
+/// protocol's validation trials (`docs/evaluation.md`), the same episodes every time so that
+/// evaluations compare agents, not starts.
+const EVALUATION_SEED: u64 = watchlearn_eval::SeedBlock::Validation.start();
 const BEST: &str = "best";
 const STATE: &str = "state";
 
@@ -222,7 +222,7 @@ fn load_demo_sequences(
 
 /// RAQ's initial labelled set: the final (successful) frame of `count` oracle rollouts from
 /// starts spread over ±5 cm as positives, and one earlier frame of each as a negative. Seeds
-/// from 1,000,000 on, apart from training (0…) and evaluation seeds.
+/// from the protocol's RAQ-goal block, apart from training and evaluation seeds.
 fn goal_images(
     config: &EnvConfig,
     views: &[usize],
@@ -236,7 +236,8 @@ fn goal_images(
     let mut env = Env::new(spread)?;
     let mut rng = StdRng::seed_from_u64(7);
     let (mut positives, mut negatives) = (Vec::new(), Vec::new());
-    let mut seed = 1_000_000;
+    let first = watchlearn_eval::SeedBlock::RaqGoals.start();
+    let mut seed = first;
     while positives.len() < count {
         let mut frames = vec![observation_frame(&env.reset(seed), views)];
         seed += 1;
@@ -252,7 +253,7 @@ fn goal_images(
                 break;
             }
         }
-        if seed > 1_000_000 + 4 * count as u64 + 10 {
+        if seed > first + 4 * count as u64 + 10 {
             bail!("the oracle failed too often to collect {count} goal images");
         }
     }
@@ -495,7 +496,11 @@ pub fn train_command(
     evaluation_config.tasks = evaluation_config
         .tasks
         .with_offset_cm(run.online.eval_offset_cm);
-    let (online, seed, start) = (run.online.clone(), run.seed, run.progress.clone());
+    // Training episodes come from the protocol's online-training block (episode e: seed + e).
+    let seed = watchlearn_eval::SeedBlock::OnlineTraining
+        .for_run(run.seed, run.task, 0)?
+        .start;
+    let (online, start) = (run.online.clone(), run.progress.clone());
     // Both hooks record into the run, one at a time.
     let shared = std::cell::RefCell::new(run);
     let progress = train_online(

@@ -54,11 +54,15 @@ pub struct RunConfig {
     pub translate_init: Option<PathBuf>,
     /// Paired states for selecting the CycleGAN checkpoint.
     pub translate_val_states: usize,
-    /// Camera whose tracked keypoints become the actions. The side camera: in placement the
-    /// front one looks along the main motion, so its depth error lands in the actions (total
-    /// wrist motion recovered 15.6 / 18.9 / −15.4 cm of 20.0 / 21.4 / −20.3 with the front
-    /// camera, 18.6 / 20.5 / −18.1 with the side one, 20 demonstrations at 64²).
-    pub action_camera: String,
+    /// Camera whose tracked keypoints become the actions: one name for both tasks, or
+    /// `{ place = "side", pour = "front" }`. Each task wants the camera that sees its motion
+    /// across the image: placement moves along x and z, which the side camera sees (the front
+    /// one looks along x, so its depth error lands in the actions: total wrist motion recovered
+    /// 15.6 / 18.9 / −15.4 cm of 20.0 / 21.4 / −20.3 with the front camera, 18.6 / 20.5 /
+    /// −18.1 with the side one, 20 demonstrations at 64²); pouring moves along y and z and
+    /// rolls about x, the front camera's optical axis (docs/evaluation.md has the validation
+    /// measurement).
+    pub action_camera: PerTask<String>,
     /// How that camera's axes become the robot's (`naive` = as set up by eye, the paper's).
     pub frame_mode: FrameMode,
     /// Re-estimate BC's batch-norm statistics on the translator's unpaired robot images
@@ -78,7 +82,7 @@ pub struct RunConfig {
     pub raq: bool,
     /// Evaluation start offsets, cm.
     pub offsets_cm: Vec<f64>,
-    /// Evaluation trials per offset (trial i uses seed i).
+    /// Evaluation trials per offset (trial i uses the test block's seed i, `docs/evaluation.md`).
     pub trials: usize,
     /// Rollout GIFs per policy and offset in the report.
     pub gifs: usize,
@@ -99,7 +103,10 @@ impl Default for RunConfig {
             translate_states: 100,
             translate_val_states: 30,
             translate_init: None,
-            action_camera: "side".into(),
+            action_camera: PerTask::Each {
+                place: "side".into(),
+                pour: "front".into(),
+            },
             frame_mode: FrameMode::Naive,
             adapt_batch_norm: true,
             bc_images: ImageSource::Translated,
@@ -109,6 +116,24 @@ impl Default for RunConfig {
             offsets_cm: vec![0.0, 3.0, 5.0],
             trials: 100,
             gifs: 1,
+        }
+    }
+}
+
+/// A `[run]` setting that is either one value for every task or one per task.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum PerTask<T> {
+    Same(T),
+    Each { place: T, pour: T },
+}
+
+impl<T> PerTask<T> {
+    pub fn get(&self, task: TaskKind) -> &T {
+        match (self, task) {
+            (Self::Same(v), _) => v,
+            (Self::Each { place, .. }, TaskKind::Place) => place,
+            (Self::Each { pour, .. }, TaskKind::Pour) => pour,
         }
     }
 }
@@ -152,22 +177,44 @@ pub struct RunRequest {
     pub demos: Option<usize>,
 }
 
-/// Seeds of the run's random streams, all derived from the root seed: every data set gets
-/// its own, so that no two sets share scenes.
-fn seeds(root: u64, task: TaskKind) -> [u64; 7] {
-    // Far from the seeds the experiment scripts use (0..1000), so that a shipped pre-trained
-    // model never saw the run's scenes.
-    let base = 1_000_000 + root * 10_000 + if task == TaskKind::Pour { 5_000 } else { 0 };
-    // demos, labelled images, labelled episodes, table 1, pairs A, pairs B, pairs validation
-    [
-        base + 100,
-        base + 1,
-        base + 300,
-        base + 700,
-        base + 11,
-        base + 12,
-        base + 13,
-    ]
+/// First seeds of the run's random streams, from the evaluation protocol's blocks
+/// (`docs/evaluation.md`, `watchlearn_eval::seeds`): every data set its own block, so that no
+/// two sets share scenes, and none near the test or validation trials.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct RunSeeds {
+    pub demos: u64,
+    pub keypoint_images: u64,
+    pub keypoint_episodes: u64,
+    pub table1: u64,
+    pub translate_a: u64,
+    pub translate_b: u64,
+    pub translate_validation: u64,
+    /// First test trial: trial i of every offset uses `test + i`.
+    pub test: u64,
+}
+
+impl RunSeeds {
+    pub fn new(
+        root: u64,
+        task: TaskKind,
+        config: &RunConfig,
+        demos: usize,
+    ) -> anyhow::Result<Self> {
+        use watchlearn_eval::SeedBlock as B;
+        let first = |block: B, count: usize| -> anyhow::Result<u64> {
+            Ok(block.for_run(root, task, count)?.start)
+        };
+        Ok(Self {
+            demos: first(B::Demonstrations, demos)?,
+            keypoint_images: first(B::KeypointImages, config.keypoint_images)?,
+            keypoint_episodes: first(B::KeypointEpisodes, config.keypoint_episodes)?,
+            table1: first(B::Table1, config.table1_demos)?,
+            translate_a: first(B::TranslateA, config.translate_states)?,
+            translate_b: first(B::TranslateB, config.translate_states)?,
+            translate_validation: first(B::TranslateValidation, config.translate_val_states)?,
+            test: B::Test.trials(config.trials)?.start,
+        })
+    }
 }
 
 /// A stage key for a file read from outside the run (a pre-trained model): its SHA-256.
@@ -206,6 +253,8 @@ pub struct TaskOutputs {
     pub sqil: bool,
     /// Whether the Table 5 comparison ran.
     pub raq: bool,
+    /// The seeds its data sets and trials came from.
+    pub seeds: RunSeeds,
 }
 
 /// `watchlearn run`.
@@ -221,16 +270,14 @@ pub fn run_command(
     if run.raq && run.sqil_steps == 0 {
         anyhow::bail!("[run] raq = true compares against SQIL: set [run] sqil_steps > 0");
     }
-    if !config
-        .cameras
-        .views
-        .iter()
-        .any(|v| v.name() == run.action_camera)
-    {
-        anyhow::bail!(
-            "[run] action_camera = {:?} is not one of [cameras] views",
-            run.action_camera
-        );
+    for task in &request.tasks {
+        let camera = run.action_camera.get(*task);
+        if !config.cameras.views.iter().any(|v| v.name() == camera) {
+            anyhow::bail!(
+                "[run] action_camera: {camera:?} (for {}) is not one of [cameras] views",
+                task.name()
+            );
+        }
     }
     std::fs::create_dir_all(&request.out)
         .with_context(|| format!("cannot create {}", request.out.display()))?;
@@ -255,10 +302,11 @@ pub fn run_command(
             task,
             dir: dirs.root.clone(),
             demos,
-            action_camera: run.action_camera.clone(),
+            action_camera: run.action_camera.get(task).clone(),
             sqil_steps: run.sqil_steps,
             sqil: result.sqil_evaluated,
             raq: result.raq_compared,
+            seeds: result.seeds,
         });
     }
     let report = super::report::Report {
@@ -318,7 +366,7 @@ fn run_task(
 ) -> anyhow::Result<TaskResult> {
     let run = &config.run;
     let name = task.name();
-    let seed = seeds(runtime.seed, task);
+    let seed = RunSeeds::new(runtime.seed, task, run, demos)?;
     let with_seed = |s: u64| Runtime {
         seed: s,
         ..*runtime
@@ -345,10 +393,10 @@ fn run_task(
     let demos_key = cache.run(
         name,
         "demos",
-        serde_json::json!({"env": demo_env, "human": config.human, "episodes": demos, "seed": seed[0]}),
+        serde_json::json!({"env": demo_env, "human": config.human, "episodes": demos, "seed": seed.demos}),
         |_| {
             fresh_dir(&demos_dir)?;
-            record(demo_env.clone(), demos, seed[0], demos_dir.clone(), None)
+            record(demo_env.clone(), demos, seed.demos, demos_dir.clone(), None)
         },
     )?;
     let kp_data = dirs.join("keypoint-data");
@@ -357,13 +405,13 @@ fn run_task(
         name,
         "keypoint-data",
         serde_json::json!({"env": kp_env, "human": config.human, "images": run.keypoint_images,
-            "episodes": run.keypoint_episodes, "seeds": [seed[1], seed[2]]}),
+            "episodes": run.keypoint_episodes, "seeds": [seed.keypoint_images, seed.keypoint_episodes]}),
         |_| {
             fresh_dir(&kp_data)?;
             super::sim::images(
                 &kp_env,
                 run.keypoint_images,
-                seed[1],
+                seed.keypoint_images,
                 &kp_data.join("images"),
                 quiet,
             )?;
@@ -371,7 +419,7 @@ fn run_task(
                 record(
                     kp_env.clone(),
                     run.keypoint_episodes,
-                    seed[2],
+                    seed.keypoint_episodes,
                     kp_data.join("episodes"),
                     None,
                 )?;
@@ -387,13 +435,13 @@ fn run_task(
                 name,
                 "table1-demos",
                 serde_json::json!({"env": env, "human": config.human,
-                    "episodes": run.table1_demos, "seed": seed[3]}),
+                    "episodes": run.table1_demos, "seed": seed.table1}),
                 |_| {
                     fresh_dir(dir)?;
                     record(
                         env.clone(),
                         run.table1_demos,
-                        seed[3],
+                        seed.table1,
                         dir.clone(),
                         Some([0.2, 0.2, 0.0]),
                     )
@@ -432,7 +480,7 @@ fn run_task(
             })
         },
     )?;
-    let camera = run.action_camera.as_str();
+    let camera = run.action_camera.get(task).as_str();
     cache.run(
         name,
         "keypoints-eval",
@@ -488,13 +536,13 @@ fn run_task(
         name,
         "translate-data",
         serde_json::json!({"env": pairs_env, "states": run.translate_states,
-            "val_states": run.translate_val_states, "seeds": [seed[4], seed[5], seed[6]]}),
+            "val_states": run.translate_val_states, "seeds": [seed.translate_a, seed.translate_b, seed.translate_validation]}),
         |_| {
             fresh_dir(&pairs)?;
             for (set, count, s) in [
-                ("a", run.translate_states, seed[4]),
-                ("b", run.translate_states, seed[5]),
-                ("val", run.translate_val_states, seed[6]),
+                ("a", run.translate_states, seed.translate_a),
+                ("b", run.translate_states, seed.translate_b),
+                ("val", run.translate_val_states, seed.translate_validation),
             ] {
                 super::sim::pairs(&pairs_env, count, s, &pairs.join(set), quiet)?;
             }
@@ -662,13 +710,14 @@ fn run_task(
         out: Some(eval_dir.join(file)),
         gifs: run.gifs,
         gif_camera: Some(camera.to_string()),
+        first_seed: seed.test,
     };
     let eval_runtime = with_seed(0);
     cache.run(
         name,
         "eval",
         serde_json::json!({"bc": bc_key, "sqil": sqil_evaluated.then_some(&sqil_key), "offsets": run.offsets_cm,
-            "trials": run.trials, "gifs": run.gifs, "env": robot_env}),
+            "trials": run.trials, "first_seed": seed.test, "gifs": run.gifs, "env": robot_env}),
         |_| {
             fresh_dir(&eval_dir)?;
             super::policy::eval_command(
@@ -692,7 +741,7 @@ fn run_task(
             name,
             "compare",
             serde_json::json!({"sqil": sqil_key, "raq": raq_key, "offsets": run.offsets_cm,
-                "trials": run.trials, "env": robot_env}),
+                "trials": run.trials, "first_seed": seed.test, "env": robot_env}),
             |_| {
                 fresh_dir(&compare_dir)?;
                 let mut request = eval_request(
@@ -711,6 +760,7 @@ fn run_task(
     Ok(TaskResult {
         sqil_evaluated,
         raq_compared: compare.is_some(),
+        seeds: seed,
     })
 }
 
@@ -718,4 +768,5 @@ fn run_task(
 struct TaskResult {
     sqil_evaluated: bool,
     raq_compared: bool,
+    seeds: RunSeeds,
 }

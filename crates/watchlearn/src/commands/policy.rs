@@ -555,6 +555,9 @@ pub struct EvalRequest {
     /// Rollout GIFs of the first `gifs` trials per policy and offset (needs `out`).
     pub gifs: usize,
     pub gif_camera: Option<String>,
+    /// Seed of trial 0 at every offset (trial i uses `first_seed + i`): the test block's
+    /// start unless choosing on validation trials (`docs/evaluation.md`).
+    pub first_seed: u64,
 }
 
 /// `watchlearn eval`: the robustness table of every `--policy`, same seeds for all.
@@ -613,7 +616,7 @@ pub fn eval_command(
             controller.as_mut(),
             &request.offsets_cm,
             request.trials,
-            runtime.seed,
+            request.first_seed,
             request.batch,
             threads,
             || bar.inc(1),
@@ -668,8 +671,8 @@ pub fn eval_command(
         crate::output::print(&format!(
             "{} trials per cell, seeds {}..{}; success % [95 % Wilson interval]\n{table}",
             request.trials,
-            runtime.seed,
-            runtime.seed + request.trials as u64 - 1
+            request.first_seed,
+            request.first_seed + request.trials as u64 - 1
         ))
     }
 }

@@ -63,6 +63,9 @@ fn read_json(path: &Path) -> anyhow::Result<serde_json::Value> {
 }
 
 fn cell_text(c: &CellResult) -> String {
+    if c.single_episode() {
+        return format!("{:.0} % (n = 1)", 100.0 * c.success_rate);
+    }
     format!(
         "{:.0} % [{:.0}, {:.0}]",
         100.0 * c.success_rate,
@@ -392,11 +395,23 @@ impl Report {
             format!("Table {table_number}: success rate per start offset"),
         ));
         let trials = cells.first().map_or(0, |c| c.trials);
+        let seeds = &t.seeds;
         blocks.push(Block::Text(format!(
-            "{trials} trials per cell, trial i from seed {} + i, the same for every policy; \
-             success % [95 % Wilson interval].",
-            self.runtime.seed
+            "{trials} trials per cell, trial i from seed {} + i (the protocol's test block, \
+             docs/evaluation.md), the same for every policy; success % [95 % Wilson \
+             interval], or (n = 1) where every trial was the same episode. Data seeds from: \
+             demonstrations {}, keypoint images {}, keypoint episodes {}, Table 1 {}, \
+             translation A {}, B {}, validation {}.",
+            seeds.test,
+            seeds.demos,
+            seeds.keypoint_images,
+            seeds.keypoint_episodes,
+            seeds.table1,
+            seeds.translate_a,
+            seeds.translate_b,
+            seeds.translate_validation,
         )));
+        json.insert("seeds".into(), serde_json::to_value(seeds)?);
         let mut header = vec!["policy".to_string()];
         header.extend(offsets.iter().map(|o| format!("±{o} cm")));
         let mut rows = Vec::new();
