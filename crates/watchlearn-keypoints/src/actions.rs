@@ -89,6 +89,9 @@ pub struct GraspModel {
     /// Distance from the wrist keypoint to the grasp point, m; none: calibrated from the
     /// demonstration as the median distance from the wrist to the midpoint of the fingertips.
     pub wrist_to_grasp_m: Option<f64>,
+    /// The wrist→grasp direction of the task's start posture (robot frame), if known: the
+    /// roll is taken up from an opening frame whose hand is within 60° of it about the axis.
+    pub start_approach: Option<Unit<Vector3<f64>>>,
 }
 
 /// The hand's motion recovered from a demonstration, robot frame (axes; the origin is the
@@ -145,6 +148,134 @@ fn median(mut v: Vec<f64>) -> Option<f64> {
     Some(v[v.len() / 2])
 }
 
+/// Largest relative deviation of a frame's wrist→fingertips distance from the demonstration's
+/// median for its fingertips to count (a real hand's changes by a few millimetres of 10 cm).
+const PLAUSIBLE_REACH_FRACTION: f64 = 0.25;
+
+/// Half window of the median filter on the roll, frames: removes single-frame spikes of the
+/// fingertip detections without lagging a steady turn (the median of a ramp is the ramp).
+const ROLL_MEDIAN_HALF: usize = 2;
+
+/// Largest roll change between consecutive frames that counts as the hand turning, rad, plus
+/// the detection noise allowed on top: a person rolls a cup at up to ~6 rad/s (0.3 rad per
+/// frame at 20 Hz); the 64² model's roll is good to ~0.4 rad in a frame.
+const ROLL_RATE_PER_FRAME: f64 = 0.3;
+const ROLL_NOISE_RAD: f64 = 0.5;
+/// However long the gap, a frame more than this from the anchor is an outlier: a hand seen
+/// upside down (tips and wrist swapped) is π away and must never be taken up.
+const ROLL_MAX_REACH_RAD: f64 = 2.0;
+
+/// Frame rolls (wrapped, relative to the reference frame) made continuous: each takes the 2π
+/// branch nearest the median of the last three accepted, and is dropped as an outlier if even
+/// that is farther than the hand could have turned since (a flipped or misplaced fingertip
+/// detection). Plain unwrapping would carry one such frame's wrong branch to every later frame.
+///
+/// The pass starts from the circular medoid of the first second's rolls and runs forward and
+/// backward from there, not from the first frame: a demonstration can open with a few frames
+/// whose fingertips are found beside the wrist.
+///
+/// `start_ok(t)` says whether frame t may start the pass (its hand is in the task's start
+/// posture); where no opening frame is, any may.
+fn continuous_roll(
+    measured: &[(usize, f64)],
+    start_ok: impl Fn(usize) -> bool,
+) -> Vec<(usize, f64)> {
+    let opening = &measured[..measured.len().min(OPENING_FRAMES)];
+    let candidates: Vec<(usize, f64)> = opening
+        .iter()
+        .copied()
+        .filter(|(t, _)| start_ok(*t))
+        .collect();
+    let pool = if candidates.is_empty() {
+        opening
+    } else {
+        &candidates
+    };
+    let Some(start) = circular_medoid(pool) else {
+        return Vec::new();
+    };
+    let start = measured
+        .iter()
+        .position(|(t, _)| *t == pool[start].0)
+        .expect("the pool is drawn from `measured`");
+    let forward = follow(measured[start..].iter().copied());
+    let mut backward = follow(measured[..=start].iter().rev().copied());
+    backward.reverse();
+    backward.pop(); // the start, which `forward` holds too
+    backward.extend(forward);
+    backward
+}
+
+/// One direction of [`continuous_roll`], from the first item on.
+fn follow(frames: impl Iterator<Item = (usize, f64)>) -> Vec<(usize, f64)> {
+    use std::f64::consts::TAU;
+    let mut accepted: Vec<(usize, f64)> = Vec::new();
+    for (t, angle) in frames {
+        let Some(&(last_t, _)) = accepted.last() else {
+            accepted.push((t, angle));
+            continue;
+        };
+        let recent: Vec<f64> = accepted.iter().rev().take(3).map(|(_, a)| *a).collect();
+        let anchor = median(recent).expect("at least one accepted");
+        let branch = angle + TAU * ((anchor - angle) / TAU).round();
+        let reach = (ROLL_NOISE_RAD + ROLL_RATE_PER_FRAME * t.abs_diff(last_t) as f64)
+            .min(ROLL_MAX_REACH_RAD);
+        if (branch - anchor).abs() <= reach {
+            accepted.push((t, branch));
+        }
+    }
+    accepted
+}
+
+/// How far from the start posture's approach an opening frame's may be, about the axis.
+const START_TOLERANCE_RAD: f64 = std::f64::consts::FRAC_PI_3;
+
+/// Frames whose rolls choose the first anchor (a second at 20 Hz).
+const OPENING_FRAMES: usize = 20;
+
+/// Index of the angle with the least total angular distance to the others.
+fn circular_medoid(items: &[(usize, f64)]) -> Option<usize> {
+    let distance = |a: f64, b: f64| {
+        let d = (a - b).rem_euclid(std::f64::consts::TAU);
+        d.min(std::f64::consts::TAU - d)
+    };
+    let cost = |x: f64| items.iter().map(|(_, y)| distance(x, *y)).sum::<f64>();
+    (0..items.len()).min_by(|&a, &b| cost(items[a].1).total_cmp(&cost(items[b].1)))
+}
+
+/// A full series from values known at some indices (increasing): linear between them, held
+/// before the first and after the last.
+fn fill_by_interpolation(known: &[(usize, f64)], len: usize) -> Vec<f64> {
+    let mut out = vec![0.0; len];
+    if known.is_empty() {
+        return out;
+    }
+    for (t, slot) in out.iter_mut().enumerate() {
+        let after = known.partition_point(|(i, _)| *i < t);
+        *slot = match (after.checked_sub(1).map(|i| known[i]), known.get(after)) {
+            (_, Some(&(i, v))) if i == t => v,
+            (Some((i0, v0)), Some(&(i1, v1))) => {
+                v0 + (v1 - v0) * (t - i0) as f64 / (i1 - i0) as f64
+            }
+            (Some((_, v)), None) | (None, Some(&(_, v))) => v,
+            (None, None) => unreachable!("known is not empty"),
+        };
+    }
+    out
+}
+
+/// Running median over ±`half` frames, the window kept centred (so narrower) at the ends: a
+/// lopsided window would bend a steady turn there.
+fn median_filter(series: &[f64], half: usize) -> Vec<f64> {
+    (0..series.len())
+        .map(|t| {
+            let h = half.min(t).min(series.len() - 1 - t);
+            let window = &series[t - h..=t + h];
+            median(window.to_vec()).expect("a window holds at least its centre")
+        })
+        .collect()
+}
+
 /// The grasp's motion from per-frame camera-frame keypoints (wrist, thumb tip, index tip),
 /// `robot_from_camera` turning camera axes into the robot's. Every frame needs all three
 /// keypoints (the tracker fills gaps); none for an empty track.
@@ -157,14 +288,51 @@ pub fn grasp_track(
         .iter()
         .map(|k| k.map(|p| robot_from_camera * Vector3::from(p)))
         .collect();
-    let first = frames.first()?;
+    let mid = |f: &[Vector3<f64>; 3]| (f[1] + f[2]) / 2.0;
+    // A hand is rigid: a frame whose wrist→fingertips distance is far from the demonstration's
+    // median has a fingertip detection off the fingers (the 64² model sometimes puts both tips
+    // next to the wrist for a few frames). Its roll is not measured but interpolated.
+    let reach: Vec<f64> = frames.iter().map(|f| (mid(f) - f[0]).norm()).collect();
+    let typical = median(reach.clone())?;
+    let plausible: Vec<bool> = reach
+        .iter()
+        .map(|r| (r - typical).abs() <= PLAUSIBLE_REACH_FRACTION * typical)
+        .collect();
+    let reference = frames
+        .iter()
+        .zip(&plausible)
+        .find_map(|(f, ok)| ok.then_some(f))?;
+    // Frames whose fingertips are trusted: plausible, and (with an axis) not a roll outlier.
+    let mut kept = plausible.clone();
     let roll: Vec<f64> = match &model.rotation_axis {
-        Some(axis) => unwrap_angles(
-            &frames
+        Some(axis) => {
+            let measured: Vec<(usize, f64)> = frames
                 .iter()
-                .map(|f| roll_about(axis, first, f))
-                .collect::<Vec<_>>(),
-        ),
+                .enumerate()
+                .filter(|(t, _)| plausible[*t])
+                .map(|(t, f)| (t, roll_about(axis, reference, f)))
+                .collect();
+            // At the start the hand is in the task's start posture: its approach within
+            // START_TOLERANCE_RAD of the model's start approach, seen about the axis.
+            let start_ok = |t: usize| match &model.start_approach {
+                Some(r) => {
+                    let f = &frames[t];
+                    let u = mid(f) - f[0];
+                    let (u, r) = (u - axis.into_inner() * axis.dot(&u), r.into_inner());
+                    let r = r - axis.into_inner() * axis.dot(&r);
+                    axis.dot(&r.cross(&u)).atan2(r.dot(&u)).abs() <= START_TOLERANCE_RAD
+                }
+                None => true,
+            };
+            let known = continuous_roll(&measured, start_ok);
+            for t in 0..frames.len() {
+                kept[t] = known.binary_search_by_key(&t, |(i, _)| *i).is_ok();
+            }
+            median_filter(
+                &fill_by_interpolation(&known, frames.len()),
+                ROLL_MEDIAN_HALF,
+            )
+        }
         None => vec![0.0; frames.len()],
     };
     let turn = |theta: f64| match &model.rotation_axis {
@@ -174,9 +342,8 @@ pub fn grasp_track(
     // The wrist→grasp direction, turned back to the first frame's roll and averaged over the
     // demonstration: the fingertips' depth errors are large at thin fingers, the mean of many
     // frames is not.
-    let mid = |f: &[Vector3<f64>; 3]| (f[1] + f[2]) / 2.0;
     let mut approach = Vector3::zeros();
-    for (f, &theta) in frames.iter().zip(&roll) {
+    for ((f, &theta), _) in frames.iter().zip(&roll).zip(&kept).filter(|(_, ok)| **ok) {
         let u = mid(f) - f[0];
         if let Some(u) = u.try_normalize(1e-9) {
             approach += turn(-theta) * u;
@@ -185,7 +352,7 @@ pub fn grasp_track(
     let approach = approach.try_normalize(1e-9)?;
     let length = match model.wrist_to_grasp_m {
         Some(l) => l,
-        None => median(frames.iter().map(|f| (mid(f) - f[0]).norm()).collect())?,
+        None => typical,
     };
     let grasp = frames
         .iter()
@@ -265,6 +432,7 @@ mod tests {
         let model = GraspModel {
             rotation_axis: Some(Vector3::x_axis()),
             wrist_to_grasp_m: None,
+            start_approach: None,
         };
         let a = grasp_actions(&track, &Matrix3::identity(), &model);
         assert_eq!(a.len(), 20);
@@ -298,6 +466,7 @@ mod tests {
         let model = GraspModel {
             rotation_axis: Some(Vector3::x_axis()),
             wrist_to_grasp_m: Some(0.1034),
+            start_approach: Some(-Vector3::z_axis()),
         };
         for (t, a) in grasp_actions(&track, &robot_from_camera, &model)
             .iter()
@@ -319,6 +488,7 @@ mod tests {
         let model = GraspModel {
             rotation_axis: None,
             wrist_to_grasp_m: None,
+            start_approach: None,
         };
         let t = grasp_track(&track, &Matrix3::identity(), &model).unwrap();
         assert!(
@@ -332,5 +502,124 @@ mod tests {
                 .all(|s| s.len() == 3 && (s[0] - 0.01).abs() < 1e-12)
         );
         assert!(grasp_track(&[], &Matrix3::identity(), &model).is_none());
+    }
+
+    #[test]
+    fn fingertips_found_next_to_the_wrist_do_not_set_the_roll() {
+        // The first four frames put both tips beside the wrist (what the 64² model did on
+        // some pouring demonstrations): the roll must still start at 0 and follow the turn.
+        let grasp = Vector3::new(0.45, 0.0, 0.3);
+        let mut track: Vec<_> = (0..=20).map(|t| hand(grasp, -0.1 * t as f64)).collect();
+        for frame in track.iter_mut().take(4) {
+            let wrist = frame[0];
+            frame[1] = [wrist[0], wrist[1] + 0.03, wrist[2] - 0.02];
+            frame[2] = [wrist[0], wrist[1] + 0.035, wrist[2] - 0.02];
+        }
+        let model = GraspModel {
+            rotation_axis: Some(Vector3::x_axis()),
+            wrist_to_grasp_m: None,
+            start_approach: None,
+        };
+        let t = grasp_track(&track, &Matrix3::identity(), &model).unwrap();
+        for (i, roll) in t.roll.iter().enumerate().skip(4) {
+            let want = -0.1 * i as f64 + 0.4;
+            assert!((roll - want).abs() < 1e-9, "frame {i}: {roll} vs {want}");
+        }
+        let moved = t.grasp[20] - t.grasp[4];
+        assert!(moved.norm() < 1e-9, "{moved:?}");
+    }
+
+    #[test]
+    fn gaps_are_interpolated_and_spikes_filtered() {
+        let filled = fill_by_interpolation(&[(1, 1.0), (3, 3.0)], 5);
+        assert_eq!(filled, vec![1.0, 1.0, 2.0, 3.0, 3.0]);
+        let spiky = [0.0, 0.1, 0.2, 3.0, 0.4, 0.5, 0.6];
+        let f = median_filter(&spiky, 2);
+        assert!(f.iter().all(|x| *x < 1.0), "{f:?}");
+        let ramp: Vec<f64> = (0..10).map(|i| i as f64).collect();
+        assert_eq!(median_filter(&ramp, 2), ramp);
+    }
+
+    #[test]
+    fn a_flipped_frame_does_not_put_the_roll_on_another_branch() {
+        // A steady turn to −3.45 rad (through the wrap at −π) with one frame 180° off.
+        let measured: Vec<(usize, f64)> = (0..24)
+            .map(|t| {
+                let mut a = -0.15 * t as f64;
+                if t == 10 {
+                    a += std::f64::consts::PI;
+                }
+                (
+                    t,
+                    (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+                        - std::f64::consts::PI,
+                )
+            })
+            .collect();
+        let kept = continuous_roll(&measured, |_| true);
+        assert_eq!(kept.len(), 23, "the flipped frame is dropped");
+        for (t, a) in kept {
+            assert!((a + 0.15 * t as f64).abs() < 1e-9, "frame {t}: {a}");
+        }
+    }
+
+    #[test]
+    fn the_first_anchor_comes_from_the_opening_second_not_the_first_frame() {
+        // Frames 0–3 are 2.8 rad off (tips found on the wrong side), the rest hold still and
+        // then turn by −1.5 rad: the result follows the majority, and frames 0–3 are dropped.
+        let measured: Vec<(usize, f64)> = (0..40)
+            .map(|t| {
+                let truth = if t < 25 {
+                    -2.8
+                } else {
+                    -2.8 - 0.1 * (t - 25) as f64
+                };
+                (t, if t < 4 { 0.0 } else { truth })
+            })
+            .collect();
+        let kept = continuous_roll(&measured, |_| true);
+        assert_eq!(kept.first().unwrap().0, 4);
+        assert!((kept.last().unwrap().1 - kept.first().unwrap().1 + 1.4).abs() < 1e-9);
+    }
+
+    #[test]
+    fn an_opening_with_the_hand_seen_upside_down_is_not_the_start() {
+        // For 12 of the first 20 frames the tips are found above the wrist (the triangle
+        // turned by π, plausible in size); the hand then holds still and turns by −1.2 rad.
+        // With the start posture known the roll is taken up from the upright frames.
+        let grasp = Vector3::new(0.45, 0.0, 0.3);
+        let roll_at = |t: usize| {
+            if t < 30 {
+                0.0
+            } else {
+                -0.1 * (t - 30).min(12) as f64
+            }
+        };
+        let track: Vec<_> = (0..50)
+            .map(|t| {
+                let mut k = hand(grasp, roll_at(t));
+                if t < 12 {
+                    let flipped = hand(grasp, std::f64::consts::PI);
+                    let shift = Vector3::from(k[0]) - Vector3::from(flipped[0]);
+                    k = flipped.map(|p| (Vector3::from(p) + shift).into());
+                }
+                k
+            })
+            .collect();
+        let model = GraspModel {
+            rotation_axis: Some(Vector3::x_axis()),
+            wrist_to_grasp_m: None,
+            start_approach: Some(-Vector3::z_axis()),
+        };
+        let t = grasp_track(&track, &Matrix3::identity(), &model).unwrap();
+        for i in 12..50 {
+            let want = roll_at(i) - roll_at(12) + t.roll[12];
+            assert!(
+                (t.roll[i] - want).abs() < 1e-9,
+                "frame {i}: {} vs {want}",
+                t.roll[i]
+            );
+        }
+        assert!((t.roll[49] - t.roll[0] + 1.2).abs() < 1e-9, "{:?}", t.roll);
     }
 }

@@ -44,6 +44,12 @@ impl TaskKind {
         }
     }
 
+    /// The hand's wrist→grasp direction in the task's start posture (world frame): the TCP's
+    /// approach axis of the downward start orientation both tasks begin in.
+    pub fn start_approach(self) -> nalgebra::Unit<nalgebra::Vector3<f64>> {
+        crate::arm::ArmController::downward_orientation() * nalgebra::Vector3::z_axis()
+    }
+
     /// Names of the action components, in order.
     pub fn action_names(self) -> &'static [&'static str] {
         match self {

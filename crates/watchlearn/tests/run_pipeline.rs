@@ -176,6 +176,56 @@ fn the_pipeline_survives_a_kill_during_cyclegan_and_caches_finished_stages() {
             > 15.0
     );
     assert!(place["translation"]["selected_epoch"].as_u64().is_some());
+    // The report names the seeds: test trials and data sets from the protocol's blocks.
+    assert_eq!(place["seeds"]["test"], 10_000_000);
+    assert_eq!(place["seeds"]["demos"], 30_000_000);
+    // Tracked actions, not the recorded (true) ones, reach BC: its action normaliser is the
+    // range of the tracked grasp actions of the demonstrations, which the truth's is not.
+    let policy = json(&out.join("place/bc/policy.json"));
+    assert_eq!(policy["actions"], "keypoints");
+    let camera = policy["action_camera"].as_str().unwrap().to_string();
+    assert_eq!(camera, "side");
+    let (mut tracked, mut truth) = (Vec::new(), Vec::new());
+    for entry in std::fs::read_dir(out.join("place/demos")).unwrap() {
+        let episode = entry.unwrap().path();
+        if !episode.join("meta.json").is_file() {
+            continue;
+        }
+        let file = json(&episode.join(format!("actions_{camera}.json")));
+        assert_eq!(file["method"], "grasp");
+        tracked.extend(file["actions"].as_array().unwrap().clone());
+        let frames = std::fs::read_to_string(episode.join("frames.jsonl")).unwrap();
+        for line in frames.lines() {
+            let frame: serde_json::Value = serde_json::from_str(line).unwrap();
+            if frame["action"].is_array() {
+                truth.push(frame["action"].clone());
+            }
+        }
+    }
+    let range = |actions: &[serde_json::Value], i: usize| {
+        let v: Vec<f64> = actions.iter().map(|a| a[i].as_f64().unwrap()).collect();
+        (
+            v.iter().copied().fold(f64::INFINITY, f64::min),
+            v.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        )
+    };
+    let norm = &policy["normaliser"];
+    for i in 0..3 {
+        let (lo, hi) = range(&tracked, i);
+        let (nlo, nhi) = (
+            norm["min"][i].as_f64().unwrap(),
+            norm["max"][i].as_f64().unwrap(),
+        );
+        assert!(
+            (nlo - lo).abs() < 1e-9 && (nhi - hi).abs() < 1e-9,
+            "axis {i}: BC's range [{nlo}, {nhi}], tracked [{lo}, {hi}]"
+        );
+    }
+    assert_ne!(
+        (0..3).map(|i| range(&truth, i)).collect::<Vec<_>>(),
+        (0..3).map(|i| range(&tracked, i)).collect::<Vec<_>>(),
+        "tracked and true actions coincide: the test cannot tell them apart"
+    );
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     for heading in [
         "Table 1",

@@ -538,20 +538,31 @@ pub fn track_episode(
     Ok(lift_and_filter(&detections, &depths, &k, config))
 }
 
-/// The task's rotation axis for an episode with a rotation action.
-fn episode_rotation_axis(
-    episode: &watchlearn_data::Episode,
-) -> anyhow::Result<Option<nalgebra::Unit<nalgebra::Vector3<f64>>>> {
-    if episode.meta.action_names.len() != 4 {
-        return Ok(None);
-    }
-    let task: watchlearn_sim::task::TaskKind = episode.meta.task.parse().map_err(|e| {
-        anyhow::anyhow!(
-            "{}: a rotation action needs the task's axis: {e}",
-            episode.dir.display()
-        )
-    })?;
-    Ok(task.rotation_axis())
+/// What the grasp actions take from an episode's task: its rotation axis (for an episode
+/// with a rotation action) and, where the task is known, its start posture's approach.
+#[derive(Debug, Clone, Copy)]
+struct TaskGeometry {
+    rotation_axis: Option<nalgebra::Unit<nalgebra::Vector3<f64>>>,
+    start_approach: Option<nalgebra::Unit<nalgebra::Vector3<f64>>>,
+}
+
+fn task_geometry(episode: &watchlearn_data::Episode) -> anyhow::Result<TaskGeometry> {
+    let task: Result<watchlearn_sim::task::TaskKind, String> = episode.meta.task.parse();
+    let rotation_axis = if episode.meta.action_names.len() == 4 {
+        let task = task.as_ref().map_err(|e| {
+            anyhow::anyhow!(
+                "{}: a rotation action needs the task's axis: {e}",
+                episode.dir.display()
+            )
+        })?;
+        task.rotation_axis()
+    } else {
+        None
+    };
+    Ok(TaskGeometry {
+        rotation_axis,
+        start_approach: task.ok().map(|t| t.start_approach()),
+    })
 }
 
 /// Actions from a track: by `config.method`, the grasp's (translation of the grasp point and,
@@ -559,15 +570,13 @@ fn episode_rotation_axis(
 fn tracked_actions(
     track: &[Vec<watchlearn_keypoints::track::TrackedKeypoint>],
     robot_from_camera: &nalgebra::Matrix3<f64>,
-    rotation_axis: Option<nalgebra::Unit<nalgebra::Vector3<f64>>>,
+    task: TaskGeometry,
     config: &watchlearn_keypoints::actions::ActionConfig,
 ) -> anyhow::Result<Vec<Vec<f64>>> {
     use watchlearn_keypoints::actions::{ActionMethod, actions, finger_angle};
     match config.method {
-        ActionMethod::Grasp => Ok(
-            grasp_track(track, robot_from_camera, rotation_axis, config)?
-                .actions(rotation_axis.is_some()),
-        ),
+        ActionMethod::Grasp => Ok(grasp_track(track, robot_from_camera, task, config)?
+            .actions(task.rotation_axis.is_some())),
         ActionMethod::Wrist => {
             let wrist: Option<Vec<[f64; 3]>> = track.iter().map(|f| f[0].xyz_cam).collect();
             let Some(wrist) = wrist else {
@@ -579,7 +588,7 @@ fn tracked_actions(
                 .collect();
             Ok(actions(
                 &wrist,
-                rotation_axis.is_some().then_some(angles.as_slice()),
+                task.rotation_axis.is_some().then_some(angles.as_slice()),
                 robot_from_camera,
                 ROTATION_SIGN,
             ))
@@ -592,7 +601,7 @@ fn tracked_actions(
 fn grasp_track(
     track: &[Vec<watchlearn_keypoints::track::TrackedKeypoint>],
     robot_from_camera: &nalgebra::Matrix3<f64>,
-    rotation_axis: Option<nalgebra::Unit<nalgebra::Vector3<f64>>>,
+    task: TaskGeometry,
     config: &watchlearn_keypoints::actions::ActionConfig,
 ) -> anyhow::Result<watchlearn_keypoints::actions::GraspTrack> {
     use watchlearn_keypoints::actions::GraspModel;
@@ -614,8 +623,9 @@ fn grasp_track(
         &keypoints,
         robot_from_camera,
         &GraspModel {
-            rotation_axis,
+            rotation_axis: task.rotation_axis,
             wrist_to_grasp_m: config.wrist_to_grasp_m,
+            start_approach: task.start_approach,
         },
     )
     .context("no frames, or the wrist and fingertips coincide: no grasp to track")
@@ -725,7 +735,7 @@ pub fn track_and_write(
     let acts = tracked_actions(
         &track,
         &robot_from_camera(&episode, meta, mode)?,
-        episode_rotation_axis(&episode)?,
+        task_geometry(&episode)?,
         &config.actions,
     )
     .with_context(|| format!("{}: camera {camera}", episode_dir.display()))?;
@@ -825,10 +835,10 @@ pub fn eval_command(
         f(&g["max_abs_error"][2]),
         f(&g["wrist_to_grasp_cm_mean"]),
     );
-    let r = &report["peak_roll_deg"];
+    let r = &report["total_roll_deg"];
     if r["episodes"].as_u64().unwrap_or(0) > 0 {
         text += &format!(
-            "mean peak roll about the task axis (deg): true {:.1}, tracked {:.1}\n",
+            "mean total roll about the task axis (deg): true {:.1}, tracked {:.1}\n",
             f(&r["truth"]),
             f(&r["tracked"])
         );
@@ -909,7 +919,11 @@ pub fn tracking_report(
                     method: watchlearn_keypoints::actions::ActionMethod::Wrist,
                     ..config.actions
                 };
-                let acts = tracked_actions(&track, &rotation, None, &wrist)?;
+                let no_rotation = TaskGeometry {
+                    rotation_axis: None,
+                    start_approach: None,
+                };
+                let acts = tracked_actions(&track, &rotation, no_rotation, &wrist)?;
                 Ok(std::array::from_fn(|i| {
                     acts.iter().map(|x| x[i]).sum::<f64>() * 100.0
                 }))
@@ -923,29 +937,18 @@ pub fn tracking_report(
         }
         // The grasp against the TCP it stands for (naive frame, the pipeline's), and the roll.
         if let (Some(a), Some(b)) = (&first.ee, &last.ee) {
-            let axis = episode_rotation_axis(&episode)?;
+            let geometry = task_geometry(&episode)?;
             let rotation = robot_from_camera(&episode, meta, FrameMode::Naive)?;
-            let tracked = grasp_track(&track, &rotation, axis, &config.actions)?;
+            let tracked = grasp_track(&track, &rotation, geometry, &config.actions)?;
             let (g0, g1) = (tracked.grasp[0], tracked.grasp[tracked.grasp.len() - 1]);
             grasp_motion.push((
                 std::array::from_fn(|i| (b.pos[i] - a.pos[i]) * 100.0),
                 std::array::from_fn(|i| (g1[i] - g0[i]) * 100.0),
             ));
             wrist_to_grasp.push(tracked.wrist_to_grasp_m * 100.0);
-            if let Some(t0) = first.theta {
-                // The largest roll reached, truth and tracked (the pour tilts and comes back).
-                let extreme = |v: &mut dyn Iterator<Item = f64>| {
-                    v.fold(0.0_f64, |m, x| if x.abs() > m.abs() { x } else { m })
-                };
-                let truth = extreme(
-                    &mut episode
-                        .frames
-                        .iter()
-                        .filter_map(|f| f.theta)
-                        .map(|t| t - t0),
-                );
-                let seen = extreme(&mut tracked.roll.iter().copied());
-                roll_deg.push((truth.to_degrees(), seen.to_degrees()));
+            if let (Some(t0), Some(t1)) = (first.theta, last.theta) {
+                let seen = tracked.roll[tracked.roll.len() - 1] - tracked.roll[0];
+                roll_deg.push(((t1 - t0).to_degrees(), seen.to_degrees()));
             }
         }
     }
@@ -973,7 +976,7 @@ pub fn tracking_report(
             "max_abs_error": std::array::from_fn::<f64, 3, _>(|i| grasp_motion.iter().map(|m| (m.1[i] - m.0[i]).abs()).fold(0.0, f64::max)),
             "wrist_to_grasp_cm_mean": mean(&wrist_to_grasp),
         },
-        "peak_roll_deg": {
+        "total_roll_deg": {
             "truth": mean(&roll_deg.iter().map(|r| r.0).collect::<Vec<_>>()),
             "tracked": mean(&roll_deg.iter().map(|r| r.1).collect::<Vec<_>>()),
             "episodes": roll_deg.len(),

@@ -485,7 +485,8 @@ fn run_task(
         name,
         "keypoints-eval",
         serde_json::json!({"model": kp_key, "demos": demos_key, "table1": table1_key,
-            "camera": camera, "track": config.keypoints.track}),
+            "camera": camera, "track": config.keypoints.track,
+            "actions": config.keypoints.actions}),
         |_| {
             let report = super::keypoints::tracking_report(
                 &demos_dir,
@@ -512,7 +513,8 @@ fn run_task(
         name,
         "track",
         serde_json::json!({"model": kp_key, "demos": demos_key, "camera": camera,
-            "mode": run.frame_mode, "track": config.keypoints.track}),
+            "mode": run.frame_mode, "track": config.keypoints.track,
+            "actions": config.keypoints.actions}),
         |_| {
             let (_weights, model) = super::keypoints::load_model(&kp_dir, runtime.device)?;
             for episode in watchlearn_data::list_episodes(&demos_dir)? {

@@ -270,6 +270,40 @@ impl Report {
             .to_vec(),
             rows,
         ));
+        let g = &tracking["grasp_motion_cm"];
+        if g.is_object() {
+            let axes = |v: &serde_json::Value| -> Vec<String> {
+                (0..3)
+                    .map(|i| format!("{:.2}", v[i].as_f64().unwrap_or(f64::NAN)))
+                    .collect()
+            };
+            let mut rows = Vec::new();
+            for (label, key) in [
+                ("true TCP", "true_tcp"),
+                ("tracked grasp (naive frame)", "tracked"),
+                ("largest error of one demonstration", "max_abs_error"),
+            ] {
+                let mut row = vec![label.to_string()];
+                row.extend(axes(&g[key]));
+                rows.push(row);
+            }
+            blocks.push(Block::Text(format!(
+                "The actions' point: the grasp (wrist plus the wrist→grasp offset, {:.1} cm, \
+                 turned by the hand's roll about the task's axis), total motion per \
+                 demonstration, mean, cm. Total roll: true {:.1}°, tracked {:.1}°.",
+                g["wrist_to_grasp_cm_mean"].as_f64().unwrap_or(f64::NAN),
+                tracking["total_roll_deg"]["truth"]
+                    .as_f64()
+                    .unwrap_or(f64::NAN),
+                tracking["total_roll_deg"]["tracked"]
+                    .as_f64()
+                    .unwrap_or(f64::NAN),
+            )));
+            blocks.push(Block::Table(
+                ["", "x", "y", "z"].map(String::from).to_vec(),
+                rows,
+            ));
+        }
         json.insert("keypoints".into(), tracking);
         let table1_path = kp.join("eval-table1.json");
         if table1_path.is_file() {
