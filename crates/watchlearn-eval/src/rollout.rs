@@ -1,9 +1,9 @@
 //! Rollouts: `trials` episodes per start offset in a vectorised environment (seeds
 //! `seed + i`, the same for every controller, so policies are compared on the same starts),
-//! each run until the task reports done (success or time limit). Every trial's episode is
-//! fingerprinted (its first observation and every action), so a cell says how many of its
-//! trials were distinct episodes: where none can differ (a deterministic policy from one
-//! start), its rate is one episode's outcome, n = 1, however many trials ran.
+//! each run until the task reports done (success or time limit). Every trial's start is
+//! fingerprinted (its first observation: images and proprioception), so a cell says how many
+//! of its trials were distinct episodes: a deterministic controller from one start runs one
+//! episode however many trials are asked for, and its rate is that episode's outcome, n = 1.
 
 use serde::{Deserialize, Serialize};
 use watchlearn_sim::env::{EnvConfig, EnvError, Obs, VecEnv};
@@ -35,8 +35,9 @@ pub struct CellResult {
     pub wilson_95: [f64; 2],
     /// Mean steps to success over the successful trials.
     pub mean_steps_to_success: Option<f64>,
-    /// How many of the trials were distinct episodes (by their first observation and every
-    /// action); 0 in tables written before this was counted.
+    /// How many of the trials were distinct episodes: distinct starts (first observations)
+    /// for a deterministic controller, every trial for a stochastic one; 0 in tables written
+    /// before this was counted.
     #[serde(default)]
     pub distinct_episodes: usize,
 }
@@ -48,9 +49,9 @@ impl CellResult {
     }
 }
 
-/// A running fingerprint of one episode.
-fn fingerprint_start(obs: &Obs) -> std::hash::DefaultHasher {
-    use std::hash::Hash;
+/// A fingerprint of a trial's start: every image and the proprioception.
+fn start_fingerprint(obs: &Obs) -> u64 {
+    use std::hash::{Hash, Hasher};
     // `DefaultHasher::new()` is the same function in every process: fingerprints compare.
     let mut h = std::hash::DefaultHasher::new();
     for v in &obs.views {
@@ -59,14 +60,7 @@ fn fingerprint_start(obs: &Obs) -> std::hash::DefaultHasher {
     for x in obs.proprio {
         x.to_bits().hash(&mut h);
     }
-    h
-}
-
-fn fingerprint_action(h: &mut std::hash::DefaultHasher, action: &[f64]) {
-    use std::hash::Hash;
-    for x in action {
-        x.to_bits().hash(h);
-    }
+    h.finish()
 }
 
 /// Evaluates `controller` at each offset; `batch` environments run at a time on `threads`
@@ -116,7 +110,7 @@ pub fn evaluate_observed(
             ..base.clone()
         };
         let (mut successes, mut steps_sum) = (0, 0usize);
-        let mut fingerprints = std::collections::BTreeSet::new();
+        let mut starts = std::collections::BTreeSet::new();
         let mut start = 0;
         while start < trials {
             let n = batch.max(1).min(trials - start);
@@ -126,16 +120,11 @@ pub fn evaluate_observed(
             for (i, o) in obs.iter().enumerate() {
                 on_frame(offset_cm, start + i, o);
             }
-            let mut hashes: Vec<_> = obs.iter().map(fingerprint_start).collect();
+            starts.extend(obs.iter().map(start_fingerprint));
             let mut finished: Vec<Option<(bool, usize)>> = vec![None; n];
             let mut step = 0;
             while finished.iter().any(Option::is_none) {
                 let actions = controller.act(&vec.envs, &obs, step);
-                for ((h, a), f) in hashes.iter_mut().zip(&actions).zip(&finished) {
-                    if f.is_none() {
-                        fingerprint_action(h, a);
-                    }
-                }
                 let results = vec.step(&actions).map_err(|cause| EvalError::Action {
                     controller: controller.name(),
                     cause,
@@ -153,7 +142,6 @@ pub fn evaluate_observed(
                     obs.push(r.obs);
                 }
             }
-            fingerprints.extend(hashes.iter().map(std::hash::Hasher::finish));
             for (success, steps) in finished.into_iter().flatten() {
                 if success {
                     successes += 1;
@@ -171,7 +159,11 @@ pub fn evaluate_observed(
             success_rate: successes as f64 / trials.max(1) as f64,
             wilson_95: [lo, hi],
             mean_steps_to_success: (successes > 0).then(|| steps_sum as f64 / successes as f64),
-            distinct_episodes: fingerprints.len(),
+            distinct_episodes: if controller.stochastic() {
+                trials
+            } else {
+                starts.len()
+            },
         });
     }
     Ok(cells)

@@ -181,7 +181,7 @@ fn the_pipeline_survives_a_kill_during_cyclegan_and_caches_finished_stages() {
     assert_eq!(place["seeds"]["demos"], 30_000_000);
     // Tracked actions, not the recorded (true) ones, reach BC: its action normaliser is the
     // range of the tracked grasp actions of the demonstrations, which the truth's is not.
-    let policy = json(&out.join("place/bc/policy.json"));
+    let policy = json(&out.join("place/bc-seed0/policy.json"));
     assert_eq!(policy["actions"], "keypoints");
     let camera = policy["action_camera"].as_str().unwrap().to_string();
     assert_eq!(camera, "side");

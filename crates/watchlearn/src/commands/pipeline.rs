@@ -72,6 +72,13 @@ pub struct RunConfig {
     /// The demonstration frames BC learns from: `translated` (the paper's) or
     /// `translated+rgb` (each frame also as recorded, with the same action).
     pub bc_images: ImageSource,
+    /// BC initialisations (libtorch seeds of BC's stage), each trained and evaluated; the
+    /// report gives each and their mean. With more than one, the policy handed on is the one
+    /// with the best success on `validation_trials` validation trials per offset.
+    pub bc_seeds: Vec<u64>,
+    /// Validation trials per offset that choose among the BC seeds (protocol's validation
+    /// block, never the test trials).
+    pub validation_trials: usize,
     /// SQIL interaction budget in environment steps; 0 skips SQIL.
     pub sqil_steps: u64,
     /// Image side for SQIL and RAQ (their demonstrations are resized to it); unset: the run's.
@@ -110,6 +117,8 @@ impl Default for RunConfig {
             frame_mode: FrameMode::Naive,
             adapt_batch_norm: true,
             bc_images: ImageSource::Translated,
+            bc_seeds: vec![0],
+            validation_trials: 30,
             sqil_steps: 0,
             online_image_size: None,
             raq: false,
@@ -255,6 +264,10 @@ pub struct TaskOutputs {
     pub raq: bool,
     /// The seeds its data sets and trials came from.
     pub seeds: RunSeeds,
+    /// BC's seeds, in the evaluation's order, and the one handed on.
+    pub bc_seeds: Vec<u64>,
+    pub bc_kept: u64,
+    pub validation_trials: usize,
 }
 
 /// `watchlearn run`.
@@ -267,6 +280,15 @@ pub fn run_command(
     quiet: bool,
 ) -> anyhow::Result<()> {
     let run = &config.run;
+    if run.bc_seeds.is_empty() {
+        anyhow::bail!("[run] bc_seeds is empty: give at least one BC seed, e.g. [0]");
+    }
+    if (1..run.bc_seeds.len()).any(|i| run.bc_seeds[..i].contains(&run.bc_seeds[i])) {
+        anyhow::bail!("[run] bc_seeds = {:?} repeats a seed", run.bc_seeds);
+    }
+    if run.bc_seeds.len() > 1 && run.validation_trials == 0 {
+        anyhow::bail!("[run] validation_trials = 0 cannot choose among several bc_seeds");
+    }
     if run.raq && run.sqil_steps == 0 {
         anyhow::bail!("[run] raq = true compares against SQIL: set [run] sqil_steps > 0");
     }
@@ -307,6 +329,9 @@ pub fn run_command(
             sqil: result.sqil_evaluated,
             raq: result.raq_compared,
             seeds: result.seeds,
+            bc_seeds: run.bc_seeds.clone(),
+            bc_kept: result.bc_kept,
+            validation_trials: run.validation_trials,
         });
     }
     let report = super::report::Report {
@@ -603,34 +628,39 @@ fn run_task(
     // 4. Policies on (translated image, keypoint action).
     let policy_inputs = serde_json::json!({"images": apply_key, "actions": track_key,
         "camera": camera, "seed": runtime.seed});
-    let bc_dir = dirs.join("bc");
-    let bc_key = cache.run(
-        name,
-        "bc-train",
-        serde_json::json!({"demos": policy_inputs, "bc": config.bc, "images": run.bc_images,
-            "adapt_to": run.adapt_batch_norm.then_some(&pairs_key)}),
-        |resume| {
-            resumable(&bc_dir, "policy.json", resume, |resume| {
-                super::policy::bc_train_command(
-                    &config.bc,
-                    &super::policy::BcRequest {
-                        demos: vec![demos_dir.clone()],
-                        out: bc_dir.clone(),
-                        images: run.bc_images,
-                        actions: ActionSource::Keypoints,
-                        action_camera: camera.to_string(),
-                        resume,
-                    },
-                    runtime,
-                    quiet,
-                )
-            })?;
-            if run.adapt_batch_norm {
-                super::policy::adapt_command(&bc_dir, &pairs.join("b/robot"), runtime)?;
-            }
-            Ok(())
-        },
-    )?;
+    let mut bc_runs: Vec<(u64, PathBuf, String)> = Vec::new();
+    for &bc_seed in &run.bc_seeds {
+        let bc_dir = dirs.join(&bc_dir_name(bc_seed));
+        let bc_runtime = with_seed(bc_seed);
+        let key = cache.run(
+            name,
+            &format!("bc-train-seed{bc_seed}"),
+            serde_json::json!({"demos": policy_inputs, "bc": config.bc, "images": run.bc_images,
+                "adapt_to": run.adapt_batch_norm.then_some(&pairs_key), "bc_seed": bc_seed}),
+            |resume| {
+                resumable(&bc_dir, "policy.json", resume, |resume| {
+                    super::policy::bc_train_command(
+                        &config.bc,
+                        &super::policy::BcRequest {
+                            demos: vec![demos_dir.clone()],
+                            out: bc_dir.clone(),
+                            images: run.bc_images,
+                            actions: ActionSource::Keypoints,
+                            action_camera: camera.to_string(),
+                            resume,
+                        },
+                        &bc_runtime,
+                        quiet,
+                    )
+                })?;
+                if run.adapt_batch_norm {
+                    super::policy::adapt_command(&bc_dir, &pairs.join("b/robot"), &bc_runtime)?;
+                }
+                Ok(())
+            },
+        )?;
+        bc_runs.push((bc_seed, bc_dir, key));
+    }
     let robot_env = env(config, task, Embodiment::Robot);
     let online_size = run.online_image_size.unwrap_or(run.image_size);
     let mut online = config.online.clone();
@@ -691,11 +721,23 @@ fn run_task(
     };
 
     // 5. Evaluation on the same seeds: the floor (blind replay), BC, SQIL; then Table 5.
+    let bc_kept = choose_bc(
+        &bc_runs,
+        &ChooseArgs {
+            task: name,
+            offsets_cm: &run.offsets_cm,
+            trials: run.validation_trials,
+            env: &robot_env,
+            dir: &dirs.join("bc-select"),
+        },
+        cache,
+        runtime,
+        threads,
+        quiet,
+    )?;
     let eval_dir = dirs.join("eval");
-    let mut policies = vec![
-        format!("blind:{}", bc_dir.display()),
-        bc_dir.display().to_string(),
-    ];
+    let mut policies = vec![format!("blind:{}", bc_runs[0].1.display())];
+    policies.extend(bc_runs.iter().map(|(_, d, _)| d.display().to_string()));
     // SQIL keeps its best agent once a full success window has been seen; a budget too small
     // for that leaves nothing to evaluate, which the report says.
     let sqil_evaluated = sqil_key.is_some() && sqil_dir.join("best").is_dir();
@@ -718,7 +760,7 @@ fn run_task(
     cache.run(
         name,
         "eval",
-        serde_json::json!({"bc": bc_key, "sqil": sqil_evaluated.then_some(&sqil_key), "offsets": run.offsets_cm,
+        serde_json::json!({"bc": bc_runs.iter().map(|(_, _, k)| k).collect::<Vec<_>>(), "sqil": sqil_evaluated.then_some(&sqil_key), "offsets": run.offsets_cm,
             "trials": run.trials, "first_seed": seed.test, "gifs": run.gifs, "env": robot_env}),
         |_| {
             fresh_dir(&eval_dir)?;
@@ -763,6 +805,7 @@ fn run_task(
         sqil_evaluated,
         raq_compared: compare.is_some(),
         seeds: seed,
+        bc_kept,
     })
 }
 
@@ -771,4 +814,92 @@ struct TaskResult {
     sqil_evaluated: bool,
     raq_compared: bool,
     seeds: RunSeeds,
+    bc_kept: u64,
+}
+
+/// The folder of BC seed `seed`'s run in a task's folder.
+pub fn bc_dir_name(seed: u64) -> String {
+    format!("bc-seed{seed}")
+}
+
+/// What [`choose_bc`] needs besides the runs.
+struct ChooseArgs<'a> {
+    task: &'a str,
+    offsets_cm: &'a [f64],
+    trials: usize,
+    env: &'a EnvConfig,
+    dir: &'a Path,
+}
+
+/// Which BC seed's policy the run hands on: the only one, or the one with the most successes
+/// over all offsets on the validation trials (the lower seed on a tie). Never the test trials.
+fn choose_bc(
+    runs: &[(u64, PathBuf, String)],
+    args: &ChooseArgs,
+    cache: &mut StageCache,
+    runtime: &Runtime,
+    threads: usize,
+    quiet: bool,
+) -> anyhow::Result<u64> {
+    if runs.len() == 1 {
+        return Ok(runs[0].0);
+    }
+    let first_seed = watchlearn_eval::SeedBlock::Validation
+        .trials(args.trials)?
+        .start;
+    let table = args.dir.join("validation");
+    cache.run(
+        args.task,
+        "bc-select",
+        serde_json::json!({"bc": runs.iter().map(|(_, _, k)| k).collect::<Vec<_>>(),
+            "offsets": args.offsets_cm, "trials": args.trials, "first_seed": first_seed,
+            "env": args.env}),
+        |_| {
+            fresh_dir(args.dir)?;
+            super::policy::eval_command(
+                args.env,
+                &EvalRequest {
+                    policies: runs
+                        .iter()
+                        .map(|(_, d, _)| d.display().to_string())
+                        .collect(),
+                    task: None,
+                    offsets_cm: args.offsets_cm.to_vec(),
+                    trials: args.trials,
+                    batch: 25,
+                    json: false,
+                    out: Some(table.clone()),
+                    gifs: 0,
+                    gif_camera: None,
+                    first_seed,
+                },
+                runtime,
+                threads,
+                quiet,
+            )
+        },
+    )?;
+    let path = table.with_extension("json");
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    let cells: Vec<watchlearn_eval::CellResult> = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not evaluation cells", path.display()))?;
+    let per_run = args.offsets_cm.len();
+    if cells.len() != per_run * runs.len() {
+        anyhow::bail!(
+            "{}: {} cells for {} BC runs at {} offsets",
+            path.display(),
+            cells.len(),
+            runs.len(),
+            per_run
+        );
+    }
+    let successes: Vec<usize> = cells
+        .chunks(per_run)
+        .map(|c| c.iter().map(|x| x.successes).sum())
+        .collect();
+    let best = (0..runs.len())
+        .max_by(|&a, &b| successes[a].cmp(&successes[b]).then(b.cmp(&a)))
+        .expect("at least two runs");
+    Ok(runs[best].0)
 }

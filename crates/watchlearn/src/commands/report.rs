@@ -62,6 +62,11 @@ fn read_json(path: &Path) -> anyhow::Result<serde_json::Value> {
     serde_json::from_str(&text).with_context(|| format!("{}: not valid JSON", path.display()))
 }
 
+/// Whether a pooled cell of `runs` policies is one episode per policy (each seed's cell n = 1).
+fn of_one_episode_each(c: &CellResult, runs: usize) -> bool {
+    c.distinct_episodes == runs && c.trials > runs
+}
+
 fn cell_text(c: &CellResult) -> String {
     if c.single_episode() {
         return format!("{:.0} % (n = 1)", 100.0 * c.success_rate);
@@ -219,7 +224,8 @@ impl Report {
         let mut json = serde_json::Map::new();
         let mut printed = String::new();
         // BC may also learn from the recorded frames (`[run] bc_images`); its run says which.
-        let bc_images = read_json(&dir.join("bc/policy.json"))?["images"]
+        let kept_bc = dir.join(super::pipeline::bc_dir_name(t.bc_kept));
+        let bc_images = read_json(&kept_bc.join("policy.json"))?["images"]
             .as_str()
             .unwrap_or("translated")
             .to_string();
@@ -414,9 +420,17 @@ impl Report {
             }
             o
         };
-        let mut labels = vec!["blind replay of the mean demo (floor)", "BC"];
+        let several = t.bc_seeds.len() > 1;
+        let mut labels = vec!["blind replay of the mean demo (floor)".to_string()];
+        labels.extend(t.bc_seeds.iter().map(|s| {
+            if several {
+                format!("BC seed {s}")
+            } else {
+                "BC".to_string()
+            }
+        }));
         if t.sqil {
-            labels.push("SQIL");
+            labels.push("SQIL".into());
         } else if t.sqil_steps > 0 {
             blocks.push(Block::Text(format!(
                 "SQIL kept no agent in {} steps (no full success window yet): not evaluated.",
@@ -458,6 +472,52 @@ impl Report {
             rows.push(row);
             policies_json.insert(label.to_string(), serde_json::to_value(row_cells)?);
         }
+        if several {
+            // Each seed's cells and, pooled, their mean: every seed ran the same trials.
+            let per_seed = &cells[offsets.len()..offsets.len() * (1 + t.bc_seeds.len())];
+            let mean: Vec<CellResult> = (0..offsets.len())
+                .map(|o| {
+                    let of_offset: Vec<&CellResult> =
+                        per_seed.iter().skip(o).step_by(offsets.len()).collect();
+                    let (successes, trials) = of_offset
+                        .iter()
+                        .fold((0, 0), |(s, n), c| (s + c.successes, n + c.trials));
+                    let (lo, hi) = watchlearn_eval::wilson_interval(successes, trials, 1.96);
+                    CellResult {
+                        controller: "BC mean".into(),
+                        offset_cm: offsets[o],
+                        trials,
+                        successes,
+                        success_rate: successes as f64 / trials.max(1) as f64,
+                        wilson_95: [lo, hi],
+                        mean_steps_to_success: None,
+                        distinct_episodes: of_offset.iter().map(|c| c.distinct_episodes).sum(),
+                    }
+                })
+                .collect();
+            let label = format!("BC, mean of {} seeds (pooled trials)", t.bc_seeds.len());
+            let mut row = vec![label.clone()];
+            row.extend(mean.iter().map(|c| {
+                if of_one_episode_each(c, t.bc_seeds.len()) {
+                    format!("{:.0} % (n = {})", 100.0 * c.success_rate, t.bc_seeds.len())
+                } else {
+                    cell_text(c)
+                }
+            }));
+            rows.insert(1 + t.bc_seeds.len(), row);
+            policies_json.insert(label, serde_json::to_value(&mean)?);
+            blocks.push(Block::Text(format!(
+                "BC from {} initialisations (seeds {:?}); the policy handed on is seed {}, the \
+                 one with the most successes on {} validation trials per offset \
+                 (bc-select/validation.md), never chosen on these test trials.",
+                t.bc_seeds.len(),
+                t.bc_seeds,
+                t.bc_kept,
+                t.validation_trials
+            )));
+        }
+        json.insert("bc_seeds".into(), serde_json::to_value(&t.bc_seeds)?);
+        json.insert("bc_kept_seed".into(), t.bc_kept.into());
         if offsets == [0.0, 3.0, 5.0] {
             for (name, v) in paper_rows(task) {
                 if name == "SQIL" && !t.sqil {
@@ -478,7 +538,7 @@ impl Report {
             "evaluation".into(),
             serde_json::Value::Object(policies_json),
         );
-        for path in [dir.join("bc/losses.png"), dir.join("sqil/curve.png")] {
+        for path in [kept_bc.join("losses.png"), dir.join("sqil/curve.png")] {
             if path.is_file() {
                 let caption = if path.ends_with("curve.png") {
                     "SQIL: success of the last training episodes against interactions"
