@@ -9,12 +9,6 @@ use watchlearn_sim::env::{CameraView, Env, Obs};
 pub trait Controller {
     fn name(&self) -> String;
     fn act(&mut self, envs: &[Env], obs: &[Obs], step: usize) -> Vec<Vec<f64>>;
-    /// Whether the controller draws its actions at random: only then can two trials from the
-    /// same start be different episodes (a deterministic network's batched inference differs
-    /// between batch slots by rounding only, which is not a different trial).
-    fn stochastic(&self) -> bool {
-        false
-    }
 }
 
 /// The simulator's scripted oracle (it reads the true state).

@@ -114,10 +114,6 @@ impl<A: Borrow<Sac>> SacController<A> {
 }
 
 impl<A: Borrow<Sac>> Controller for SacController<A> {
-    fn stochastic(&self) -> bool {
-        self.sampled.is_some()
-    }
-
     fn name(&self) -> String {
         self.label.clone()
     }

@@ -1,9 +1,12 @@
 //! Rollouts: `trials` episodes per start offset in a vectorised environment (seeds
 //! `seed + i`, the same for every controller, so policies are compared on the same starts),
-//! each run until the task reports done (success or time limit). Every trial's start is
-//! fingerprinted (its first observation: images and proprioception), so a cell says how many
-//! of its trials were distinct episodes: a deterministic controller from one start runs one
-//! episode however many trials are asked for, and its rate is that episode's outcome, n = 1.
+//! each run until the task reports done (success or time limit). Every trial's episode is
+//! fingerprinted (its first observation and every action), so a cell says how many of its
+//! trials were distinct episodes: where all were one (a deterministic controller from one
+//! start), its rate is that episode's outcome, n = 1, however many trials ran. Batched network
+//! inference can round differently in different batch slots, and from the same start such
+//! trials do diverge (one BC policy succeeded in 29 of 30 identical starts): those count as
+//! distinct, because their outcomes are.
 
 use serde::{Deserialize, Serialize};
 use watchlearn_sim::env::{EnvConfig, EnvError, Obs, VecEnv};
@@ -35,9 +38,8 @@ pub struct CellResult {
     pub wilson_95: [f64; 2],
     /// Mean steps to success over the successful trials.
     pub mean_steps_to_success: Option<f64>,
-    /// How many of the trials were distinct episodes: distinct starts (first observations)
-    /// for a deterministic controller, every trial for a stochastic one; 0 in tables written
-    /// before this was counted.
+    /// How many of the trials were distinct episodes (by their first observation and every
+    /// action); 0 in tables written before this was counted.
     #[serde(default)]
     pub distinct_episodes: usize,
 }
@@ -49,9 +51,9 @@ impl CellResult {
     }
 }
 
-/// A fingerprint of a trial's start: every image and the proprioception.
-fn start_fingerprint(obs: &Obs) -> u64 {
-    use std::hash::{Hash, Hasher};
+/// A running fingerprint of one episode, from its first observation.
+fn fingerprint_start(obs: &Obs) -> std::hash::DefaultHasher {
+    use std::hash::Hash;
     // `DefaultHasher::new()` is the same function in every process: fingerprints compare.
     let mut h = std::hash::DefaultHasher::new();
     for v in &obs.views {
@@ -60,7 +62,14 @@ fn start_fingerprint(obs: &Obs) -> u64 {
     for x in obs.proprio {
         x.to_bits().hash(&mut h);
     }
-    h.finish()
+    h
+}
+
+fn fingerprint_action(h: &mut std::hash::DefaultHasher, action: &[f64]) {
+    use std::hash::Hash;
+    for x in action {
+        x.to_bits().hash(h);
+    }
 }
 
 /// Evaluates `controller` at each offset; `batch` environments run at a time on `threads`
@@ -110,7 +119,7 @@ pub fn evaluate_observed(
             ..base.clone()
         };
         let (mut successes, mut steps_sum) = (0, 0usize);
-        let mut starts = std::collections::BTreeSet::new();
+        let mut episodes = std::collections::BTreeSet::new();
         let mut start = 0;
         while start < trials {
             let n = batch.max(1).min(trials - start);
@@ -120,11 +129,16 @@ pub fn evaluate_observed(
             for (i, o) in obs.iter().enumerate() {
                 on_frame(offset_cm, start + i, o);
             }
-            starts.extend(obs.iter().map(start_fingerprint));
+            let mut hashes: Vec<_> = obs.iter().map(fingerprint_start).collect();
             let mut finished: Vec<Option<(bool, usize)>> = vec![None; n];
             let mut step = 0;
             while finished.iter().any(Option::is_none) {
                 let actions = controller.act(&vec.envs, &obs, step);
+                for ((h, a), f) in hashes.iter_mut().zip(&actions).zip(&finished) {
+                    if f.is_none() {
+                        fingerprint_action(h, a);
+                    }
+                }
                 let results = vec.step(&actions).map_err(|cause| EvalError::Action {
                     controller: controller.name(),
                     cause,
@@ -142,6 +156,7 @@ pub fn evaluate_observed(
                     obs.push(r.obs);
                 }
             }
+            episodes.extend(hashes.iter().map(std::hash::Hasher::finish));
             for (success, steps) in finished.into_iter().flatten() {
                 if success {
                     successes += 1;
@@ -159,11 +174,7 @@ pub fn evaluate_observed(
             success_rate: successes as f64 / trials.max(1) as f64,
             wilson_95: [lo, hi],
             mean_steps_to_success: (successes > 0).then(|| steps_sum as f64 / successes as f64),
-            distinct_episodes: if controller.stochastic() {
-                trials
-            } else {
-                starts.len()
-            },
+            distinct_episodes: episodes.len(),
         });
     }
     Ok(cells)
