@@ -325,8 +325,8 @@ pub fn grasp_track(
                 None => true,
             };
             let known = continuous_roll(&measured, start_ok);
-            for t in 0..frames.len() {
-                kept[t] = known.binary_search_by_key(&t, |(i, _)| *i).is_ok();
+            for (t, k) in kept.iter_mut().enumerate() {
+                *k = known.binary_search_by_key(&t, |(i, _)| *i).is_ok();
             }
             median_filter(
                 &fill_by_interpolation(&known, frames.len()),
