@@ -62,6 +62,17 @@ fn read_json(path: &Path) -> anyhow::Result<serde_json::Value> {
     serde_json::from_str(&text).with_context(|| format!("{}: not valid JSON", path.display()))
 }
 
+/// Table rows "label | x | y | z" from `v[key]`, each a JSON array of three numbers.
+fn xyz_rows(v: &serde_json::Value, rows: &[(&str, &str)]) -> Vec<Vec<String>> {
+    rows.iter()
+        .map(|(label, key)| {
+            let mut row = vec![label.to_string()];
+            row.extend((0..3).map(|i| format!("{:.2}", v[key][i].as_f64().unwrap_or(f64::NAN))));
+            row
+        })
+        .collect()
+}
+
 /// Whether a pooled cell of `runs` policies is one episode per policy (each seed's cell n = 1).
 fn of_one_episode_each(c: &CellResult, runs: usize) -> bool {
     c.distinct_episodes == runs && c.trials > runs
@@ -278,21 +289,14 @@ impl Report {
         ));
         let g = &tracking["grasp_motion_cm"];
         if g.is_object() {
-            let axes = |v: &serde_json::Value| -> Vec<String> {
-                (0..3)
-                    .map(|i| format!("{:.2}", v[i].as_f64().unwrap_or(f64::NAN)))
-                    .collect()
-            };
-            let mut rows = Vec::new();
-            for (label, key) in [
-                ("true TCP", "true_tcp"),
-                ("tracked grasp (naive frame)", "tracked"),
-                ("largest error of one demonstration", "max_abs_error"),
-            ] {
-                let mut row = vec![label.to_string()];
-                row.extend(axes(&g[key]));
-                rows.push(row);
-            }
+            let rows = xyz_rows(
+                g,
+                &[
+                    ("true TCP", "true_tcp"),
+                    ("tracked grasp (naive frame)", "tracked"),
+                    ("largest error of one demonstration", "max_abs_error"),
+                ],
+            );
             blocks.push(Block::Text(format!(
                 "The actions' point: the grasp (wrist plus the wrist→grasp offset, {:.1} cm, \
                  turned by the hand's roll about the task's axis), total motion per \
@@ -315,22 +319,15 @@ impl Report {
         if table1_path.is_file() {
             let table1 = read_json(&table1_path)?;
             let m = &table1["total_motion_cm"];
-            let axes = |v: &serde_json::Value| -> Vec<String> {
-                (0..3)
-                    .map(|i| format!("{:.2}", v[i].as_f64().unwrap_or(f64::NAN)))
-                    .collect()
-            };
-            let mut rows = Vec::new();
-            for (label, key) in [
-                ("true", "truth"),
-                ("recovered, naive frame", "naive"),
-                ("recovered, calibrated frame", "calibrated"),
-                ("recovered, levelled frame", "levelled"),
-            ] {
-                let mut row = vec![label.to_string()];
-                row.extend(axes(&m[key]));
-                rows.push(row);
-            }
+            let mut rows = xyz_rows(
+                m,
+                &[
+                    ("true", "truth"),
+                    ("recovered, naive frame", "naive"),
+                    ("recovered, calibrated frame", "calibrated"),
+                    ("recovered, levelled frame", "levelled"),
+                ],
+            );
             let mut row = vec!["paper (Table 1, 20 demos)".to_string()];
             row.extend(PAPER_TABLE1.iter().map(|v| format!("{v:.3}")));
             rows.push(row);
