@@ -78,6 +78,8 @@ pub struct ActionConfig {
     pub method: ActionMethod,
     /// Wrist→grasp distance, m (grasp method); unset: calibrated per demonstration.
     pub wrist_to_grasp_m: Option<f64>,
+    /// The track is smoothed before it is differenced ([`crate::smooth`]).
+    pub smoother: crate::smooth::SmootherConfig,
 }
 
 /// How [`grasp_actions`] models the hand.

@@ -10,6 +10,7 @@ pub mod heatmap;
 pub mod level;
 pub mod lift;
 pub mod model;
+pub mod smooth;
 pub mod track;
 pub mod train;
 

@@ -75,6 +75,16 @@ pub enum Command {
         #[arg(long, value_name = "DIR")]
         out: Option<PathBuf>,
     },
+    /// The result tables of README and docs/results.md, regenerated from `summary.json` files
+    /// of `watchlearn run` (scripts/tables runs both).
+    Tables {
+        /// One or more run summaries (RUN/summary.json).
+        #[arg(required = true, value_name = "SUMMARY")]
+        summaries: Vec<PathBuf>,
+        /// Write the Markdown here (atomically) instead of to stdout.
+        #[arg(long, value_name = "FILE")]
+        out: Option<PathBuf>,
+    },
     /// Versions of watchlearn and libtorch, CUDA availability and devices, threads.
     Info {
         /// Print JSON instead of text.

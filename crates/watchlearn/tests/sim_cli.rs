@@ -282,6 +282,8 @@ fn keypoint_training_checkpoints_every_epoch_and_resumes() {
         serde_json::from_str(&std::fs::read_to_string(episode.join("actions_front.json")).unwrap())
             .unwrap();
     assert_eq!(actions["actions"].as_array().unwrap().len(), frames - 1);
+    // Smoothed before differencing by default, and the file says with what.
+    assert_eq!(actions["smoother"]["method"], "rts", "{actions}");
     // The same labels as COCO keypoint JSON train a model too.
     let coco = root.path().join("labels.coco.json");
     let stdout = ok(&watchlearn(&[

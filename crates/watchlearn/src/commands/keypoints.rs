@@ -566,8 +566,22 @@ fn task_geometry(episode: &watchlearn_data::Episode) -> anyhow::Result<TaskGeome
 }
 
 /// Actions from a track: by `config.method`, the grasp's (translation of the grasp point and,
-/// with `rotation_axis`, the roll about it) or the wrist point's (and the image finger angle).
+/// with `rotation_axis`, the roll about it) or the wrist point's (and the image finger angle),
+/// the motion smoothed by `config.smoother` before it is differenced; `dt` is the frame
+/// interval, s.
 fn tracked_actions(
+    track: &[Vec<watchlearn_keypoints::track::TrackedKeypoint>],
+    robot_from_camera: &nalgebra::Matrix3<f64>,
+    task: TaskGeometry,
+    config: &watchlearn_keypoints::actions::ActionConfig,
+    dt: f64,
+) -> anyhow::Result<Vec<Vec<f64>>> {
+    let raw = raw_tracked_actions(track, robot_from_camera, task, config)?;
+    watchlearn_keypoints::smooth::smooth_actions(&raw, &config.smoother, dt)
+        .context("smoothing the tracked motion ([keypoints.actions.smoother])")
+}
+
+fn raw_tracked_actions(
     track: &[Vec<watchlearn_keypoints::track::TrackedKeypoint>],
     robot_from_camera: &nalgebra::Matrix3<f64>,
     task: TaskGeometry,
@@ -737,6 +751,7 @@ pub fn track_and_write(
         &robot_from_camera(&episode, meta, mode)?,
         task_geometry(&episode)?,
         &config.actions,
+        1.0 / episode.meta.fps,
     )
     .with_context(|| format!("{}: camera {camera}", episode_dir.display()))?;
     let path = episode_dir.join(format!("keypoints_{camera}.jsonl"));
@@ -751,6 +766,7 @@ pub fn track_and_write(
         "mode": mode,
         "camera": camera,
         "method": config.actions.method,
+        "smoother": config.actions.smoother,
         "action_names": episode.meta.action_names,
         "actions": acts,
     }))?;
@@ -780,6 +796,10 @@ type Motion = ([f64; 3], [f64; 3], [f64; 3], [f64; 3]);
 
 fn mean(v: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len().max(1) as f64
+}
+
+fn rms(v: &[f64]) -> f64 {
+    mean(&v.iter().map(|x| x * x).collect::<Vec<_>>()).sqrt()
 }
 
 fn p95(v: &[f64]) -> f64 {
@@ -835,6 +855,19 @@ pub fn eval_command(
         f(&g["max_abs_error"][2]),
         f(&g["wrist_to_grasp_cm_mean"]),
     );
+    let st = &report["action_step"];
+    text += &format!(
+        "per-step action error, RMS (mm, mm, mm, deg): {:.2} / {:.2} / {:.2} / {:.2} against true steps of {:.2} / {:.2} / {:.2} / {:.2} ({} steps)\n",
+        f(&st["rms_error_mm_deg"][0]),
+        f(&st["rms_error_mm_deg"][1]),
+        f(&st["rms_error_mm_deg"][2]),
+        f(&st["rms_error_mm_deg"][3]),
+        f(&st["rms_true_mm_deg"][0]),
+        f(&st["rms_true_mm_deg"][1]),
+        f(&st["rms_true_mm_deg"][2]),
+        f(&st["rms_true_mm_deg"][3]),
+        st["steps"],
+    );
     let r = &report["total_roll_deg"];
     if r["episodes"].as_u64().unwrap_or(0) > 0 {
         text += &format!(
@@ -876,10 +909,13 @@ pub fn tracking_report(
     let mut grasp_motion: Vec<([f64; 3], [f64; 3])> = Vec::new();
     let mut wrist_to_grasp: Vec<f64> = Vec::new();
     let mut roll_deg: Vec<(f64, f64)> = Vec::new();
+    // Per step: (true TCP step, tracked action − true step), mm ×3 and the roll in degrees.
+    let mut step_errors: Vec<([f64; 4], [f64; 4])> = Vec::new();
     for dir in &dirs {
         let episode = watchlearn_data::Episode::open(dir)?;
         let track = track_episode(&model, runtime.device, &episode, camera, &config.track)?;
         let meta = episode.meta.camera(camera).expect("checked while tracking");
+        let dt = 1.0 / episode.meta.fps;
         let world_from_cam = meta.camera_to_world.to_isometry();
         for (frame, record) in track.iter().zip(&episode.frames) {
             let (Some(gt2d), Some(gtw)) =
@@ -923,7 +959,7 @@ pub fn tracking_report(
                     rotation_axis: None,
                     start_approach: None,
                 };
-                let acts = tracked_actions(&track, &rotation, no_rotation, &wrist)?;
+                let acts = tracked_actions(&track, &rotation, no_rotation, &wrist, dt)?;
                 Ok(std::array::from_fn(|i| {
                     acts.iter().map(|x| x[i]).sum::<f64>() * 100.0
                 }))
@@ -935,20 +971,42 @@ pub fn tracking_report(
                 total(FrameMode::Levelled)?,
             ));
         }
-        // The grasp against the TCP it stands for (naive frame, the pipeline's), and the roll.
+        // The actions' motion against the TCP it stands for (naive frame, the pipeline's), and
+        // the roll: totals, and the error of every step (what BC learns from).
         if let (Some(a), Some(b)) = (&first.ee, &last.ee) {
             let geometry = task_geometry(&episode)?;
             let rotation = robot_from_camera(&episode, meta, FrameMode::Naive)?;
-            let tracked = grasp_track(&track, &rotation, geometry, &config.actions)?;
-            let (g0, g1) = (tracked.grasp[0], tracked.grasp[tracked.grasp.len() - 1]);
+            let acts = tracked_actions(&track, &rotation, geometry, &config.actions, dt)?;
             grasp_motion.push((
                 std::array::from_fn(|i| (b.pos[i] - a.pos[i]) * 100.0),
-                std::array::from_fn(|i| (g1[i] - g0[i]) * 100.0),
+                std::array::from_fn(|i| acts.iter().map(|x| x[i]).sum::<f64>() * 100.0),
             ));
-            wrist_to_grasp.push(tracked.wrist_to_grasp_m * 100.0);
+            wrist_to_grasp.push(
+                grasp_track(&track, &rotation, geometry, &config.actions)?.wrist_to_grasp_m * 100.0,
+            );
             if let (Some(t0), Some(t1)) = (first.theta, last.theta) {
-                let seen = tracked.roll[tracked.roll.len() - 1] - tracked.roll[0];
+                let seen: f64 = acts.iter().filter_map(|x| x.get(3)).sum();
                 roll_deg.push(((t1 - t0).to_degrees(), seen.to_degrees()));
+            }
+            for (t, act) in acts.iter().enumerate() {
+                let (Some(p0), Some(p1)) = (
+                    episode.frames.get(t).and_then(|f| f.ee.as_ref()),
+                    episode.frames.get(t + 1).and_then(|f| f.ee.as_ref()),
+                ) else {
+                    continue;
+                };
+                let mut error = [0.0; 4];
+                let mut truth = [0.0; 4];
+                for i in 0..3 {
+                    truth[i] = (p1.pos[i] - p0.pos[i]) * 1000.0;
+                    error[i] = act[i] * 1000.0 - truth[i];
+                }
+                let thetas = (episode.frames[t].theta, episode.frames[t + 1].theta);
+                if let (Some(th0), Some(th1), Some(seen)) = (thetas.0, thetas.1, act.get(3)) {
+                    truth[3] = (th1 - th0).to_degrees();
+                    error[3] = seen.to_degrees() - truth[3];
+                }
+                step_errors.push((truth, error));
             }
         }
     }
@@ -975,6 +1033,12 @@ pub fn tracking_report(
             "tracked": std::array::from_fn::<f64, 3, _>(|i| mean(&grasp_motion.iter().map(|m| m.1[i]).collect::<Vec<_>>())),
             "max_abs_error": std::array::from_fn::<f64, 3, _>(|i| grasp_motion.iter().map(|m| (m.1[i] - m.0[i]).abs()).fold(0.0, f64::max)),
             "wrist_to_grasp_cm_mean": mean(&wrist_to_grasp),
+        },
+        "action_step": {
+            "rms_true_mm_deg": std::array::from_fn::<f64, 4, _>(|i| rms(&step_errors.iter().map(|e| e.0[i]).collect::<Vec<_>>())),
+            "rms_error_mm_deg": std::array::from_fn::<f64, 4, _>(|i| rms(&step_errors.iter().map(|e| e.1[i]).collect::<Vec<_>>())),
+            "steps": step_errors.len(),
+            "smoother": config.actions.smoother,
         },
         "total_roll_deg": {
             "truth": mean(&roll_deg.iter().map(|r| r.0).collect::<Vec<_>>()),

@@ -16,6 +16,7 @@ mod robot;
 mod sim;
 mod smoke;
 mod stages;
+mod tables;
 mod translate;
 
 use watchlearn_nn::Runtime;
@@ -74,6 +75,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             )
         }
         Command::Info { json } => info::run(&runtime()?, json),
+        Command::Tables { summaries, out } => tables::tables_command(&summaries, out.as_deref()),
         Command::Smoke => smoke::run(&config.smoke, &runtime()?, cli.global.quiet),
         Command::Demos { action } => demos_command(action, &config, cli.global.quiet),
         Command::Sim { action } => sim_command(action, &config, cli.global.quiet),

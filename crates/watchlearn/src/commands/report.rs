@@ -39,7 +39,7 @@ enum Block {
 }
 
 /// The paper's Tables 3 and 4 (success %, start offsets 0 / 3 / 5 cm) and Table 5.
-fn paper_rows(task: TaskKind) -> [(&'static str, [f64; 3]); 2] {
+pub(crate) fn paper_rows(task: TaskKind) -> [(&'static str, [f64; 3]); 2] {
     match task {
         TaskKind::Place => [("BC", [99.0, 95.0, 88.0]), ("SQIL", [100.0, 98.0, 97.0])],
         TaskKind::Pour => [("BC", [99.0, 92.0, 88.0]), ("SQIL", [98.0, 95.0, 92.0])],
@@ -312,6 +312,32 @@ impl Report {
             blocks.push(Block::Table(
                 ["", "x", "y", "z"].map(String::from).to_vec(),
                 rows,
+            ));
+        }
+        let step = &tracking["action_step"];
+        if step.is_object() {
+            let cell =
+                |key: &str, i: usize| format!("{:.2}", step[key][i].as_f64().unwrap_or(f64::NAN));
+            let row = |label: &str, key: &str| {
+                std::iter::once(label.to_string())
+                    .chain((0..4).map(|i| cell(key, i)))
+                    .collect::<Vec<_>>()
+            };
+            blocks.push(Block::Text(format!(
+                "What BC learns from, per step ({} steps): the tracked action's error against \
+                 the true TCP step, RMS, with the track smoothed by `{}` \
+                 ([keypoints.actions.smoother], docs/architecture.md).",
+                step["steps"],
+                step["smoother"]["method"].as_str().unwrap_or("?"),
+            )));
+            blocks.push(Block::Table(
+                ["", "x mm", "y mm", "z mm", "roll °"]
+                    .map(String::from)
+                    .to_vec(),
+                vec![
+                    row("true TCP step, RMS", "rms_true_mm_deg"),
+                    row("tracked − true, RMS", "rms_error_mm_deg"),
+                ],
             ));
         }
         json.insert("keypoints".into(), tracking);
