@@ -1,7 +1,7 @@
 //! Temporal smoothing of a tracked motion before it is differenced into actions (paper Eq. 7
 //! differences a track; ours is noisy frame to frame).
 //!
-//! A 64² keypoint model and a D435-like depth reading put 5–10 mm of independent noise on every
+//! A 64² keypoint model and a D435-like depth reading put 3–7 mm of independent noise on every
 //! frame's grasp point — mostly along the camera's optical axis — while a person's hand moves
 //! 1–10 mm per frame at 20 Hz: differencing the raw track gives actions that are mostly noise
 //! (pouring's validation demonstrations: the x step's error 9.4 mm against a true step spread of

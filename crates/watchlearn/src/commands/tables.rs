@@ -231,7 +231,10 @@ mod tests {
         assert!(text.contains("BC seed 1 is the one handed on"), "{text}");
 
         std::fs::write(&path, "{\"tasks\": 3}").unwrap();
-        let err = format!("{:#}", tables_markdown(std::slice::from_ref(&path)).unwrap_err());
+        let err = format!(
+            "{:#}",
+            tables_markdown(std::slice::from_ref(&path)).unwrap_err()
+        );
         assert!(
             err.contains("summary.json") && err.contains("not a run summary"),
             "{err}"
