@@ -21,3 +21,12 @@ pub fn is_broken_pipe(err: &anyhow::Error) -> bool {
             .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
     })
 }
+
+/// The first `n` numbers of a JSON array, two decimals, joined by `separator` (NaN where a
+/// value is missing): how reports print a vector such as x / y / z.
+pub fn numbers(v: &serde_json::Value, n: usize, separator: &str) -> String {
+    (0..n)
+        .map(|i| format!("{:.2}", v[i].as_f64().unwrap_or(f64::NAN)))
+        .collect::<Vec<_>>()
+        .join(separator)
+}

@@ -842,30 +842,19 @@ pub fn eval_command(
         );
     }
     let g = &report["grasp_motion_cm"];
+    let n = crate::output::numbers;
     text += &format!(
-        "\nmean total grasp motion (cm, naive frame): true TCP {:.2} / {:.2} / {:.2}, tracked {:.2} / {:.2} / {:.2} (largest per-episode error {:.2} / {:.2} / {:.2}); wrist→grasp {:.2} cm\n",
-        f(&g["true_tcp"][0]),
-        f(&g["true_tcp"][1]),
-        f(&g["true_tcp"][2]),
-        f(&g["tracked"][0]),
-        f(&g["tracked"][1]),
-        f(&g["tracked"][2]),
-        f(&g["max_abs_error"][0]),
-        f(&g["max_abs_error"][1]),
-        f(&g["max_abs_error"][2]),
+        "\nmean total grasp motion (cm, naive frame): true TCP {}, tracked {} (largest per-episode error {}); wrist→grasp {:.2} cm\n",
+        n(&g["true_tcp"], 3, " / "),
+        n(&g["tracked"], 3, " / "),
+        n(&g["max_abs_error"], 3, " / "),
         f(&g["wrist_to_grasp_cm_mean"]),
     );
     let st = &report["action_step"];
     text += &format!(
-        "per-step action error, RMS (mm, mm, mm, deg): {:.2} / {:.2} / {:.2} / {:.2} against true steps of {:.2} / {:.2} / {:.2} / {:.2} ({} steps)\n",
-        f(&st["rms_error_mm_deg"][0]),
-        f(&st["rms_error_mm_deg"][1]),
-        f(&st["rms_error_mm_deg"][2]),
-        f(&st["rms_error_mm_deg"][3]),
-        f(&st["rms_true_mm_deg"][0]),
-        f(&st["rms_true_mm_deg"][1]),
-        f(&st["rms_true_mm_deg"][2]),
-        f(&st["rms_true_mm_deg"][3]),
+        "per-step action error, RMS (mm, mm, mm, deg): {} against true steps of {} ({} steps)\n",
+        n(&st["rms_error_mm_deg"], 4, " / "),
+        n(&st["rms_true_mm_deg"], 4, " / "),
         st["steps"],
     );
     let r = &report["total_roll_deg"];
@@ -879,12 +868,7 @@ pub fn eval_command(
     text += "\nmean total wrist motion per axis (cm): x / y / z\n";
     for label in ["truth", "naive", "calibrated", "levelled"] {
         let v = &report["total_motion_cm"][label];
-        text += &format!(
-            "| {label} | {:.2} | {:.2} | {:.2} |\n",
-            f(&v[0]),
-            f(&v[1]),
-            f(&v[2])
-        );
+        text += &format!("| {label} | {} |\n", n(v, 3, " | "));
     }
     crate::output::print(&text)
 }

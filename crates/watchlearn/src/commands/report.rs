@@ -56,18 +56,20 @@ fn paper_table5(task: TaskKind) -> (f64, f64) {
 /// The paper's Table 1: mean total wrist motion recovered from 20 demonstrations, cm.
 const PAPER_TABLE1: [f64; 3] = [21.385, 20.455, -1.114];
 
-fn read_json(path: &Path) -> anyhow::Result<serde_json::Value> {
+pub(crate) fn read_json(path: &Path) -> anyhow::Result<serde_json::Value> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
     serde_json::from_str(&text).with_context(|| format!("{}: not valid JSON", path.display()))
 }
 
-/// Table rows "label | x | y | z" from `v[key]`, each a JSON array of three numbers.
-fn xyz_rows(v: &serde_json::Value, rows: &[(&str, &str)]) -> Vec<Vec<String>> {
+/// Table rows "label | a | b | …" from `v[key]`, each a JSON array of `columns` numbers.
+fn number_rows(v: &serde_json::Value, rows: &[(&str, &str)], columns: usize) -> Vec<Vec<String>> {
     rows.iter()
         .map(|(label, key)| {
             let mut row = vec![label.to_string()];
-            row.extend((0..3).map(|i| format!("{:.2}", v[key][i].as_f64().unwrap_or(f64::NAN))));
+            row.extend(
+                (0..columns).map(|i| format!("{:.2}", v[key][i].as_f64().unwrap_or(f64::NAN))),
+            );
             row
         })
         .collect()
@@ -289,13 +291,14 @@ impl Report {
         ));
         let g = &tracking["grasp_motion_cm"];
         if g.is_object() {
-            let rows = xyz_rows(
+            let rows = number_rows(
                 g,
                 &[
                     ("true TCP", "true_tcp"),
                     ("tracked grasp (naive frame)", "tracked"),
                     ("largest error of one demonstration", "max_abs_error"),
                 ],
+                3,
             );
             blocks.push(Block::Text(format!(
                 "The actions' point: the grasp (wrist plus the wrist→grasp offset, {:.1} cm, \
@@ -316,13 +319,6 @@ impl Report {
         }
         let step = &tracking["action_step"];
         if step.is_object() {
-            let cell =
-                |key: &str, i: usize| format!("{:.2}", step[key][i].as_f64().unwrap_or(f64::NAN));
-            let row = |label: &str, key: &str| {
-                std::iter::once(label.to_string())
-                    .chain((0..4).map(|i| cell(key, i)))
-                    .collect::<Vec<_>>()
-            };
             blocks.push(Block::Text(format!(
                 "What BC learns from, per step ({} steps): the tracked action's error against \
                  the true TCP step, RMS, with the track smoothed by `{}` \
@@ -334,10 +330,14 @@ impl Report {
                 ["", "x mm", "y mm", "z mm", "roll °"]
                     .map(String::from)
                     .to_vec(),
-                vec![
-                    row("true TCP step, RMS", "rms_true_mm_deg"),
-                    row("tracked − true, RMS", "rms_error_mm_deg"),
-                ],
+                number_rows(
+                    step,
+                    &[
+                        ("true TCP step, RMS", "rms_true_mm_deg"),
+                        ("tracked − true, RMS", "rms_error_mm_deg"),
+                    ],
+                    4,
+                ),
             ));
         }
         json.insert("keypoints".into(), tracking);
@@ -345,7 +345,7 @@ impl Report {
         if table1_path.is_file() {
             let table1 = read_json(&table1_path)?;
             let m = &table1["total_motion_cm"];
-            let mut rows = xyz_rows(
+            let mut rows = number_rows(
                 m,
                 &[
                     ("true", "truth"),
@@ -353,6 +353,7 @@ impl Report {
                     ("recovered, calibrated frame", "calibrated"),
                     ("recovered, levelled frame", "levelled"),
                 ],
+                3,
             );
             let mut row = vec!["paper (Table 1, 20 demos)".to_string()];
             row.extend(PAPER_TABLE1.iter().map(|v| format!("{v:.3}")));

@@ -9,7 +9,8 @@ use anyhow::{Context, bail};
 use watchlearn_eval::CellResult;
 use watchlearn_sim::task::TaskKind;
 
-use super::report::paper_rows;
+use super::report::{paper_rows, read_json};
+use crate::output::numbers;
 
 /// Markdown for every task of every summary, in the order given.
 pub fn tables_markdown(summaries: &[PathBuf]) -> anyhow::Result<String> {
@@ -21,7 +22,7 @@ pub fn tables_markdown(summaries: &[PathBuf]) -> anyhow::Result<String> {
          do not edit by hand. -->\n",
     );
     for path in summaries {
-        let summary = read(path)?;
+        let summary = read_json(path)?;
         let tasks = summary["tasks"].as_object().with_context(|| {
             format!("{}: no \"tasks\" object: not a run summary", path.display())
         })?;
@@ -46,12 +47,6 @@ pub fn tables_markdown(summaries: &[PathBuf]) -> anyhow::Result<String> {
         }
     }
     Ok(text)
-}
-
-fn read(path: &Path) -> anyhow::Result<serde_json::Value> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("{}: not valid JSON", path.display()))
 }
 
 fn task_tables(text: &mut String, name: &str, task: &serde_json::Value) -> anyhow::Result<()> {
@@ -130,9 +125,9 @@ fn task_tables(text: &mut String, name: &str, task: &serde_json::Value) -> anyho
             text,
             "Total motion per demonstration, mean, cm (x, y, z): true TCP ({}), tracked grasp ({}); \
              largest error of one demonstration ({}).",
-            xyz(&g["true_tcp"]),
-            xyz(&g["tracked"]),
-            xyz(&g["max_abs_error"]),
+            numbers(&g["true_tcp"], 3, ", "),
+            numbers(&g["tracked"], 3, ", "),
+            numbers(&g["max_abs_error"], 3, ", "),
         )?;
     }
     let step = &kp["action_step"];
@@ -140,8 +135,8 @@ fn task_tables(text: &mut String, name: &str, task: &serde_json::Value) -> anyho
         writeln!(
             text,
             "Per-step action error, RMS (x, y, z mm; roll °): {} against true steps of {}.",
-            four(&step["rms_error_mm_deg"]),
-            four(&step["rms_true_mm_deg"]),
+            numbers(&step["rms_error_mm_deg"], 4, " / "),
+            numbers(&step["rms_true_mm_deg"], 4, " / "),
         )?;
     }
     let table1 = &task["table1"]["total_motion_cm"];
@@ -149,10 +144,10 @@ fn task_tables(text: &mut String, name: &str, task: &serde_json::Value) -> anyho
         writeln!(
             text,
             "Table 1 (true move ({}) cm): recovered naive ({}), calibrated ({}), levelled ({}).",
-            xyz(&table1["truth"]),
-            xyz(&table1["naive"]),
-            xyz(&table1["calibrated"]),
-            xyz(&table1["levelled"]),
+            numbers(&table1["truth"], 3, ", "),
+            numbers(&table1["naive"], 3, ", "),
+            numbers(&table1["calibrated"], 3, ", "),
+            numbers(&table1["levelled"], 3, ", "),
         )?;
     }
     Ok(())
@@ -160,20 +155,6 @@ fn task_tables(text: &mut String, name: &str, task: &serde_json::Value) -> anyho
 
 fn f(v: &serde_json::Value) -> f64 {
     v.as_f64().unwrap_or(f64::NAN)
-}
-
-fn xyz(v: &serde_json::Value) -> String {
-    (0..3)
-        .map(|i| format!("{:.2}", f(&v[i])))
-        .collect::<Vec<_>>()
-        .join(", ")
-}
-
-fn four(v: &serde_json::Value) -> String {
-    (0..4)
-        .map(|i| format!("{:.2}", f(&v[i])))
-        .collect::<Vec<_>>()
-        .join(" / ")
 }
 
 /// `watchlearn tables SUMMARY… [--out FILE]`.
