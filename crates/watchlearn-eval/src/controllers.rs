@@ -1,5 +1,5 @@
 //! What drives the robot during evaluation, behind one interface: learnt policies, the
-//! blind-replay floor, and the scripted oracle (the simulator's ceiling).
+//! blind-replay floor, the scripted oracle (the simulator's ceiling), and ensembles of these.
 
 use tch::{Device, Kind, Tensor};
 use watchlearn_policy::{ActionNormaliser, BcPolicy, BlindReplay};
@@ -82,5 +82,91 @@ impl Controller for BcController {
         let dim = self.normaliser.dim();
         let flat = Vec::<f64>::try_from(actions.flatten(0, -1)).expect("f64 actions");
         flat.chunks(dim).map(<[f64]>::to_vec).collect()
+    }
+}
+
+/// Several controllers acting as one: each environment's action is the mean of the members'
+/// actions for it. Averaging BC policies trained from different initialisations keeps what
+/// they agree on (the demonstrated motion) and damps what each got wrong on its own.
+pub struct EnsembleController {
+    pub members: Vec<Box<dyn Controller>>,
+    pub label: String,
+}
+
+impl std::fmt::Debug for EnsembleController {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let members: Vec<String> = self.members.iter().map(|m| m.name()).collect();
+        f.debug_struct("EnsembleController")
+            .field("members", &members)
+            .field("label", &self.label)
+            .finish()
+    }
+}
+
+impl Controller for EnsembleController {
+    fn name(&self) -> String {
+        self.label.clone()
+    }
+
+    fn act(&mut self, envs: &[Env], obs: &[Obs], step: usize) -> Vec<Vec<f64>> {
+        let mut sum: Vec<Vec<f64>> = Vec::new();
+        for member in &mut self.members {
+            let actions = member.act(envs, obs, step);
+            if sum.is_empty() {
+                sum = actions;
+                continue;
+            }
+            for (total, action) in sum.iter_mut().zip(&actions) {
+                assert_eq!(
+                    total.len(),
+                    action.len(),
+                    "ensemble members' action sizes differ"
+                );
+                for (t, a) in total.iter_mut().zip(action) {
+                    *t += a;
+                }
+            }
+        }
+        let k = self.members.len().max(1) as f64;
+        for action in &mut sum {
+            for a in action.iter_mut() {
+                *a /= k;
+            }
+        }
+        sum
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The same action for every environment at every step.
+    struct Constant(Vec<f64>);
+
+    impl Controller for Constant {
+        fn name(&self) -> String {
+            "constant".into()
+        }
+
+        fn act(&mut self, envs: &[Env], _obs: &[Obs], _step: usize) -> Vec<Vec<f64>> {
+            vec![self.0.clone(); envs.len()]
+        }
+    }
+
+    #[test]
+    fn an_ensemble_acts_with_the_mean_of_its_members() {
+        let env = Env::new(Default::default()).expect("default env");
+        let mut ensemble = EnsembleController {
+            members: vec![
+                Box::new(Constant(vec![1.0, -2.0, 0.5])),
+                Box::new(Constant(vec![3.0, 2.0, -0.5])),
+                Box::new(Constant(vec![-1.0, 3.0, 3.0])),
+            ],
+            label: "ensemble".into(),
+        };
+        let envs = [env];
+        let actions = ensemble.act(&envs, &[], 0);
+        assert_eq!(actions, vec![vec![1.0, 1.0, 1.0]]);
     }
 }

@@ -14,7 +14,9 @@ pub mod rollout;
 pub mod seeds;
 pub mod wilson;
 
-pub use controllers::{BcController, BlindController, Controller, OracleController};
+pub use controllers::{
+    BcController, BlindController, Controller, EnsembleController, OracleController,
+};
 pub use online_env::{SacController, SimEnvironment, observation_frame};
 pub use rollout::{CellResult, EvalError, evaluate, evaluate_observed, markdown_table};
 pub use seeds::{SeedBlock, SeedError};

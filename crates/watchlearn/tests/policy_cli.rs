@@ -103,6 +103,42 @@ fn bc_trains_resumes_and_is_evaluated_against_its_floor_and_the_oracle() {
         md.contains("| blind replay |") && md.contains("| oracle | 100 %"),
         "{md}"
     );
+    // An ensemble of a policy with itself acts as that policy: the same cell, exactly.
+    let twice = format!("ensemble:{},{}", s(&run), s(&run));
+    let stdout = ok(&watchlearn(&[
+        "-q",
+        "--config",
+        s(&cfg),
+        "eval",
+        "--policy",
+        &twice,
+        "--offsets",
+        "0",
+        "--trials",
+        "2",
+        "--batch",
+        "2",
+        "--json",
+    ]));
+    let ensemble: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(ensemble[0]["controller"], "BC ensemble of 2");
+    for field in ["successes", "distinct_episodes", "mean_steps_to_success"] {
+        assert_eq!(
+            ensemble[0][field], cells[0][field],
+            "{field}: {ensemble} vs {cells:?}"
+        );
+    }
+    let err = stderr_line(&watchlearn(&[
+        "eval",
+        "--policy",
+        &format!("ensemble:{}", s(&run)),
+        "--trials",
+        "1",
+    ]));
+    assert!(
+        err.contains("an ensemble needs two or more members"),
+        "{err}"
+    );
     let err = stderr_line(&watchlearn(&["eval", "--policy", s(r), "--trials", "1"]));
     assert!(
         err.contains("expected oracle, blind:RUN, a `bc train` run"),

@@ -23,6 +23,8 @@ translate_states = 24
 translate_val_states = 4
 sqil_steps = 450
 trials = 2
+bc_seeds = [0, 1]
+validation_trials = 2
 gifs = 1
 [keypoints.model]
 backbone = \"small\"
@@ -159,15 +161,34 @@ fn the_pipeline_survives_a_kill_during_cyclegan_and_caches_finished_stages() {
 
     // Every artefact exists and parses.
     let place = &summary["tasks"]["place"];
-    for policy in ["blind replay of the mean demo (floor)", "BC", "SQIL"] {
+    let ensemble = "BC ensemble of 2 seeds (mean action)";
+    for policy in [
+        "blind replay of the mean demo (floor)",
+        "BC seed 0",
+        "BC seed 1",
+        "BC, mean of 2 seeds (pooled trials)",
+        ensemble,
+        "SQIL",
+    ] {
         let cells = place["evaluation"][policy].as_array().unwrap();
         assert_eq!(cells.len(), 3, "{policy}: {cells:?}");
         for c in cells {
-            assert_eq!(c["trials"], 2);
+            let pooled = policy.starts_with("BC, mean");
+            assert_eq!(c["trials"], if pooled { 4 } else { 2 });
             let rate = c["success_rate"].as_f64().unwrap();
             assert!((0.0..=1.0).contains(&rate));
         }
     }
+    // Two seeds and their ensemble were evaluated on validation trials, which chose the
+    // policy handed on.
+    assert!(stages.iter().any(|(s, _)| s == "bc-select"), "{stages:?}");
+    let validation = json(&out.join("place/bc-select/validation.json"));
+    assert_eq!(validation.as_array().unwrap().len(), 9, "{validation}");
+    let handed_on = place["bc_handed_on"].as_str().unwrap();
+    assert!(
+        ["BC seed 0", "BC seed 1", ensemble].contains(&handed_on),
+        "{handed_on}"
+    );
     assert_eq!(place["keypoints"]["keypoints"].as_array().unwrap().len(), 3);
     assert!(
         place["table1"]["total_motion_cm"]["truth"][0]

@@ -264,9 +264,9 @@ pub struct TaskOutputs {
     pub raq: bool,
     /// The seeds its data sets and trials came from.
     pub seeds: RunSeeds,
-    /// BC's seeds, in the evaluation's order, and the one handed on.
+    /// BC's seeds, in the evaluation's order, and which policy is handed on.
     pub bc_seeds: Vec<u64>,
-    pub bc_kept: u64,
+    pub bc_choice: BcChoice,
     pub validation_trials: usize,
 }
 
@@ -330,7 +330,7 @@ pub fn run_command(
             raq: result.raq_compared,
             seeds: result.seeds,
             bc_seeds: run.bc_seeds.clone(),
-            bc_kept: result.bc_kept,
+            bc_choice: result.bc_choice,
             validation_trials: run.validation_trials,
         });
     }
@@ -721,7 +721,7 @@ fn run_task(
     };
 
     // 5. Evaluation on the same seeds: the floor (blind replay), BC, SQIL; then Table 5.
-    let bc_kept = choose_bc(
+    let bc_choice = choose_bc(
         &bc_runs,
         &ChooseArgs {
             task: name,
@@ -738,6 +738,7 @@ fn run_task(
     let eval_dir = dirs.join("eval");
     let mut policies = vec![format!("blind:{}", bc_runs[0].1.display())];
     policies.extend(bc_runs.iter().map(|(_, d, _)| d.display().to_string()));
+    policies.extend(ensemble_spec(&bc_runs));
     // SQIL keeps its best agent once a full success window has been seen; a budget too small
     // for that leaves nothing to evaluate, which the report says.
     let sqil_evaluated = sqil_key.is_some() && sqil_dir.join("best").is_dir();
@@ -760,7 +761,7 @@ fn run_task(
     cache.run(
         name,
         "eval",
-        serde_json::json!({"bc": bc_runs.iter().map(|(_, _, k)| k).collect::<Vec<_>>(), "sqil": sqil_evaluated.then_some(&sqil_key), "offsets": run.offsets_cm,
+        serde_json::json!({"bc": bc_runs.iter().map(|(_, _, k)| k).collect::<Vec<_>>(), "bc_ensemble": bc_runs.len() > 1, "sqil": sqil_evaluated.then_some(&sqil_key), "offsets": run.offsets_cm,
             "trials": run.trials, "first_seed": seed.test, "gifs": run.gifs, "env": robot_env}),
         |_| {
             fresh_dir(&eval_dir)?;
@@ -805,7 +806,7 @@ fn run_task(
         sqil_evaluated,
         raq_compared: compare.is_some(),
         seeds: seed,
-        bc_kept,
+        bc_choice,
     })
 }
 
@@ -814,7 +815,27 @@ struct TaskResult {
     sqil_evaluated: bool,
     raq_compared: bool,
     seeds: RunSeeds,
-    bc_kept: u64,
+    bc_choice: BcChoice,
+}
+
+/// Which BC policy a run hands on, chosen on validation trials.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct BcChoice {
+    /// The seed with the most validation successes (the lower seed on a tie).
+    pub best_seed: u64,
+    /// Whether the ensemble of all seeds did better still, and so is handed on instead.
+    pub ensemble: bool,
+}
+
+/// The `--policy` spec of the ensemble of several BC runs (none for one run).
+fn ensemble_spec(runs: &[(u64, PathBuf, String)]) -> Option<String> {
+    (runs.len() > 1).then(|| {
+        let dirs: Vec<String> = runs
+            .iter()
+            .map(|(_, d, _)| d.display().to_string())
+            .collect();
+        format!("ensemble:{}", dirs.join(","))
+    })
 }
 
 /// The folder of BC seed `seed`'s run in a task's folder.
@@ -831,8 +852,9 @@ struct ChooseArgs<'a> {
     dir: &'a Path,
 }
 
-/// Which BC seed's policy the run hands on: the only one, or the one with the most successes
-/// over all offsets on the validation trials (the lower seed on a tie). Never the test trials.
+/// Which BC policy the run hands on: the only one, or of each seed's and their ensemble's the
+/// one with the most successes over all offsets on the validation trials (a single seed on a
+/// tie, the lower seed among seeds). Never the test trials.
 fn choose_bc(
     runs: &[(u64, PathBuf, String)],
     args: &ChooseArgs,
@@ -840,9 +862,12 @@ fn choose_bc(
     runtime: &Runtime,
     threads: usize,
     quiet: bool,
-) -> anyhow::Result<u64> {
+) -> anyhow::Result<BcChoice> {
     if runs.len() == 1 {
-        return Ok(runs[0].0);
+        return Ok(BcChoice {
+            best_seed: runs[0].0,
+            ensemble: false,
+        });
     }
     let first_seed = watchlearn_eval::SeedBlock::Validation
         .trials(args.trials)?
@@ -852,7 +877,7 @@ fn choose_bc(
         args.task,
         "bc-select",
         serde_json::json!({"bc": runs.iter().map(|(_, _, k)| k).collect::<Vec<_>>(),
-            "offsets": args.offsets_cm, "trials": args.trials, "first_seed": first_seed,
+            "ensemble": true, "offsets": args.offsets_cm, "trials": args.trials, "first_seed": first_seed,
             "env": args.env}),
         |_| {
             fresh_dir(args.dir)?;
@@ -862,6 +887,7 @@ fn choose_bc(
                     policies: runs
                         .iter()
                         .map(|(_, d, _)| d.display().to_string())
+                        .chain(ensemble_spec(runs))
                         .collect(),
                     task: None,
                     offsets_cm: args.offsets_cm.to_vec(),
@@ -885,9 +911,9 @@ fn choose_bc(
     let cells: Vec<watchlearn_eval::CellResult> = serde_json::from_str(&text)
         .with_context(|| format!("{}: not evaluation cells", path.display()))?;
     let per_run = args.offsets_cm.len();
-    if cells.len() != per_run * runs.len() {
+    if cells.len() != per_run * (runs.len() + 1) {
         anyhow::bail!(
-            "{}: {} cells for {} BC runs at {} offsets",
+            "{}: {} cells for {} BC runs and their ensemble at {} offsets",
             path.display(),
             cells.len(),
             runs.len(),
@@ -901,5 +927,8 @@ fn choose_bc(
     let best = (0..runs.len())
         .max_by(|&a, &b| successes[a].cmp(&successes[b]).then(b.cmp(&a)))
         .expect("at least two runs");
-    Ok(runs[best].0)
+    Ok(BcChoice {
+        best_seed: runs[best].0,
+        ensemble: successes[runs.len()] > successes[best],
+    })
 }

@@ -9,7 +9,9 @@ use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor, nn};
 use watchlearn_data::Episode;
-use watchlearn_eval::{BcController, BlindController, CellResult, Controller, OracleController};
+use watchlearn_eval::{
+    BcController, BlindController, CellResult, Controller, EnsembleController, OracleController,
+};
 use watchlearn_nn::{Adam, Runtime};
 use watchlearn_policy::bc::{DemoTensors, train};
 use watchlearn_policy::{ActionNormaliser, BcConfig, BcPolicy, BlindReplay};
@@ -467,7 +469,8 @@ pub fn adapt_command(dir: &Path, images: &Path, runtime: &Runtime) -> anyhow::Re
 type TrainedOn = (TaskKind, [i64; 2]);
 
 /// A controller from a `--policy` argument: `oracle`, `blind:RUN` (the mean demonstration of
-/// BC run RUN, replayed open loop), or a BC run directory.
+/// BC run RUN, replayed open loop), a BC run directory, an online run, `sampled:RUN`, or
+/// `ensemble:A,B,…` (the mean action of two or more of these, trained on one task and size).
 fn controller(
     spec: &str,
     env_cameras: &[&str],
@@ -475,6 +478,43 @@ fn controller(
 ) -> anyhow::Result<(Box<dyn Controller>, Option<TrainedOn>)> {
     if spec == "oracle" {
         return Ok((Box::new(OracleController), None));
+    }
+    if let Some(list) = spec.strip_prefix("ensemble:") {
+        let mut members = Vec::new();
+        let mut shape: Option<TrainedOn> = None;
+        let mut all_bc = true;
+        for member in list.split(',') {
+            if member.is_empty() || member.starts_with("ensemble:") {
+                bail!(
+                    "--policy {spec}: members are comma-separated policies, not empty or ensembles"
+                );
+            }
+            let (c, trained_on) = controller(member, env_cameras, runtime)?;
+            all_bc &= c.name().starts_with("BC");
+            match (shape, trained_on) {
+                (Some(a), Some(b)) if a != b => bail!(
+                    "--policy {spec}: {member} was trained on {} at {}×{}, the first member on {} at {}×{}",
+                    b.0.name(),
+                    b.1[0],
+                    b.1[1],
+                    a.0.name(),
+                    a.1[0],
+                    a.1[1]
+                ),
+                (None, Some(b)) => shape = Some(b),
+                _ => {}
+            }
+            members.push(c);
+        }
+        if members.len() < 2 {
+            bail!("--policy {spec}: an ensemble needs two or more members");
+        }
+        let label = format!(
+            "{} of {}",
+            if all_bc { "BC ensemble" } else { "ensemble" },
+            members.len()
+        );
+        return Ok((Box::new(EnsembleController { members, label }), shape));
     }
     let sampled = spec.strip_prefix("sampled:");
     let online = sampled.unwrap_or(spec);

@@ -76,6 +76,15 @@ fn number_rows(v: &serde_json::Value, rows: &[(&str, &str)], columns: usize) -> 
 }
 
 /// Whether a pooled cell of `runs` policies is one episode per policy (each seed's cell n = 1).
+/// The evaluation row of the BC policy a task hands on.
+fn handed_on_label(t: &TaskOutputs, ensemble_label: &str) -> String {
+    match (t.bc_seeds.len() > 1, t.bc_choice.ensemble) {
+        (false, _) => "BC".into(),
+        (true, true) => ensemble_label.into(),
+        (true, false) => format!("BC seed {}", t.bc_choice.best_seed),
+    }
+}
+
 fn of_one_episode_each(c: &CellResult, runs: usize) -> bool {
     c.distinct_episodes == runs && c.trials > runs
 }
@@ -237,7 +246,7 @@ impl Report {
         let mut json = serde_json::Map::new();
         let mut printed = String::new();
         // BC may also learn from the recorded frames (`[run] bc_images`); its run says which.
-        let kept_bc = dir.join(super::pipeline::bc_dir_name(t.bc_kept));
+        let kept_bc = dir.join(super::pipeline::bc_dir_name(t.bc_choice.best_seed));
         let bc_images = read_json(&kept_bc.join("policy.json"))?["images"]
             .as_str()
             .unwrap_or("translated")
@@ -453,6 +462,10 @@ impl Report {
                 "BC".to_string()
             }
         }));
+        let ensemble_label = format!("BC ensemble of {} seeds (mean action)", t.bc_seeds.len());
+        if several {
+            labels.push(ensemble_label.clone());
+        }
         if t.sqil {
             labels.push("SQIL".into());
         } else if t.sqil_steps > 0 {
@@ -531,17 +544,22 @@ impl Report {
             rows.insert(1 + t.bc_seeds.len(), row);
             policies_json.insert(label, serde_json::to_value(&mean)?);
             blocks.push(Block::Text(format!(
-                "BC from {} initialisations (seeds {:?}); the policy handed on is seed {}, the \
-                 one with the most successes on {} validation trials per offset \
+                "BC from {} initialisations (seeds {:?}), and their ensemble (each step's \
+                 action the mean of the seeds' actions); the policy handed on is {}, the one \
+                 with the most successes on {} validation trials per offset \
                  (bc-select/validation.md), never chosen on these test trials.",
                 t.bc_seeds.len(),
                 t.bc_seeds,
-                t.bc_kept,
+                handed_on_label(t, &ensemble_label),
                 t.validation_trials
             )));
         }
         json.insert("bc_seeds".into(), serde_json::to_value(&t.bc_seeds)?);
-        json.insert("bc_kept_seed".into(), t.bc_kept.into());
+        json.insert("bc_kept_seed".into(), t.bc_choice.best_seed.into());
+        json.insert(
+            "bc_handed_on".into(),
+            handed_on_label(t, &ensemble_label).into(),
+        );
         if offsets == [0.0, 3.0, 5.0] {
             for (name, v) in paper_rows(task) {
                 if name == "SQIL" && !t.sqil {

@@ -68,12 +68,14 @@ fn task_tables(text: &mut String, name: &str, task: &serde_json::Value) -> anyho
             ..c
         }));
     }
-    // Rows as the report orders them: the floor first, then BC seeds, their mean, the rest.
+    // Rows as the report orders them: the floor first, then BC seeds, their mean, their
+    // ensemble, the rest.
     let rank = |r: &str| match r {
         r if r.starts_with("blind replay") => 0,
         r if r.starts_with("BC seed") => 1,
+        r if r.starts_with("BC ensemble") => 3,
         r if r.starts_with("BC") => 2,
-        _ => 3,
+        _ => 4,
     };
     cells.sort_by_key(|c| rank(&c.controller));
     let trials = cells.first().map_or(0, |c| c.trials);
@@ -81,9 +83,13 @@ fn task_tables(text: &mut String, name: &str, task: &serde_json::Value) -> anyho
         text,
         "Success rate per start offset, {trials} test trials per cell (% [95 % Wilson interval]; \
          n = 1: every trial the same episode){}:\n",
-        match task["bc_kept_seed"].as_i64() {
-            Some(s) => format!("; BC seed {s} is the one handed on (chosen on validation trials)"),
-            None => String::new(),
+        // Summaries before the BC ensemble name only the seed kept.
+        match (task["bc_handed_on"].as_str(), task["bc_kept_seed"].as_i64()) {
+            (Some(row), _) => format!("; {row} is the one handed on (chosen on validation trials)"),
+            (None, Some(s)) => {
+                format!("; BC seed {s} is the one handed on (chosen on validation trials)")
+            }
+            (None, None) => String::new(),
         }
     )?;
     let mut table = watchlearn_eval::markdown_table(&cells);
@@ -210,6 +216,27 @@ mod tests {
         );
         assert!(text.contains("1.00 / 2.00 / 3.00 / 0.50"), "{text}");
         assert!(text.contains("BC seed 1 is the one handed on"), "{text}");
+
+        // The ensemble's row follows the seeds and their mean; the row handed on is named.
+        let mut with_ensemble = summary.clone();
+        let pour = &mut with_ensemble["tasks"]["pour"];
+        pour["bc_handed_on"] = "BC ensemble of 2 seeds (mean action)".into();
+        pour["evaluation"]["BC ensemble of 2 seeds (mean action)"] =
+            serde_json::json!([cell(0.9, 0.0, 10), cell(0.9, 3.0, 10), cell(0.9, 5.0, 10)]);
+        pour["evaluation"]["BC, mean of 2 seeds (pooled trials)"] =
+            serde_json::json!([cell(0.6, 0.0, 10), cell(0.6, 3.0, 10), cell(0.6, 5.0, 10)]);
+        std::fs::write(&path, with_ensemble.to_string()).unwrap();
+        let text = tables_markdown(std::slice::from_ref(&path)).unwrap();
+        let mean = text.find("| BC, mean of 2 seeds (pooled trials) |");
+        let ensemble = text.find("| BC ensemble of 2 seeds (mean action) | 90 %");
+        assert!(
+            mean.is_some() && ensemble.is_some() && mean < ensemble,
+            "{text}"
+        );
+        assert!(
+            text.contains("BC ensemble of 2 seeds (mean action) is the one handed on"),
+            "{text}"
+        );
 
         std::fs::write(&path, "{\"tasks\": 3}").unwrap();
         let err = format!(
