@@ -36,21 +36,40 @@ pub fn colour_jitter(images: &Tensor, strength: f64) -> Tensor {
     if strength <= 0.0 {
         return images.shallow_clone();
     }
-    let n = images.size()[0];
-    let options = (images.kind(), images.device());
-    let factor = || Tensor::rand([n, 1, 1, 1], options) * (2.0 * strength) + (1.0 - strength);
+    colour_jitter_frames(&images.unsqueeze(1), strength, 1.0).squeeze_dim(1)
+}
+
+/// [`colour_jitter`] of stacked observations N×(3·G)×H×W with values in [0, `scale`] (255 for
+/// SAC-AE's uint8 frames): every RGB group of one sample — its stacked frames and camera
+/// views — gets that sample's factors, so the jitter changes the appearance of the scene
+/// rather than making its frames flicker against each other.
+pub fn colour_jitter_stacked(images: &Tensor, strength: f64, scale: f64) -> Tensor {
+    if strength <= 0.0 {
+        return images.shallow_clone();
+    }
+    let size = images.size();
+    let (n, c, h, w) = (size[0], size[1], size[2], size[3]);
+    assert_eq!(c % 3, 0, "stacked RGB frames: {c} channels");
+    colour_jitter_frames(&images.view([n, c / 3, 3, h, w]), strength, scale).view([n, c, h, w])
+}
+
+/// The jitter of N×G×3×H×W frames in [0, `scale`], one set of factors per sample.
+fn colour_jitter_frames(frames: &Tensor, strength: f64, scale: f64) -> Tensor {
+    let n = frames.size()[0];
+    let options = (frames.kind(), frames.device());
+    let factor = || Tensor::rand([n, 1, 1, 1, 1], options) * (2.0 * strength) + (1.0 - strength);
     let grey = |x: &Tensor| {
         let weights = Tensor::from_slice(&[0.299f32, 0.587, 0.114])
-            .view([1, 3, 1, 1])
-            .to_kind(images.kind())
-            .to_device(images.device());
-        (x * weights).sum_dim_intlist([1i64].as_slice(), true, images.kind())
+            .view([1, 1, 3, 1, 1])
+            .to_kind(frames.kind())
+            .to_device(frames.device());
+        (x * weights).sum_dim_intlist([2i64].as_slice(), true, frames.kind())
     };
-    let bright = (images * factor()).clamp(0.0, 1.0);
-    let mean = grey(&bright).mean_dim([1i64, 2, 3].as_slice(), true, images.kind());
-    let contrast = ((&bright - &mean) * factor() + &mean).clamp(0.0, 1.0);
+    let bright = (frames * factor()).clamp(0.0, scale);
+    let mean = grey(&bright).mean_dim([2i64, 3, 4].as_slice(), true, frames.kind());
+    let contrast = ((&bright - &mean) * factor() + &mean).clamp(0.0, scale);
     let luma = grey(&contrast);
-    ((&contrast - &luma) * factor() + &luma).clamp(0.0, 1.0)
+    ((&contrast - &luma) * factor() + &luma).clamp(0.0, scale)
 }
 
 #[cfg(test)]
@@ -96,5 +115,29 @@ mod tests {
         let spread = (out.narrow(1, 0, 1) - out.narrow(1, 2, 1)).abs().max();
         assert!(spread.double_value(&[]) < 1e-6);
         assert!(colour_jitter(&images, 0.0).equal(&images));
+    }
+
+    #[test]
+    fn stacked_frames_of_one_sample_share_their_jitter() {
+        tch::manual_seed(4);
+        // Two samples, each three identical RGB frames in 0..255 (a stack of 3).
+        let frame = Tensor::rand([2, 3, 8, 8], (Kind::Float, Device::Cpu)) * 255.0;
+        let stacked = Tensor::cat(&[&frame, &frame, &frame], 1);
+        let out = colour_jitter_stacked(&stacked, 0.4, 255.0);
+        assert_eq!(out.size(), stacked.size());
+        let (lo, hi) = (out.min().double_value(&[]), out.max().double_value(&[]));
+        assert!(lo >= 0.0 && hi <= 255.0, "range [{lo}, {hi}]");
+        for g in 1..3 {
+            let diff = (out.narrow(1, 3 * g, 3) - out.narrow(1, 0, 3)).abs().max();
+            assert!(
+                diff.double_value(&[]) < 1e-3,
+                "frame {g} jittered apart from frame 0"
+            );
+        }
+        assert!(
+            (out.narrow(1, 0, 3) - &frame).abs().max().double_value(&[]) > 1.0,
+            "nothing changed"
+        );
+        assert!(colour_jitter_stacked(&stacked, 0.0, 255.0).equal(&stacked));
     }
 }

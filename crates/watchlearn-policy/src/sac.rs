@@ -47,6 +47,11 @@ pub struct SacConfig {
     /// 2020): each image of `obs` and `next_obs` is padded by this many pixels (edge
     /// replication) and cropped back at a random offset. 0 = off (SAC-AE as published).
     pub augment_shift_px: i64,
+    /// Colour-jitter strength of pixel observations in every update (brightness, contrast,
+    /// saturation factors in 1 ± this, one draw per sample for all its stacked frames and
+    /// views): as BC's `colour_jitter`, against the translator's colour and contrast errors
+    /// when the demonstrations are CycleGAN translations. 0 = off (SAC-AE as published).
+    pub augment_colour_jitter: f64,
     /// Weight of a behaviour-cloning term in the actor's loss: the squared error between the
     /// policy's action and the demonstrated action on a batch's demonstration rows, times the
     /// batch's mean |Q| (TD3+BC, Fujimoto & Gu 2021: 1/λ, 0.4 for their λ = 2.5; DDPGfD and
@@ -72,6 +77,7 @@ impl Default for SacConfig {
             target_update_every: 2,
             actor_log_std_range: [-10.0, 2.0],
             augment_shift_px: 0,
+            augment_colour_jitter: 0.0,
             bc_weight: 0.0,
             encoder: EncoderConfig::default(),
         }
@@ -513,8 +519,12 @@ impl Sac {
     pub fn update(&mut self, batch: &Batch) -> UpdateStats {
         let shifted;
         let pad = self.config.augment_shift_px;
-        let batch = if self.decoder.is_some() && pad > 0 {
-            let shift = |x: &Tensor| crate::augment::random_shift(&x.to_kind(Kind::Float), pad);
+        let jitter = self.config.augment_colour_jitter;
+        let batch = if self.decoder.is_some() && (pad > 0 || jitter > 0.0) {
+            let shift = |x: &Tensor| {
+                let shifted = crate::augment::random_shift(&x.to_kind(Kind::Float), pad);
+                crate::augment::colour_jitter_stacked(&shifted, jitter, 255.0)
+            };
             shifted = Batch {
                 obs: shift(&batch.obs),
                 action: batch.action.shallow_clone(),

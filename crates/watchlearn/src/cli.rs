@@ -520,6 +520,8 @@ pub enum SqilAction {
         demos: Vec<PathBuf>,
         #[arg(long)]
         task: Option<TaskKind>,
+        /// Frames of the demonstrations: rgb (as recorded), translated (`translate apply`) or
+        /// translated+rgb (each demonstration in both, the same actions).
         #[arg(long, value_enum, default_value = "rgb")]
         images: crate::commands::policy::ImageSource,
         #[arg(long, value_enum, default_value = "truth")]

@@ -22,6 +22,7 @@ table1_demos = 1
 translate_states = 24
 translate_val_states = 4
 sqil_steps = 450
+sqil_images = \"translated+rgb\"
 trials = 2
 bc_seeds = [0, 1]
 validation_trials = 2
@@ -158,6 +159,11 @@ fn the_pipeline_survives_a_kill_during_cyclegan_and_caches_finished_stages() {
         assert_eq!(outcome, expected, "stage {stage}: {stages:?}");
     }
     assert!(stages.iter().any(|(s, _)| s == "sqil-train"), "{stages:?}");
+    // SQIL learnt from every demonstration in both appearances (`sqil_images`).
+    assert!(
+        stderr.contains("from 3 episodes × 2 image stream(s)"),
+        "{stderr}"
+    );
 
     // Every artefact exists and parses.
     let place = &summary["tasks"]["place"];

@@ -126,14 +126,12 @@ struct DemoSequence {
 }
 
 /// Demonstrations for SQIL: each frame's views concatenated, actions divided by the task's
-/// bounds (the agent's tanh range is the controller's full range).
+/// bounds (the agent's tanh range is the controller's full range). With two image streams
+/// (`translated+rgb`) every demonstration is one sequence per stream, with the same actions.
 fn load_demo_sequences(
     run: &OnlineRun,
     bounds: &[f64],
 ) -> anyhow::Result<(Vec<DemoSequence>, TaskKind, Vec<String>, u32)> {
-    if run.images.streams().len() != 1 {
-        bail!("SQIL's demonstrations come from one image stream: --images rgb or translated");
-    }
     let mut out = Vec::new();
     let mut shape: Option<(TaskKind, Vec<String>, u32)> = None;
     for path in episode_dirs(&run.demos)? {
@@ -154,67 +152,69 @@ fn load_demo_sequences(
         if steps == 0 {
             bail!("{}: no actions", path.display());
         }
-        let mut frames = Vec::with_capacity(steps + 1);
-        let mut size = 0;
-        for t in 0..=steps {
-            let views = cameras
-                .iter()
-                .map(|camera| {
-                    let mut image = load_image_rgb(&frame_path(&path, camera, run.images, t)?)?;
-                    if let Some(side) = run.demo_resize
-                        && (image.width(), image.height()) != (side, side)
-                    {
-                        // Triangle (bilinear) filtering, as the renderer's images are not
-                        // antialiased either way; a smaller SQIL input keeps online RL cheap.
-                        image = image::imageops::resize(
-                            &image,
-                            side,
-                            side,
-                            image::imageops::FilterType::Triangle,
-                        );
-                    }
-                    size = image.width();
-                    Ok(Tensor::from_slice(image.as_raw())
-                        .view([i64::from(image.height()), i64::from(image.width()), 3])
-                        .permute([2, 0, 1]))
-                })
-                .collect::<anyhow::Result<Vec<_>>>()?;
-            frames.push(Tensor::cat(&views, 0));
+        for &stream in run.images.streams() {
+            let mut frames = Vec::with_capacity(steps + 1);
+            let mut size = 0;
+            for t in 0..=steps {
+                let views = cameras
+                    .iter()
+                    .map(|camera| {
+                        let mut image = load_image_rgb(&frame_path(&path, camera, stream, t)?)?;
+                        if let Some(side) = run.demo_resize
+                            && (image.width(), image.height()) != (side, side)
+                        {
+                            // Triangle (bilinear) filtering, as the renderer's images are not
+                            // antialiased either way; a smaller SQIL input keeps online RL cheap.
+                            image = image::imageops::resize(
+                                &image,
+                                side,
+                                side,
+                                image::imageops::FilterType::Triangle,
+                            );
+                        }
+                        size = image.width();
+                        Ok(Tensor::from_slice(image.as_raw())
+                            .view([i64::from(image.height()), i64::from(image.width()), 3])
+                            .permute([2, 0, 1]))
+                    })
+                    .collect::<anyhow::Result<Vec<_>>>()?;
+                frames.push(Tensor::cat(&views, 0));
+            }
+            let this = (task, cameras.clone(), size);
+            match &shape {
+                None => shape = Some(this),
+                Some(s) if *s != this => bail!(
+                    "{}: a {} episode with cameras {:?} at {}² among {} ones with {:?} at {}²",
+                    path.display(),
+                    this.0.name(),
+                    this.1,
+                    this.2,
+                    s.0.name(),
+                    s.1,
+                    s.2
+                ),
+                Some(_) => {}
+            }
+            if actions.iter().any(|a| a.len() != bounds.len()) {
+                bail!(
+                    "{}: actions must have {} components",
+                    path.display(),
+                    bounds.len()
+                );
+            }
+            out.push(DemoSequence {
+                observations: FrameStack::stack_sequence(run.online.frame_stack, &frames),
+                actions: actions[..steps]
+                    .iter()
+                    .map(|a| {
+                        a.iter()
+                            .zip(bounds)
+                            .map(|(x, b)| (x / b).clamp(-1.0, 1.0))
+                            .collect()
+                    })
+                    .collect(),
+            });
         }
-        let this = (task, cameras, size);
-        match &shape {
-            None => shape = Some(this),
-            Some(s) if *s != this => bail!(
-                "{}: a {} episode with cameras {:?} at {}² among {} ones with {:?} at {}²",
-                path.display(),
-                this.0.name(),
-                this.1,
-                this.2,
-                s.0.name(),
-                s.1,
-                s.2
-            ),
-            Some(_) => {}
-        }
-        if actions.iter().any(|a| a.len() != bounds.len()) {
-            bail!(
-                "{}: actions must have {} components",
-                path.display(),
-                bounds.len()
-            );
-        }
-        out.push(DemoSequence {
-            observations: FrameStack::stack_sequence(run.online.frame_stack, &frames),
-            actions: actions[..steps]
-                .iter()
-                .map(|a| {
-                    a.iter()
-                        .zip(bounds)
-                        .map(|(x, b)| (x / b).clamp(-1.0, 1.0))
-                        .collect()
-                })
-                .collect(),
-        });
     }
     let (task, cameras, size) = shape.context("no demonstrations")?;
     Ok((out, task, cameras, size))
@@ -399,9 +399,10 @@ pub fn train_command(
                     replay.push_demo(&d.observations[t], a, &d.observations[t + 1], false);
                 }
             }
+            let streams = run.images.streams().len();
             tracing::info!(
-                "SQIL: {count} demonstration transitions from {} episodes, {} views of {}², frame stack {}",
-                sequences.len(),
+                "SQIL: {count} demonstration transitions from {} episodes × {streams} image stream(s), {} views of {}², frame stack {}",
+                sequences.len() / streams,
                 run.cameras.len(),
                 run.image_size,
                 run.online.frame_stack

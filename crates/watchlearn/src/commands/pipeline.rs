@@ -81,6 +81,8 @@ pub struct RunConfig {
     pub validation_trials: usize,
     /// SQIL interaction budget in environment steps; 0 skips SQIL.
     pub sqil_steps: u64,
+    /// The demonstration frames SQIL learns from (as `bc_images`; the paper's: `translated`).
+    pub sqil_images: ImageSource,
     /// Image side for SQIL and RAQ (their demonstrations are resized to it); unset: the run's.
     /// Online RL steps the simulator and updates SAC-AE every step, so it is the stage that
     /// most needs small images on a CPU.
@@ -120,6 +122,7 @@ impl Default for RunConfig {
             bc_seeds: vec![0],
             validation_trials: 30,
             sqil_steps: 0,
+            sqil_images: ImageSource::Translated,
             online_image_size: None,
             raq: false,
             offsets_cm: vec![0.0, 3.0, 5.0],
@@ -680,7 +683,11 @@ fn run_task(
                     } else {
                         Vec::new()
                     },
-                    images: ImageSource::Translated,
+                    images: if method == Method::Sqil {
+                        run.sqil_images
+                    } else {
+                        ImageSource::Translated
+                    },
                     actions: ActionSource::Keypoints,
                     action_camera: camera.to_string(),
                     size: Some(online_size),
@@ -701,7 +708,7 @@ fn run_task(
             name,
             "sqil-train",
             serde_json::json!({"demos": policy_inputs, "sac": config.sac, "online": online,
-                "env": robot_env, "size": online_size}),
+                "env": robot_env, "size": online_size, "images": run.sqil_images}),
             |resume| online_train(Method::Sqil, &sqil_dir, resume),
         )?)
     } else {
