@@ -24,6 +24,8 @@ pub struct TrackConfig {
     pub outlier_window: usize,
     /// Moving-average half window in frames (0 = no smoothing).
     pub smoothing: usize,
+    /// Rejects stretches where the detector follows something else: off (0) by default.
+    pub speed_gate: SpeedGate,
     /// Frames per inference batch.
     pub batch: i64,
     /// How far behind the visible surface each keypoint lies, metres: depth cameras see the
@@ -39,10 +41,95 @@ impl Default for TrackConfig {
             max_deviation_m: 0.04,
             outlier_window: 2,
             smoothing: 0,
+            speed_gate: SpeedGate::default(),
             batch: 16,
             surface_to_keypoint_m: [0.025, 0.009, 0.008],
         }
     }
+}
+
+/// A hand's speed limit on each keypoint's 3D track: from a start in the opening second,
+/// forward and backward, a point is kept only if it lies within `noise_m` + `step_m` × (frames
+/// since the oldest of the last three kept points) of their median. The neighbour-median
+/// outlier test cannot catch a detector that follows another object for many frames (its
+/// points agree with each other); a hand cannot get there that fast. `step_m` = 0 turns the
+/// gate off.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SpeedGate {
+    /// Farthest a hand moves in one frame, metres (0.02 at 20 Hz: 0.4 m/s, twice the fastest
+    /// step of the simulated demonstrations).
+    pub step_m: f64,
+    /// Detection noise allowed on top, metres.
+    pub noise_m: f64,
+}
+
+impl Default for SpeedGate {
+    fn default() -> Self {
+        Self {
+            step_m: 0.0,
+            noise_m: 0.03,
+        }
+    }
+}
+
+/// Frames of the opening second that choose the gate's start (20 Hz).
+const GATE_OPENING_FRAMES: usize = 20;
+
+/// Applies [`SpeedGate`] to one keypoint's series (None: missing), dropping what it rejects.
+pub fn speed_gate(series: &mut [Option<[f64; 3]>], gate: &SpeedGate) {
+    if gate.step_m <= 0.0 {
+        return;
+    }
+    let measured: Vec<(usize, [f64; 3])> = series
+        .iter()
+        .enumerate()
+        .filter_map(|(t, p)| p.map(|p| (t, p)))
+        .collect();
+    if measured.is_empty() {
+        return;
+    }
+    // The start: the opening point with the least total distance to the other opening points.
+    let opening = &measured[..measured.len().min(GATE_OPENING_FRAMES)];
+    let start = (0..opening.len())
+        .min_by(|&a, &b| {
+            let total = |i: usize| -> f64 {
+                opening
+                    .iter()
+                    .map(|(_, q)| distance(&opening[i].1, q))
+                    .sum()
+            };
+            total(a).total_cmp(&total(b))
+        })
+        .expect("non-empty");
+    let follow = |points: &mut dyn Iterator<Item = (usize, [f64; 3])>| -> Vec<usize> {
+        let mut kept: Vec<(usize, [f64; 3])> = Vec::new();
+        for (t, p) in points {
+            if !kept.is_empty() {
+                let recent = &kept[kept.len().saturating_sub(3)..];
+                let anchor: [f64; 3] =
+                    std::array::from_fn(|a| median(recent.iter().map(|(_, q)| q[a]).collect()));
+                // Frames since the oldest point of the anchor: the median may sit that far back.
+                let reach = gate.noise_m + gate.step_m * t.abs_diff(recent[0].0) as f64;
+                if distance(&p, &anchor) > reach {
+                    continue;
+                }
+            }
+            kept.push((t, p));
+        }
+        kept.into_iter().map(|(t, _)| t).collect()
+    };
+    let mut keep = follow(&mut measured[start..].iter().copied());
+    keep.extend(follow(&mut measured[..=start].iter().rev().copied()));
+    for (t, _) in &measured {
+        if !keep.contains(t) {
+            series[*t] = None;
+        }
+    }
+}
+
+fn distance(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
 }
 
 /// One keypoint in one frame.
@@ -120,6 +207,7 @@ pub fn lift_and_filter(
     for k in 0..keypoints {
         let mut series: Vec<Option<[f64; 3]>> = frames.iter().map(|f| f[k].xyz_cam).collect();
         reject_outliers(&mut series, config.outlier_window, config.max_deviation_m);
+        speed_gate(&mut series, &config.speed_gate);
         let filled = interpolate_gaps(&series);
         let smoothed = smooth(&filled, config.smoothing);
         for (t, frame) in frames.iter_mut().enumerate() {
@@ -208,6 +296,46 @@ pub fn smooth(series: &[Option<[f64; 3]>], half: usize) -> Vec<Option<[f64; 3]>>
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn the_speed_gate_drops_a_detector_that_followed_something_else() {
+        let gate = SpeedGate {
+            step_m: 0.02,
+            noise_m: 0.03,
+        };
+        // A hand moving 4 mm per frame; frames 0–2 and 30–41 are 40 cm off (the detector
+        // followed another object), frames 50–69 are missing (occluded) while the hand moves
+        // on at 1 cm per frame.
+        let truth = |t: usize| {
+            let s = if t < 50 {
+                0.004 * t as f64
+            } else {
+                0.2 + 0.01 * (t - 50) as f64
+            };
+            [0.1 + s, 0.05, 0.6 - 0.5 * s]
+        };
+        let mut series: Vec<Option<[f64; 3]>> = (0..90)
+            .map(|t| {
+                let p = truth(t);
+                match t {
+                    0..=2 | 30..=41 => Some([p[0] + 0.4, p[1], p[2]]),
+                    50..=69 => None,
+                    _ => Some(p),
+                }
+            })
+            .collect();
+        speed_gate(&mut series, &gate);
+        for (t, p) in series.iter().enumerate() {
+            let expected = !matches!(t, 0..=2 | 30..=41 | 50..=69);
+            assert_eq!(p.is_some(), expected, "frame {t}: {p:?}");
+        }
+        // Off, nothing changes.
+        let mut again: Vec<Option<[f64; 3]>> = (0..10).map(|t| Some(truth(t))).collect();
+        again[5] = Some([9.0, 9.0, 9.0]);
+        let before = again.clone();
+        speed_gate(&mut again, &SpeedGate::default());
+        assert_eq!(again, before);
+    }
     use super::*;
 
     #[test]

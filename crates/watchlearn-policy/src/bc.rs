@@ -25,6 +25,9 @@ pub struct BcConfig {
     pub shift_fraction: f64,
     /// Colour-jitter strength (brightness, contrast, saturation factors in 1 ± this); 0 = off.
     pub colour_jitter: f64,
+    /// The fraction of the tanh output's (−1, 1) that the demonstrations' action range fills
+    /// (`ActionNormaliser::fit_within`); 1 = their extremes at ±1, tanh's asymptotes.
+    pub action_range_fraction: f64,
 }
 
 impl Default for BcConfig {
@@ -37,6 +40,7 @@ impl Default for BcConfig {
             epochs: 30,
             shift_fraction: 0.05,
             colour_jitter: 0.0,
+            action_range_fraction: 1.0,
         }
     }
 }

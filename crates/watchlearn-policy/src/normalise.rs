@@ -28,6 +28,27 @@ impl ActionNormaliser {
         Self { min, max }
     }
 
+    /// [`Self::fit`] with the demonstrations' range filling only `fraction` (0, 1] of (−1, 1),
+    /// about its centre: their extreme actions then map to ±`fraction`, inside the span a
+    /// tanh output reaches with a finite input, instead of onto its asymptotes.
+    pub fn fit_within(rows: &[Vec<f64>], fraction: f64) -> Self {
+        let fitted = Self::fit(rows);
+        if fraction == 1.0 {
+            return fitted; // exactly `fit`'s range, as runs made before this option had
+        }
+        let widen = 1.0 / fraction;
+        let (min, max) = fitted
+            .min
+            .iter()
+            .zip(&fitted.max)
+            .map(|(a, b)| {
+                let (centre, half) = (0.5 * (a + b), 0.5 * (b - a) * widen);
+                (centre - half, centre + half)
+            })
+            .unzip();
+        Self { min, max }
+    }
+
     pub fn dim(&self) -> usize {
         self.min.len()
     }
@@ -86,5 +107,24 @@ mod tests {
         for (a, b) in back.iter().zip([-0.02, 0.0, 0.5, 0.01, 0.0, 1.5]) {
             assert!((a - b).abs() < 1e-12);
         }
+    }
+
+    #[test]
+    fn a_fraction_of_the_range_keeps_the_extremes_off_the_asymptotes() {
+        let rows = vec![vec![-0.02, 0.5], vec![0.01, 1.5], vec![0.0, 1.0]];
+        let n = ActionNormaliser::fit_within(&rows, 0.5);
+        let t = Tensor::from_slice(&[-0.02f64, 0.5, 0.01, 1.5]).view([2, 2]);
+        let v = Vec::<f64>::try_from(n.normalise(&t).flatten(0, -1)).unwrap();
+        for (got, want) in v.iter().zip([-0.5, -0.5, 0.5, 0.5]) {
+            assert!((got - want).abs() < 1e-12, "{v:?}");
+        }
+        let back = Vec::<f64>::try_from(n.denormalise(&n.normalise(&t)).flatten(0, -1)).unwrap();
+        for (got, want) in back.iter().zip([-0.02, 0.5, 0.01, 1.5]) {
+            assert!((got - want).abs() < 1e-12, "{back:?}");
+        }
+        assert_eq!(
+            ActionNormaliser::fit_within(&rows, 1.0),
+            ActionNormaliser::fit(&rows)
+        );
     }
 }

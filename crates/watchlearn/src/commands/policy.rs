@@ -240,6 +240,10 @@ pub fn bc_train_command(
     runtime: &Runtime,
     quiet: bool,
 ) -> anyhow::Result<()> {
+    let fraction = config.action_range_fraction;
+    if !(fraction > 0.0 && fraction <= 1.0) {
+        bail!("[bc] action_range_fraction = {fraction}: must be in (0, 1]");
+    }
     let out = &request.out;
     let run_path = out.join(POLICY_JSON);
     let mut run: Option<PolicyRun> = if request.resume {
@@ -288,7 +292,7 @@ pub fn bc_train_command(
             actions,
             action_camera,
             demos,
-            normaliser: ActionNormaliser::fit(&rows),
+            normaliser: ActionNormaliser::fit_within(&rows, config.action_range_fraction),
             config: config.clone(),
             epochs_done: 0,
             adapted_to: None,
