@@ -91,18 +91,15 @@ pub fn speed_gate(series: &mut [Option<[f64; 3]>], gate: &SpeedGate) {
     }
     // The start: the opening point with the least total distance to the other opening points.
     let opening = &measured[..measured.len().min(GATE_OPENING_FRAMES)];
-    let start = (0..opening.len())
-        .min_by(|&a, &b| {
-            let total = |i: usize| -> f64 {
-                opening
-                    .iter()
-                    .map(|(_, q)| distance(&opening[i].1, q))
-                    .sum()
-            };
-            total(a).total_cmp(&total(b))
-        })
+    let totals: Vec<f64> = opening
+        .iter()
+        .map(|(_, p)| opening.iter().map(|(_, q)| distance(p, q)).sum())
+        .collect();
+    let start = (0..totals.len())
+        .min_by(|&a, &b| totals[a].total_cmp(&totals[b]))
         .expect("non-empty");
-    let follow = |points: &mut dyn Iterator<Item = (usize, [f64; 3])>| -> Vec<usize> {
+    let mut keep = vec![false; series.len()];
+    let mut follow = |points: &mut dyn Iterator<Item = (usize, [f64; 3])>| {
         let mut kept: Vec<(usize, [f64; 3])> = Vec::new();
         for (t, p) in points {
             if !kept.is_empty() {
@@ -116,14 +113,14 @@ pub fn speed_gate(series: &mut [Option<[f64; 3]>], gate: &SpeedGate) {
                 }
             }
             kept.push((t, p));
+            keep[t] = true;
         }
-        kept.into_iter().map(|(t, _)| t).collect()
     };
-    let mut keep = follow(&mut measured[start..].iter().copied());
-    keep.extend(follow(&mut measured[..=start].iter().rev().copied()));
-    for (t, _) in &measured {
-        if !keep.contains(t) {
-            series[*t] = None;
+    follow(&mut measured[start..].iter().copied());
+    follow(&mut measured[..=start].iter().rev().copied());
+    for (point, kept) in series.iter_mut().zip(keep) {
+        if !kept {
+            *point = None;
         }
     }
 }
@@ -244,8 +241,7 @@ pub fn reject_outliers(series: &mut [Option<[f64; 3]>], window: usize, max_dev: 
         }
         let m: [f64; 3] =
             std::array::from_fn(|a| median(neighbours.iter().map(|n| n[a]).collect()));
-        let d = ((p[0] - m[0]).powi(2) + (p[1] - m[1]).powi(2) + (p[2] - m[2]).powi(2)).sqrt();
-        if d > max_dev {
+        if distance(&p, &m) > max_dev {
             series[t] = None;
         }
     }
@@ -296,6 +292,7 @@ pub fn smooth(series: &[Option<[f64; 3]>], half: usize) -> Vec<Option<[f64; 3]>>
 
 #[cfg(test)]
 mod tests {
+    use super::*;
 
     #[test]
     fn the_speed_gate_drops_a_detector_that_followed_something_else() {
@@ -336,7 +333,6 @@ mod tests {
         speed_gate(&mut again, &SpeedGate::default());
         assert_eq!(again, before);
     }
-    use super::*;
 
     #[test]
     fn an_outlier_is_dropped_and_the_gap_interpolated() {

@@ -64,28 +64,17 @@ fn bc_trains_resumes_and_is_evaluated_against_its_floor_and_the_oracle() {
     assert_eq!(meta["normaliser"]["min"].as_array().unwrap().len(), 3);
     let table = r.join("table");
     let blind = format!("blind:{}", s(&run));
-    let stdout = ok(&watchlearn(&[
-        "-q",
-        "--config",
-        s(&cfg),
-        "eval",
-        "--policy",
-        s(&run),
-        "--policy",
-        &blind,
-        "--policy",
-        "oracle",
-        "--offsets",
-        "0",
-        "--trials",
-        "2",
-        "--batch",
-        "2",
-        "--out",
-        s(&table),
-        "--json",
-    ]));
-    let cells: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    // Two trials from the nominal start, as JSON cells.
+    let eval_at_0 = |policies: &[&str], extra: &[&str]| -> serde_json::Value {
+        let mut args = vec!["-q", "--config", s(&cfg), "eval"];
+        for p in policies {
+            args.extend(["--policy", p]);
+        }
+        args.extend(["--offsets", "0", "--trials", "2", "--batch", "2", "--json"]);
+        args.extend(extra);
+        serde_json::from_str(&ok(&watchlearn(&args))).unwrap()
+    };
+    let cells = eval_at_0(&[s(&run), &blind, "oracle"], &["--out", s(&table)]);
     let cells = cells.as_array().unwrap();
     assert_eq!(cells.len(), 3);
     // The oracle (the demonstrator itself) succeeds; every cell has its interval.
@@ -105,22 +94,7 @@ fn bc_trains_resumes_and_is_evaluated_against_its_floor_and_the_oracle() {
     );
     // An ensemble of a policy with itself acts as that policy: the same cell, exactly.
     let twice = format!("ensemble:{},{}", s(&run), s(&run));
-    let stdout = ok(&watchlearn(&[
-        "-q",
-        "--config",
-        s(&cfg),
-        "eval",
-        "--policy",
-        &twice,
-        "--offsets",
-        "0",
-        "--trials",
-        "2",
-        "--batch",
-        "2",
-        "--json",
-    ]));
-    let ensemble: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let ensemble = eval_at_0(&[&twice], &[]);
     assert_eq!(ensemble[0]["controller"], "BC ensemble of 2");
     for field in ["successes", "distinct_episodes", "mean_steps_to_success"] {
         assert_eq!(

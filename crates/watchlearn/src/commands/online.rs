@@ -152,6 +152,22 @@ fn load_demo_sequences(
         if steps == 0 {
             bail!("{}: no actions", path.display());
         }
+        if actions.iter().any(|a| a.len() != bounds.len()) {
+            bail!(
+                "{}: actions must have {} components",
+                path.display(),
+                bounds.len()
+            );
+        }
+        let scaled: Vec<Vec<f64>> = actions[..steps]
+            .iter()
+            .map(|a| {
+                a.iter()
+                    .zip(bounds)
+                    .map(|(x, b)| (x / b).clamp(-1.0, 1.0))
+                    .collect()
+            })
+            .collect();
         for &stream in run.images.streams() {
             let mut frames = Vec::with_capacity(steps + 1);
             let mut size = 0;
@@ -195,24 +211,9 @@ fn load_demo_sequences(
                 ),
                 Some(_) => {}
             }
-            if actions.iter().any(|a| a.len() != bounds.len()) {
-                bail!(
-                    "{}: actions must have {} components",
-                    path.display(),
-                    bounds.len()
-                );
-            }
             out.push(DemoSequence {
                 observations: FrameStack::stack_sequence(run.online.frame_stack, &frames),
-                actions: actions[..steps]
-                    .iter()
-                    .map(|a| {
-                        a.iter()
-                            .zip(bounds)
-                            .map(|(x, b)| (x / b).clamp(-1.0, 1.0))
-                            .collect()
-                    })
-                    .collect(),
+                actions: scaled.clone(),
             });
         }
     }

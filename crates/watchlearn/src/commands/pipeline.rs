@@ -744,8 +744,7 @@ fn run_task(
     )?;
     let eval_dir = dirs.join("eval");
     let mut policies = vec![format!("blind:{}", bc_runs[0].1.display())];
-    policies.extend(bc_runs.iter().map(|(_, d, _)| d.display().to_string()));
-    policies.extend(ensemble_spec(&bc_runs));
+    policies.extend(bc_policies(&bc_runs));
     // SQIL keeps its best agent once a full success window has been seen; a budget too small
     // for that leaves nothing to evaluate, which the report says.
     let sqil_evaluated = sqil_key.is_some() && sqil_dir.join("best").is_dir();
@@ -834,15 +833,16 @@ pub struct BcChoice {
     pub ensemble: bool,
 }
 
-/// The `--policy` spec of the ensemble of several BC runs (none for one run).
-fn ensemble_spec(runs: &[(u64, PathBuf, String)]) -> Option<String> {
-    (runs.len() > 1).then(|| {
-        let dirs: Vec<String> = runs
-            .iter()
-            .map(|(_, d, _)| d.display().to_string())
-            .collect();
-        format!("ensemble:{}", dirs.join(","))
-    })
+/// The `--policy` specs of each BC run and, for several, of their ensemble (last).
+fn bc_policies(runs: &[(u64, PathBuf, String)]) -> Vec<String> {
+    let mut policies: Vec<String> = runs
+        .iter()
+        .map(|(_, d, _)| d.display().to_string())
+        .collect();
+    if runs.len() > 1 {
+        policies.push(format!("ensemble:{}", policies.join(",")));
+    }
+    policies
 }
 
 /// The folder of BC seed `seed`'s run in a task's folder.
@@ -891,11 +891,7 @@ fn choose_bc(
             super::policy::eval_command(
                 args.env,
                 &EvalRequest {
-                    policies: runs
-                        .iter()
-                        .map(|(_, d, _)| d.display().to_string())
-                        .chain(ensemble_spec(runs))
-                        .collect(),
+                    policies: bc_policies(runs),
                     task: None,
                     offsets_cm: args.offsets_cm.to_vec(),
                     trials: args.trials,
