@@ -80,6 +80,42 @@ pub struct ActionConfig {
     pub wrist_to_grasp_m: Option<f64>,
     /// The track is smoothed before it is differenced ([`crate::smooth`]).
     pub smoother: crate::smooth::SmootherConfig,
+    /// Where each frame's grasp point comes from ([`grasp_track_fused`]).
+    pub fusion: GraspFusionConfig,
+}
+
+/// The `[keypoints.actions.fusion]` config: each frame's grasp point from the wrist's estimate
+/// (the wrist plus the turned wrist→grasp offset) and the fingertips' (their midpoint plus an
+/// offset calibrated on the demonstration), weighted by how well each is seen — across the
+/// camera's view and along its optical axis, where depth at thin fingertips is poor.
+///
+/// Why: the side camera's top edge cuts the placement hand's wrist in about half of the
+/// demonstrations (its true image row < 3 px of 64), and there the wrist detection wanders
+/// while both fingertips stay in view; with the wrist alone, one Table-1 demonstration whose
+/// wrist left the frame moved 1.4 cm instead of 28.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GraspFusionConfig {
+    /// Fuse both estimates; false: the wrist's alone.
+    pub enabled: bool,
+    /// One frame's error of the wrist's estimate across the view and along the optical axis, m.
+    pub wrist_sigma_m: [f64; 2],
+    /// The same for the fingertips' estimate.
+    pub fingertips_sigma_m: [f64; 2],
+    /// Estimates farther apart than this disagree: the one farther from the previous frame's
+    /// grasp is dropped (the fingertips' in the first frame), m.
+    pub disagreement_m: f64,
+}
+
+impl Default for GraspFusionConfig {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            wrist_sigma_m: [0.01, 0.01],
+            fingertips_sigma_m: [0.007, 0.03],
+            disagreement_m: 0.04,
+        }
+    }
 }
 
 /// How [`grasp_actions`] models the hand.
@@ -369,6 +405,92 @@ pub fn grasp_track(
     })
 }
 
+/// [`grasp_track`] with each frame's grasp point fused from the wrist's and the fingertips'
+/// estimates ([`GraspFusionConfig`]); `measured[t][k]` says whether keypoint k was measured in
+/// frame t (not interpolated by the tracker). The roll is [`grasp_track`]'s. Frames where
+/// neither estimate is measured are interpolated. With fusion off, [`grasp_track`] itself.
+pub fn grasp_track_fused(
+    keypoints_cam: &[[[f64; 3]; 3]],
+    measured: &[[bool; 3]],
+    robot_from_camera: &Matrix3<f64>,
+    model: &GraspModel,
+    fusion: &GraspFusionConfig,
+) -> Option<GraspTrack> {
+    let base = grasp_track(keypoints_cam, robot_from_camera, model)?;
+    if !fusion.enabled || measured.len() != keypoints_cam.len() {
+        return Some(base);
+    }
+    let turn = |theta: f64| match &model.rotation_axis {
+        Some(axis) => Rotation3::from_axis_angle(axis, theta),
+        None => Rotation3::identity(),
+    };
+    let mids: Vec<Vector3<f64>> = keypoints_cam
+        .iter()
+        .map(|k| robot_from_camera * (Vector3::from(k[1]) + Vector3::from(k[2])) / 2.0)
+        .collect();
+    // The fingertips' offset to the grasp, in the first frame's roll, from frames where all
+    // three keypoints were measured.
+    let offsets: Vec<Vector3<f64>> = (0..mids.len())
+        .filter(|&t| measured[t].iter().all(|&m| m))
+        .map(|t| turn(-base.roll[t]) * (base.grasp[t] - mids[t]))
+        .collect();
+    if offsets.is_empty() {
+        return Some(base);
+    }
+    let offset = Vector3::from_fn(|a, _| {
+        median(offsets.iter().map(|o| o[a]).collect()).expect("offsets is not empty")
+    });
+    let optical = (robot_from_camera * Vector3::z()).try_normalize(1e-9)?;
+    let along = optical * optical.transpose();
+    let information = |sigma: [f64; 2]| {
+        (Matrix3::identity() - along) / sigma[0].powi(2) + along / sigma[1].powi(2)
+    };
+    let (wrist_info, tips_info) = (
+        information(fusion.wrist_sigma_m),
+        information(fusion.fingertips_sigma_m),
+    );
+    let mut known: [Vec<(usize, f64)>; 3] = Default::default();
+    let mut previous: Option<Vector3<f64>> = None;
+    for t in 0..mids.len() {
+        let from_wrist = base.grasp[t];
+        let from_tips = mids[t] + turn(base.roll[t]) * offset;
+        let (mut use_wrist, mut use_tips) = (measured[t][0], measured[t][1] && measured[t][2]);
+        if use_wrist && use_tips && (from_wrist - from_tips).norm() > fusion.disagreement_m {
+            match previous {
+                Some(p) if (from_wrist - p).norm() <= (from_tips - p).norm() => use_tips = false,
+                Some(_) => use_wrist = false,
+                None => use_tips = false,
+            }
+        }
+        let mut info = Matrix3::zeros();
+        let mut weighted = Vector3::zeros();
+        if use_wrist {
+            info += wrist_info;
+            weighted += wrist_info * from_wrist;
+        }
+        if use_tips {
+            info += tips_info;
+            weighted += tips_info * from_tips;
+        }
+        if let Some(g) = info.try_inverse().map(|inv| inv * weighted) {
+            for (a, series) in known.iter_mut().enumerate() {
+                series.push((t, g[a]));
+            }
+            previous = Some(g);
+        }
+    }
+    if known[0].is_empty() {
+        return Some(base);
+    }
+    let axes = known.map(|k| fill_by_interpolation(&k, mids.len()));
+    Some(GraspTrack {
+        grasp: (0..mids.len())
+            .map(|t| Vector3::new(axes[0][t], axes[1][t], axes[2][t]))
+            .collect(),
+        ..base
+    })
+}
+
 /// Actions of the grasp ([`grasp_track`]): the grasp point's displacement per step (robot
 /// frame) and, with a rotation axis, the change of the roll about it.
 pub fn grasp_actions(
@@ -480,6 +602,74 @@ mod tests {
                 assert!((x - y).abs() < 1e-9, "step {t}: {a:?} vs {want:?}");
             }
         }
+    }
+
+    #[test]
+    fn fusion_carries_the_grasp_through_frames_whose_wrist_was_lost() {
+        // A hand moving 1 cm per frame along x; in frames 8–15 the wrist detection sat still
+        // 5 cm off (the tracker marked it unmeasured, and filled it from frame 7).
+        let truth = |t: usize| Vector3::new(0.01 * t as f64, 0.0, 0.0);
+        let mut track: Vec<_> = (0..24).map(|t| hand(truth(t), 0.0)).collect();
+        let mut measured = vec![[true; 3]; track.len()];
+        for t in 8..16 {
+            track[t][0] = track[7][0];
+            measured[t][0] = false;
+        }
+        let model = GraspModel {
+            rotation_axis: None,
+            wrist_to_grasp_m: None,
+            start_approach: None,
+        };
+        let camera = Matrix3::identity();
+        let wrist_only = grasp_track(&track, &camera, &model).unwrap();
+        let stuck = wrist_only.grasp[15] - wrist_only.grasp[7];
+        assert!(stuck.norm() < 1e-9, "the wrist's grasp froze: {stuck:?}");
+        let fusion = GraspFusionConfig {
+            enabled: true,
+            ..Default::default()
+        };
+        let fused = grasp_track_fused(&track, &measured, &camera, &model, &fusion).unwrap();
+        for t in 1..track.len() {
+            let step = fused.grasp[t] - fused.grasp[t - 1];
+            assert!(
+                (step - Vector3::new(0.01, 0.0, 0.0)).norm() < 1e-9,
+                "step {t}: {step:?}"
+            );
+        }
+        // Off, it is the wrist's track; measured flags of the wrong length are ignored too.
+        let off = GraspFusionConfig::default();
+        assert_eq!(
+            grasp_track_fused(&track, &measured, &camera, &model, &off),
+            Some(wrist_only.clone())
+        );
+        assert_eq!(
+            grasp_track_fused(&track, &measured[..3], &camera, &model, &fusion),
+            Some(wrist_only)
+        );
+    }
+
+    #[test]
+    fn fusion_drops_a_wrist_that_jumps_away_from_the_fingertips() {
+        // Frame 10's wrist is 8 cm off but still marked measured: the fingertips agree with
+        // the previous frame's grasp, so the wrist is the one dropped.
+        let mut track: Vec<_> = (0..20)
+            .map(|_| hand(Vector3::new(0.4, 0.0, 0.3), 0.0))
+            .collect();
+        track[10][0][2] += 0.08;
+        let measured = vec![[true; 3]; track.len()];
+        let model = GraspModel {
+            rotation_axis: None,
+            wrist_to_grasp_m: None,
+            start_approach: None,
+        };
+        let fusion = GraspFusionConfig {
+            enabled: true,
+            ..Default::default()
+        };
+        let fused =
+            grasp_track_fused(&track, &measured, &Matrix3::identity(), &model, &fusion).unwrap();
+        let jump = (fused.grasp[10] - fused.grasp[9]).norm();
+        assert!(jump < 1e-9, "{jump}");
     }
 
     #[test]

@@ -26,6 +26,11 @@ pub struct TrackConfig {
     pub smoothing: usize,
     /// Rejects stretches where the detector follows something else: off (0) by default.
     pub speed_gate: SpeedGate,
+    /// Detections closer than this to the image's edge, a fraction of its width, count as
+    /// missing: a keypoint outside the frame is still found, pulled inside it (the placement
+    /// hand's wrist above the side camera's top edge was tracked 2–20 px off, within 3 px of
+    /// the edge at 64²). 0 keeps every detection.
+    pub border_margin: f64,
     /// Frames per inference batch.
     pub batch: i64,
     /// How far behind the visible surface each keypoint lies, metres: depth cameras see the
@@ -42,6 +47,7 @@ impl Default for TrackConfig {
             outlier_window: 2,
             smoothing: 0,
             speed_gate: SpeedGate::default(),
+            border_margin: 0.0,
             batch: 16,
             surface_to_keypoint_m: [0.025, 0.009, 0.008],
         }
@@ -178,6 +184,13 @@ pub fn lift_and_filter(
     config: &TrackConfig,
 ) -> Vec<Vec<TrackedKeypoint>> {
     let (w, h) = (intrinsics.width as usize, intrinsics.height as usize);
+    let margin = config.border_margin * w as f64;
+    let inside = |uv: [f64; 2]| {
+        uv[0] >= margin
+            && uv[1] >= margin
+            && uv[0] <= w as f64 - margin
+            && uv[1] <= h as f64 - margin
+    };
     let keypoints = detections.first().map_or(0, Vec::len);
     let mut frames: Vec<Vec<TrackedKeypoint>> = detections
         .iter()
@@ -187,7 +200,7 @@ pub fn lift_and_filter(
                 .enumerate()
                 .map(|(k, &(uv, confidence))| {
                     let behind = config.surface_to_keypoint_m.get(k).copied().unwrap_or(0.0);
-                    let xyz = (confidence >= config.min_confidence)
+                    let xyz = (confidence >= config.min_confidence && inside(uv))
                         .then(|| robust_depth_m(depth, w, h, uv, &config.depth_window))
                         .flatten()
                         .map(|z| lift(intrinsics, uv, z + behind));
@@ -293,6 +306,28 @@ pub fn smooth(series: &[Option<[f64; 3]>], half: usize) -> Vec<Option<[f64; 3]>>
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn detections_at_the_image_edge_count_as_missing_with_a_border_margin() {
+        let k = CameraIntrinsics::d435_square(64);
+        let depth = vec![vec![700u16; 64 * 64]; 3];
+        // Frame 1's keypoint is 1 px from the top edge: an out-of-frame wrist pulled inside.
+        let detections: Vec<Vec<([f64; 2], f64)>> = [[30.5, 3.0], [30.5, 1.0], [30.5, 3.0]]
+            .iter()
+            .map(|&uv| vec![(uv, 0.9)])
+            .collect();
+        let kept = lift_and_filter(&detections, &depth, &k, &TrackConfig::default());
+        assert!(kept.iter().all(|f| f[0].measured));
+        let config = TrackConfig {
+            border_margin: 0.03,
+            ..Default::default()
+        };
+        let gated = lift_and_filter(&detections, &depth, &k, &config);
+        let measured: Vec<bool> = gated.iter().map(|f| f[0].measured).collect();
+        assert_eq!(measured, [true, false, true]);
+        // The gap is filled from its neighbours, not from the edge detection.
+        assert_eq!(gated[1][0].xyz_cam, gated[0][0].xyz_cam);
+    }
 
     #[test]
     fn the_speed_gate_drops_a_detector_that_followed_something_else() {

@@ -4,6 +4,7 @@
 mod common;
 
 use common::{stderr_line, watchlearn};
+use std::path::Path;
 
 #[test]
 fn unavailable_cuda_device_is_a_one_line_error() {
@@ -75,6 +76,28 @@ fn robot_fk_prints_flange_and_hand_poses_and_rejects_bad_files() {
         assert!(err.contains("bad.json") && err.contains(expected), "{err}");
     }
     std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn every_shipped_config_file_parses() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config");
+    let mut files: Vec<_> = ["", "profiles"]
+        .iter()
+        .flat_map(|sub| std::fs::read_dir(root.join(sub)).unwrap())
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .collect();
+    files.sort();
+    assert!(files.len() >= 10, "{files:?}");
+    for file in files {
+        let out = watchlearn(&["--config", file.to_str().unwrap(), "config", "print"]);
+        assert!(
+            out.status.success(),
+            "{}: {}",
+            file.display(),
+            stderr_line(&out)
+        );
+    }
 }
 
 #[test]

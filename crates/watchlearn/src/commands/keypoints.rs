@@ -633,14 +633,20 @@ fn grasp_track(
         }
         keypoints.push(k);
     }
-    watchlearn_keypoints::actions::grasp_track(
+    let measured: Vec<[bool; 3]> = track
+        .iter()
+        .map(|f| std::array::from_fn(|k| f[k].measured))
+        .collect();
+    watchlearn_keypoints::actions::grasp_track_fused(
         &keypoints,
+        &measured,
         robot_from_camera,
         &GraspModel {
             rotation_axis: task.rotation_axis,
             wrist_to_grasp_m: config.wrist_to_grasp_m,
             start_approach: task.start_approach,
         },
+        &config.fusion,
     )
     .context("no frames, or the wrist and fingertips coincide: no grasp to track")
 }
@@ -802,6 +808,24 @@ fn rms(v: &[f64]) -> f64 {
     mean(&v.iter().map(|x| x * x).collect::<Vec<_>>()).sqrt()
 }
 
+/// The pairs minus their means (truth and tracked each).
+fn centred(pairs: &[(f64, f64)]) -> Vec<(f64, f64)> {
+    let n = pairs.len().max(1) as f64;
+    let (mt, ms) = pairs
+        .iter()
+        .fold((0.0, 0.0), |(a, b), (t, s)| (a + t / n, b + s / n));
+    pairs.iter().map(|(t, s)| (t - mt, s - ms)).collect()
+}
+
+/// Least-squares slope of tracked on true motion (centred pairs): 1 when the track moves as
+/// far as the keypoint, below 1 when it shrinks the motion.
+fn gain(pairs: &[(f64, f64)]) -> f64 {
+    let (st, tt) = pairs
+        .iter()
+        .fold((0.0, 0.0), |(a, b), (t, s)| (a + t * s, b + t * t));
+    if tt > 0.0 { st / tt } else { f64::NAN }
+}
+
 fn p95(v: &[f64]) -> f64 {
     let mut s = v.to_vec();
     s.sort_by(f64::total_cmp);
@@ -841,8 +865,18 @@ pub fn eval_command(
             k["frames_3d"]
         );
     }
-    let g = &report["grasp_motion_cm"];
     let n = crate::output::numbers;
+    text += "\nmotion gain, tracked on true (1 = no shrinkage): image u / v, camera x / y / z\n";
+    for k in report["keypoints"].as_array().into_iter().flatten() {
+        let g = &k["motion_gain"];
+        text += &format!(
+            "| {} | {} | {} |\n",
+            k["name"].as_str().unwrap_or("?"),
+            n(&g["image_uv"], 2, " / "),
+            n(&g["camera_xyz"], 3, " / ")
+        );
+    }
+    let g = &report["grasp_motion_cm"];
     text += &format!(
         "\nmean total grasp motion (cm, naive frame): true TCP {}, tracked {} (largest per-episode error {}); wrist→grasp {:.2} cm\n",
         n(&g["true_tcp"], 3, " / "),
@@ -865,7 +899,7 @@ pub fn eval_command(
             f(&r["tracked"])
         );
     }
-    text += "\nmean total wrist motion per axis (cm): x / y / z\n";
+    text += "\nmean total hand motion per axis (cm; the actions' method, no rotation): x / y / z\n";
     for label in ["truth", "naive", "calibrated", "levelled"] {
         let v = &report["total_motion_cm"][label];
         text += &format!("| {label} | {} |\n", n(v, 3, " | "));
@@ -889,6 +923,9 @@ pub fn tracking_report(
     let (_vs, model) = load_model(run, runtime.device)?;
     let mut err2d: [Vec<f64>; 3] = Default::default();
     let mut err3d: [Vec<f64>; 3] = Default::default();
+    // Per keypoint: image u, v and camera x, y, z, as (truth, tracked) pairs centred on each
+    // episode's mean, for the gain of the tracked motion against the true one.
+    let mut gain_pairs: [[Vec<(f64, f64)>; 5]; 3] = Default::default();
     let mut motion: Vec<Motion> = Vec::new();
     let mut grasp_motion: Vec<([f64; 3], [f64; 3])> = Vec::new();
     let mut wrist_to_grasp: Vec<f64> = Vec::new();
@@ -901,6 +938,7 @@ pub fn tracking_report(
         let meta = episode.meta.camera(camera).expect("checked while tracking");
         let dt = 1.0 / episode.meta.fps;
         let world_from_cam = meta.camera_to_world.to_isometry();
+        let mut episode_pairs: [[Vec<(f64, f64)>; 5]; 3] = Default::default();
         for (frame, record) in track.iter().zip(&episode.frames) {
             let (Some(gt2d), Some(gtw)) =
                 (record.keypoints_2d.get(camera), &record.keypoints_world)
@@ -920,8 +958,20 @@ pub fn tracking_report(
                         let truth =
                             world_from_cam.inverse_transform_point(&nalgebra::Point3::from(gtw[k]));
                         err3d[k].push((nalgebra::Point3::from(p) - truth).norm() * 100.0);
+                        let (image, camera) = episode_pairs[k].split_at_mut(2);
+                        for (a, pairs) in image.iter_mut().enumerate() {
+                            pairs.push((gt2d[k].uv[a], frame[k].uv[a]));
+                        }
+                        for (a, pairs) in camera.iter_mut().enumerate() {
+                            pairs.push((truth[a], p[a]));
+                        }
                     }
                 }
+            }
+        }
+        for (all, episode) in gain_pairs.iter_mut().zip(episode_pairs) {
+            for (all, pairs) in all.iter_mut().zip(episode) {
+                all.extend(centred(&pairs));
             }
         }
         let (Some(first), Some(last)) = (episode.frames.first(), episode.frames.last()) else {
@@ -935,15 +985,13 @@ pub fn tracking_report(
             let truth: [f64; 3] = std::array::from_fn(|i| (b[i] - a[i]) * 100.0);
             let total = |mode| -> anyhow::Result<[f64; 3]> {
                 let rotation = robot_from_camera(&episode, meta, mode)?;
-                let wrist = watchlearn_keypoints::actions::ActionConfig {
-                    method: watchlearn_keypoints::actions::ActionMethod::Wrist,
-                    ..config.actions
-                };
+                // The hand's motion as the actions see it (the configured method), without
+                // a rotation: Table 1's hand only translates.
                 let no_rotation = TaskGeometry {
                     rotation_axis: None,
                     start_approach: None,
                 };
-                let acts = tracked_actions(&track, &rotation, no_rotation, &wrist, dt)?;
+                let acts = tracked_actions(&track, &rotation, no_rotation, &config.actions, dt)?;
                 Ok(std::array::from_fn(|i| {
                     acts.iter().map(|x| x[i]).sum::<f64>() * 100.0
                 }))
@@ -1009,6 +1057,10 @@ pub fn tracking_report(
             "name": n, "error_2d_px_mean": mean(&err2d[k]), "error_2d_px_p95": p95(&err2d[k]),
             "error_3d_cm_mean": mean(&err3d[k]), "error_3d_cm_p95": p95(&err3d[k]),
             "frames_2d": err2d[k].len(), "frames_3d": err3d[k].len(),
+            "motion_gain": {
+                "image_uv": [gain(&gain_pairs[k][0]), gain(&gain_pairs[k][1])],
+                "camera_xyz": [gain(&gain_pairs[k][2]), gain(&gain_pairs[k][3]), gain(&gain_pairs[k][4])],
+            },
         })).collect::<Vec<_>>(),
         "total_motion_cm": {"truth": truth, "naive": naive, "calibrated": calibrated, "levelled": levelled},
         "grasp_motion_cm": {

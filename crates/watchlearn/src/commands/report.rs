@@ -367,10 +367,11 @@ impl Report {
             let mut row = vec!["paper (Table 1, 20 demos)".to_string()];
             row.extend(PAPER_TABLE1.iter().map(|v| format!("{v:.3}")));
             rows.push(row);
-            blocks.push(Block::Heading(3, "Table 1: wrist motion recovered".into()));
+            blocks.push(Block::Heading(3, "Table 1: hand motion recovered".into()));
             blocks.push(Block::Text(format!(
                 "The human moves the held object by (20, 20, 0) cm, camera set up by eye; {} \
-                 demonstrations; mean total wrist motion from the tracked keypoints, cm:",
+                 demonstrations; mean total motion of the hand (the grasp the actions track) from the \
+                 tracked keypoints, cm:",
                 table1["episodes"]
             )));
             blocks.push(Block::Table(
