@@ -132,6 +132,16 @@ pub struct GraspModel {
     pub start_approach: Option<Unit<Vector3<f64>>>,
 }
 
+impl GraspModel {
+    /// The hand's rotation by `theta` about the task's axis (none without an axis).
+    fn turn(&self, theta: f64) -> Rotation3<f64> {
+        match &self.rotation_axis {
+            Some(axis) => Rotation3::from_axis_angle(axis, theta),
+            None => Rotation3::identity(),
+        }
+    }
+}
+
 /// The hand's motion recovered from a demonstration, robot frame (axes; the origin is the
 /// camera's, which differences do not see).
 #[derive(Debug, Clone, PartialEq)]
@@ -373,10 +383,7 @@ pub fn grasp_track(
         }
         None => vec![0.0; frames.len()],
     };
-    let turn = |theta: f64| match &model.rotation_axis {
-        Some(axis) => Rotation3::from_axis_angle(axis, theta),
-        None => Rotation3::identity(),
-    };
+    let turn = |theta: f64| model.turn(theta);
     // The wrist→grasp direction, turned back to the first frame's roll and averaged over the
     // demonstration: the fingertips' depth errors are large at thin fingers, the mean of many
     // frames is not.
@@ -420,10 +427,7 @@ pub fn grasp_track_fused(
     if !fusion.enabled || measured.len() != keypoints_cam.len() {
         return Some(base);
     }
-    let turn = |theta: f64| match &model.rotation_axis {
-        Some(axis) => Rotation3::from_axis_angle(axis, theta),
-        None => Rotation3::identity(),
-    };
+    let turn = |theta: f64| model.turn(theta);
     let mids: Vec<Vector3<f64>> = keypoints_cam
         .iter()
         .map(|k| robot_from_camera * (Vector3::from(k[1]) + Vector3::from(k[2])) / 2.0)
