@@ -416,6 +416,10 @@ pub fn grasp_track(
 /// estimates ([`GraspFusionConfig`]); `measured[t][k]` says whether keypoint k was measured in
 /// frame t (not interpolated by the tracker). The roll is [`grasp_track`]'s. Frames where
 /// neither estimate is measured are interpolated. With fusion off, [`grasp_track`] itself.
+///
+/// # Panics
+/// If `measured` and `keypoints_cam` differ in length: both come from the same track, so a
+/// mismatch is the caller's bug, not bad input.
 pub fn grasp_track_fused(
     keypoints_cam: &[[[f64; 3]; 3]],
     measured: &[[bool; 3]],
@@ -423,8 +427,13 @@ pub fn grasp_track_fused(
     model: &GraspModel,
     fusion: &GraspFusionConfig,
 ) -> Option<GraspTrack> {
+    assert_eq!(
+        measured.len(),
+        keypoints_cam.len(),
+        "one measured flag per tracked frame"
+    );
     let base = grasp_track(keypoints_cam, robot_from_camera, model)?;
-    if !fusion.enabled || measured.len() != keypoints_cam.len() {
+    if !fusion.enabled {
         return Some(base);
     }
     let turn = |theta: f64| model.turn(theta);
@@ -640,16 +649,17 @@ mod tests {
                 "step {t}: {step:?}"
             );
         }
-        // Off, it is the wrist's track; measured flags of the wrong length are ignored too.
+        // Off, it is the wrist's track.
         let off = GraspFusionConfig::default();
         assert_eq!(
             grasp_track_fused(&track, &measured, &camera, &model, &off),
-            Some(wrist_only.clone())
-        );
-        assert_eq!(
-            grasp_track_fused(&track, &measured[..3], &camera, &model, &fusion),
             Some(wrist_only)
         );
+        // Flags of the wrong length are a caller's bug, never silently the wrist's track.
+        let short = std::panic::catch_unwind(|| {
+            grasp_track_fused(&track, &measured[..3], &camera, &model, &fusion)
+        });
+        assert!(short.is_err(), "mismatched flags must panic");
     }
 
     #[test]

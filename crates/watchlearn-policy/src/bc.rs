@@ -145,6 +145,74 @@ impl BcPolicy {
     }
 }
 
+/// Why a backbone's weights cannot initialise BC's encoders.
+#[derive(Debug, thiserror::Error)]
+pub enum EncoderInitError {
+    #[error(
+        "the backbone has no `features.*` weights (expected an EfficientNet, torchvision names)"
+    )]
+    NoBackbone,
+    #[error(
+        "encoder weight `{0}` has no counterpart `{1}` in the backbone (another EfficientNet variant?)"
+    )]
+    Missing(String, String),
+    #[error(
+        "`{name}`: backbone shape {from:?}, encoder shape {to:?} (another EfficientNet variant?)"
+    )]
+    Shape {
+        name: String,
+        from: Vec<i64>,
+        to: Vec<i64>,
+    },
+}
+
+/// Copies a trained EfficientNet backbone (`features.*`, as the keypoint model and torchvision
+/// name it; batch-norm statistics included) into every view's encoder of a BC policy built on
+/// `vs`, leaving the head at its random initialisation. Every encoder weight must be covered,
+/// so that a variant mismatch is an error and not a half-initialised network. Returns the
+/// number of tensors copied. Why: the keypoint model has learnt to find the hand in these
+/// cameras' images, the feature BC's actions depend on, while a random encoder learns it from
+/// BC's few thousand frames, differently for every initialisation.
+pub fn init_encoders_from(
+    vs: &nn::VarStore,
+    backbone: &[(String, Tensor)],
+) -> Result<usize, EncoderInitError> {
+    let source: std::collections::HashMap<&str, &Tensor> = backbone
+        .iter()
+        .filter(|(name, _)| name.starts_with("features."))
+        .map(|(name, t)| (name.as_str(), t))
+        .collect();
+    if source.is_empty() {
+        return Err(EncoderInitError::NoBackbone);
+    }
+    let mut copied = 0;
+    let mut variables: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
+    variables.sort_by(|a, b| a.0.cmp(&b.0));
+    tch::no_grad(|| {
+        for (name, mut target) in variables {
+            let Some(rest) = name.strip_prefix("encoder") else {
+                continue;
+            };
+            let Some((_, inner)) = rest.split_once('.') else {
+                continue;
+            };
+            let from = source
+                .get(inner)
+                .ok_or_else(|| EncoderInitError::Missing(name.clone(), inner.to_string()))?;
+            if from.size() != target.size() {
+                return Err(EncoderInitError::Shape {
+                    name,
+                    from: from.size(),
+                    to: target.size(),
+                });
+            }
+            target.copy_(&from.to_device(target.device()).to_kind(target.kind()));
+            copied += 1;
+        }
+        Ok(copied)
+    })
+}
+
 /// Re-estimates batch norm's running statistics for the current weights ("precise BN", Wu &
 /// Johnson 2021): `passes` passes over `data` in random minibatches, training-mode forward
 /// without gradients. The running averages kept during training mix statistics of many past
@@ -300,6 +368,53 @@ mod tests {
             mean_error < 0.1,
             "mean action error {mean_error} of the range"
         );
+    }
+
+    #[test]
+    fn encoders_start_from_the_backbone_and_a_variant_mismatch_is_an_error() {
+        tch::manual_seed(1);
+        let source = nn::VarStore::new(Device::Cpu);
+        let _backbone = EfficientNet::new(&source.root(), EfficientNetVariant::Small);
+        // Batch-norm statistics too: a trained backbone's are not the initial 0 / 1.
+        for (name, mut t) in source.variables() {
+            if name.ends_with("running_mean") {
+                tch::no_grad(|| {
+                    let _ = t.fill_(0.25);
+                });
+            }
+        }
+        let tensors: Vec<(String, Tensor)> = source.variables().into_iter().collect();
+        let vs = nn::VarStore::new(Device::Cpu);
+        let _policy = BcPolicy::new(&vs.root(), BcConfig::default(), 2, 3);
+        let head_before = vs.variables()["head.out.weight"].copy();
+        let copied = init_encoders_from(&vs, &tensors).unwrap();
+        assert_eq!(
+            copied,
+            2 * tensors.len(),
+            "every backbone tensor, once per view"
+        );
+        let encoders = vs.variables();
+        for (name, t) in &tensors {
+            for view in 0..2 {
+                let e = &encoders[&format!("encoder{view}.{name}")];
+                assert!(e.equal(t), "encoder{view}.{name} differs from the backbone");
+            }
+        }
+        assert!(
+            encoders["head.out.weight"].equal(&head_before),
+            "head untouched"
+        );
+        let other = nn::VarStore::new(Device::Cpu);
+        let _b0 = EfficientNet::new(&other.root(), EfficientNetVariant::B0);
+        let b0: Vec<(String, Tensor)> = other.variables().into_iter().collect();
+        assert!(
+            init_encoders_from(&vs, &b0).is_err(),
+            "B0 into Small must fail"
+        );
+        assert!(matches!(
+            init_encoders_from(&vs, &[]),
+            Err(EncoderInitError::NoBackbone)
+        ));
     }
 
     #[test]

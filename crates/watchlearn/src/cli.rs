@@ -572,6 +572,10 @@ pub enum BcAction {
         /// Epochs in all (overrides [bc] epochs).
         #[arg(long)]
         epochs: Option<usize>,
+        /// Start every view's encoder from this `keypoints train` run's backbone (same
+        /// EfficientNet variant as [bc] backbone) instead of a random initialisation.
+        #[arg(long, value_name = "KEYPOINT_RUN")]
+        encoder_init: Option<PathBuf>,
         #[arg(long)]
         resume: bool,
     },

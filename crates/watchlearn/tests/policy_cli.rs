@@ -62,6 +62,46 @@ fn bc_trains_resumes_and_is_evaluated_against_its_floor_and_the_oracle() {
     assert_eq!(meta["epochs_done"], 2);
     assert_eq!(meta["cameras"], serde_json::json!(["side", "front"]));
     assert_eq!(meta["normaliser"]["min"].as_array().unwrap().len(), 3);
+    // Encoders from the shipped keypoint module's backbone (conv weights do not depend on the
+    // image size, so its 64² backbone starts a 32² policy); a folder that is not a keypoint
+    // run is refused with a line naming what it lacks.
+    let module =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/keypoints-small-64");
+    let from_module = r.join("run-from-module");
+    let init = |out: &std::path::Path, from: &std::path::Path| {
+        watchlearn(&[
+            "-q",
+            "--config",
+            s(&cfg),
+            "bc",
+            "train",
+            "--demos",
+            s(&demos),
+            "--out",
+            s(out),
+            "--epochs",
+            "1",
+            "--encoder-init",
+            s(from),
+        ])
+    };
+    ok(&init(&from_module, &module));
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(from_module.join("policy.json")).unwrap())
+            .unwrap();
+    assert!(
+        meta["encoder_init"]
+            .as_str()
+            .unwrap()
+            .ends_with("keypoints-small-64"),
+        "{meta}"
+    );
+    let err = stderr_line(&init(&r.join("run-from-demos"), &demos));
+    assert!(err.contains("state.json"), "{err}");
+    assert!(
+        !r.join("run-from-demos").exists(),
+        "no output from a refused start"
+    );
     let table = r.join("table");
     let blind = format!("blind:{}", s(&run));
     // Two trials from the nominal start, as JSON cells.

@@ -151,6 +151,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                     actions,
                     action_camera,
                     epochs,
+                    encoder_init,
                     resume,
                 },
         } => {
@@ -164,6 +165,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 images,
                 actions,
                 action_camera,
+                encoder_init,
                 resume,
             };
             policy::bc_train_command(&bc, &request, &runtime()?, cli.global.quiet)

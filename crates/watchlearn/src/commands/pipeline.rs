@@ -72,6 +72,9 @@ pub struct RunConfig {
     /// The demonstration frames BC learns from: `translated` (the paper's) or
     /// `translated+rgb` (each frame also as recorded, with the same action).
     pub bc_images: ImageSource,
+    /// Where BC's encoders start: `random` (the paper's) or `keypoints`, the backbone of this
+    /// run's keypoint model (needs [keypoints.model] backbone = [bc] backbone).
+    pub bc_encoder_init: BcEncoderInit,
     /// BC initialisations (libtorch seeds of BC's stage), each trained and evaluated; the
     /// report gives each and their mean. With more than one, the policy handed on is the one
     /// with the best success on `validation_trials` validation trials per offset.
@@ -97,6 +100,14 @@ pub struct RunConfig {
     pub gifs: usize,
 }
 
+/// `[run] bc_encoder_init`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BcEncoderInit {
+    Random,
+    Keypoints,
+}
+
 impl Default for RunConfig {
     fn default() -> Self {
         Self {
@@ -119,6 +130,7 @@ impl Default for RunConfig {
             frame_mode: FrameMode::Naive,
             adapt_batch_norm: true,
             bc_images: ImageSource::Translated,
+            bc_encoder_init: BcEncoderInit::Random,
             bc_seeds: vec![0],
             validation_trials: 30,
             sqil_steps: 0,
@@ -635,33 +647,36 @@ fn run_task(
     for &bc_seed in &run.bc_seeds {
         let bc_dir = dirs.join(&bc_dir_name(bc_seed));
         let bc_runtime = with_seed(bc_seed);
-        let key = cache.run(
-            name,
-            &format!("bc-train-seed{bc_seed}"),
-            serde_json::json!({"demos": policy_inputs, "bc": config.bc, "images": run.bc_images,
-                "adapt_to": run.adapt_batch_norm.then_some(&pairs_key), "bc_seed": bc_seed}),
-            |resume| {
-                resumable(&bc_dir, "policy.json", resume, |resume| {
-                    super::policy::bc_train_command(
-                        &config.bc,
-                        &super::policy::BcRequest {
-                            demos: vec![demos_dir.clone()],
-                            out: bc_dir.clone(),
-                            images: run.bc_images,
-                            actions: ActionSource::Keypoints,
-                            action_camera: camera.to_string(),
-                            resume,
-                        },
-                        &bc_runtime,
-                        quiet,
-                    )
-                })?;
-                if run.adapt_batch_norm {
-                    super::policy::adapt_command(&bc_dir, &pairs.join("b/robot"), &bc_runtime)?;
-                }
-                Ok(())
-            },
-        )?;
+        let encoder_init = run.bc_encoder_init == BcEncoderInit::Keypoints;
+        let mut inputs = serde_json::json!({"demos": policy_inputs, "bc": config.bc,
+            "images": run.bc_images, "adapt_to": run.adapt_batch_norm.then_some(&pairs_key),
+            "bc_seed": bc_seed});
+        if encoder_init {
+            // Only when set, so that runs from before this option keep their keys.
+            inputs["encoder_init"] = serde_json::json!(kp_key);
+        }
+        let key = cache.run(name, &format!("bc-train-seed{bc_seed}"), inputs, |resume| {
+            resumable(&bc_dir, "policy.json", resume, |resume| {
+                super::policy::bc_train_command(
+                    &config.bc,
+                    &super::policy::BcRequest {
+                        demos: vec![demos_dir.clone()],
+                        out: bc_dir.clone(),
+                        images: run.bc_images,
+                        actions: ActionSource::Keypoints,
+                        action_camera: camera.to_string(),
+                        encoder_init: encoder_init.then(|| kp_dir.clone()),
+                        resume,
+                    },
+                    &bc_runtime,
+                    quiet,
+                )
+            })?;
+            if run.adapt_batch_norm {
+                super::policy::adapt_command(&bc_dir, &pairs.join("b/robot"), &bc_runtime)?;
+            }
+            Ok(())
+        })?;
         bc_runs.push((bc_seed, bc_dir, key));
     }
     let robot_env = env(config, task, Embodiment::Robot);

@@ -80,6 +80,9 @@ struct PolicyRun {
     /// Unpaired robot images the batch-norm statistics were re-estimated on (`bc adapt`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     adapted_to: Option<PathBuf>,
+    /// The keypoint run whose backbone the encoders started from (`--encoder-init`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    encoder_init: Option<PathBuf>,
 }
 
 /// Demonstrations loaded from episodes.
@@ -230,6 +233,8 @@ pub struct BcRequest {
     pub images: ImageSource,
     pub actions: ActionSource,
     pub action_camera: String,
+    /// A `keypoints train` run whose backbone starts every view's encoder.
+    pub encoder_init: Option<PathBuf>,
     pub resume: bool,
 }
 
@@ -296,6 +301,7 @@ pub fn bc_train_command(
             config: config.clone(),
             epochs_done: 0,
             adapted_to: None,
+            encoder_init: request.encoder_init.clone(),
         },
     };
     let flat: Vec<f64> = rows.iter().flatten().copied().collect();
@@ -312,7 +318,6 @@ pub fn bc_train_command(
             .to_kind(Kind::Float)
             .to_device(runtime.device),
     };
-    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     // Seeded here, not only at start-up: inside `watchlearn run` earlier stages draw from the
     // same generator, and BC's transfer to the robot is sensitive to it (two initialisations
     // on the same data: 100 / 86 / 55 % and 0 / 1 / 2 %), so it must not depend on which
@@ -320,6 +325,12 @@ pub fn bc_train_command(
     tch::manual_seed(runtime.seed as i64 ^ state.epochs_done as i64);
     let mut vs = nn::VarStore::new(runtime.device);
     let policy = BcPolicy::new(&vs.root(), state.config.clone(), state.cameras.len(), dim);
+    if state.epochs_done == 0
+        && let Some(run) = &state.encoder_init
+    {
+        init_encoders_from_keypoints(&vs, run, &state.config)?;
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let mut adam = Adam::new(&vs, state.config.learning_rate);
     if request.resume && state.epochs_done > 0 {
         vs.load(out.join(WEIGHTS))
@@ -382,6 +393,35 @@ pub fn bc_train_command(
             .map_or("-".into(), |l| format!("{l:.5} (normalised actions)")),
         out.display()
     ))
+}
+
+/// Starts a fresh policy's encoders from a keypoint run's backbone (see
+/// `watchlearn_policy::bc::init_encoders_from`).
+fn init_encoders_from_keypoints(
+    vs: &nn::VarStore,
+    run: &Path,
+    config: &BcConfig,
+) -> anyhow::Result<()> {
+    let (_, model) = super::keypoints::load_model(run, tch::Device::Cpu)
+        .with_context(|| format!("BC encoders from {}", run.display()))?;
+    let backbone = model.config.backbone;
+    if backbone != config.backbone {
+        bail!(
+            "BC encoders from {}: its backbone is {backbone:?}, [bc] backbone is {:?}",
+            run.display(),
+            config.backbone
+        );
+    }
+    let checkpoint = run.join("checkpoint.safetensors");
+    let tensors = Tensor::read_safetensors(&checkpoint)
+        .with_context(|| format!("cannot load {}", checkpoint.display()))?;
+    let copied = watchlearn_policy::bc::init_encoders_from(vs, &tensors)
+        .with_context(|| format!("BC encoders from {}", checkpoint.display()))?;
+    tracing::info!(
+        "encoders start from {} ({copied} tensors)",
+        checkpoint.display()
+    );
+    Ok(())
 }
 
 /// `watchlearn bc adapt RUN --images DIR`: AdaBN (Li et al., "Revisiting batch normalization
