@@ -33,7 +33,7 @@ fn bc_trains_resumes_and_is_evaluated_against_its_floor_and_the_oracle() {
     )
     .unwrap();
     let run = r.join("run");
-    let train = |extra: &[&str]| {
+    let train_into = |out: &std::path::Path, extra: &[&str]| {
         let mut args = vec![
             "-q",
             "--config",
@@ -43,11 +43,12 @@ fn bc_trains_resumes_and_is_evaluated_against_its_floor_and_the_oracle() {
             "--demos",
             s(&demos),
             "--out",
-            s(&run),
+            s(out),
         ];
         args.extend_from_slice(extra);
         watchlearn(&args)
     };
+    let train = |extra: &[&str]| train_into(&run, extra);
     let stdout = ok(&train(&["--epochs", "1"]));
     assert!(stdout.contains("trained 1 epochs"), "{stdout}");
     let err = stderr_line(&train(&["--epochs", "2"]));
@@ -69,21 +70,7 @@ fn bc_trains_resumes_and_is_evaluated_against_its_floor_and_the_oracle() {
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/keypoints-small-64");
     let from_module = r.join("run-from-module");
     let init = |out: &std::path::Path, from: &std::path::Path| {
-        watchlearn(&[
-            "-q",
-            "--config",
-            s(&cfg),
-            "bc",
-            "train",
-            "--demos",
-            s(&demos),
-            "--out",
-            s(out),
-            "--epochs",
-            "1",
-            "--encoder-init",
-            s(from),
-        ])
+        train_into(out, &["--epochs", "1", "--encoder-init", s(from)])
     };
     ok(&init(&from_module, &module));
     let meta: serde_json::Value =

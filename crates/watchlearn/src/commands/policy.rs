@@ -402,7 +402,7 @@ fn init_encoders_from_keypoints(
     run: &Path,
     config: &BcConfig,
 ) -> anyhow::Result<()> {
-    let (_, model) = super::keypoints::load_model(run, tch::Device::Cpu)
+    let (keypoint_vars, model) = super::keypoints::load_model(run, tch::Device::Cpu)
         .with_context(|| format!("BC encoders from {}", run.display()))?;
     let backbone = model.config.backbone;
     if backbone != config.backbone {
@@ -412,15 +412,11 @@ fn init_encoders_from_keypoints(
             config.backbone
         );
     }
-    let checkpoint = run.join("checkpoint.safetensors");
-    let tensors = Tensor::read_safetensors(&checkpoint)
-        .with_context(|| format!("cannot load {}", checkpoint.display()))?;
+    // The weights `load_model` has just read, not a second read of the checkpoint.
+    let tensors: Vec<(String, Tensor)> = keypoint_vars.variables().into_iter().collect();
     let copied = watchlearn_policy::bc::init_encoders_from(vs, &tensors)
-        .with_context(|| format!("BC encoders from {}", checkpoint.display()))?;
-    tracing::info!(
-        "encoders start from {} ({copied} tensors)",
-        checkpoint.display()
-    );
+        .with_context(|| format!("BC encoders from {}", run.display()))?;
+    tracing::info!("encoders start from {} ({copied} tensors)", run.display());
     Ok(())
 }
 
