@@ -167,6 +167,33 @@ impl EpisodeMeta {
     pub fn camera(&self, name: &str) -> Option<&CameraMeta> {
         self.cameras.iter().find(|c| c.name == name)
     }
+
+    /// The cameras the policy, the translator and the exports see: all but the full-resolution
+    /// twins (which only the keypoint tracker's refine pass reads).
+    pub fn views(&self) -> impl Iterator<Item = &CameraMeta> {
+        self.cameras
+            .iter()
+            .filter(|c| !is_full_size_camera(&c.name))
+    }
+
+    /// The full-resolution twin of camera `name` (`<name>_full`), if the episode has one.
+    pub fn full_size_camera(&self, name: &str) -> Option<&CameraMeta> {
+        self.camera(&full_size_camera_name(name))
+    }
+}
+
+/// Suffix of a camera's full-resolution twin: the same sensor and pose at a larger image size
+/// (the keypoint tracker's crop-and-refine pass reads it; every other stage uses the camera).
+pub const FULL_SIZE_SUFFIX: &str = "_full";
+
+/// `<name>_full`.
+pub fn full_size_camera_name(name: &str) -> String {
+    format!("{name}{FULL_SIZE_SUFFIX}")
+}
+
+/// Whether `name` is a full-resolution twin.
+pub fn is_full_size_camera(name: &str) -> bool {
+    name.ends_with(FULL_SIZE_SUFFIX)
 }
 
 /// A keypoint as one camera sees it.

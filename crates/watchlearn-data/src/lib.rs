@@ -13,7 +13,7 @@ pub mod labelled;
 pub use coco::{CocoKeypoints, read_coco_keypoints, to_coco_keypoints, write_coco_keypoints};
 pub use episode::{
     CameraMeta, DataError, Episode, EpisodeMeta, EpisodeWriter, FORMAT_NAME, FORMAT_VERSION,
-    FrameRecord, KEYPOINT_NAMES, Keypoint2dRecord, PoseRecord, list_episodes,
-    remove_partial_episodes,
+    FULL_SIZE_SUFFIX, FrameRecord, KEYPOINT_NAMES, Keypoint2dRecord, PoseRecord,
+    full_size_camera_name, is_full_size_camera, list_episodes, remove_partial_episodes,
 };
 pub use labelled::{LabelledImage, LabelledKeypoint, read_labelled_images};

@@ -414,7 +414,7 @@ pub fn export_lerobot(
     };
     let first = Episode::open(first_dir)?;
     let cameras: Vec<String> = if options.cameras.is_empty() {
-        first.meta.cameras.iter().map(|c| c.name.clone()).collect()
+        first.meta.views().map(|c| c.name.clone()).collect()
     } else {
         options.cameras.clone()
     };

@@ -10,6 +10,7 @@ pub mod heatmap;
 pub mod level;
 pub mod lift;
 pub mod model;
+pub mod refine;
 pub mod smooth;
 pub mod track;
 pub mod train;
@@ -25,4 +26,5 @@ pub struct KeypointsConfig {
     pub train: train::TrainConfig,
     pub track: track::TrackConfig,
     pub actions: actions::ActionConfig,
+    pub refine: refine::RefineConfig,
 }

@@ -67,6 +67,18 @@ pub struct CameraConfig {
     pub size: u32,
     pub views: Vec<CameraName>,
     pub jitter: CameraJitter,
+    /// Also render every camera at this square size (0 = not): the frame a higher-resolution
+    /// sensor delivers, for the keypoint tracker's crop-and-refine pass. The `size` image stays
+    /// what every other stage sees (the simulator renders it natively rather than by
+    /// downscaling this one, so that policies see the same kind of image on the robot).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub full_size: u32,
+}
+
+// Unset, the key stays out of the serialised config, so configs (and the stage cache keys
+// hashed from them) of runs without it are unchanged.
+fn is_zero(v: &u32) -> bool {
+    *v == 0
 }
 
 impl Default for CameraConfig {
@@ -75,6 +87,7 @@ impl Default for CameraConfig {
             size: 256,
             views: CameraName::ALL.to_vec(),
             jitter: CameraJitter::default(),
+            full_size: 0,
         }
     }
 }
@@ -85,6 +98,10 @@ pub enum CameraConfigError {
     Size(u32),
     #[error("cameras.views is empty: at least one of side, front is needed")]
     NoViews,
+    #[error(
+        "cameras.full_size = {full}: must be 0 (off) or larger than cameras.size = {size}, at most 2048"
+    )]
+    FullSize { full: u32, size: u32 },
     #[error("cameras.jitter: max_tilt_deg and max_offset_m must be in [0, 20] deg and [0, 0.2] m")]
     Jitter,
 }
@@ -96,6 +113,12 @@ impl CameraConfig {
         }
         if self.views.is_empty() {
             return Err(CameraConfigError::NoViews);
+        }
+        if self.full_size != 0 && !(self.size < self.full_size && self.full_size <= 2048) {
+            return Err(CameraConfigError::FullSize {
+                full: self.full_size,
+                size: self.size,
+            });
         }
         let j = &self.jitter;
         if !((0.0..=20.0).contains(&j.max_tilt_deg) && (0.0..=0.2).contains(&j.max_offset_m)) {

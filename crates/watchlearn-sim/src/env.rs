@@ -6,12 +6,12 @@ use nalgebra::{Isometry3, Point3};
 use rand::rngs::{SmallRng, StdRng};
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
-use watchlearn_geometry::DepthNoiseModel;
+use watchlearn_geometry::{CameraIntrinsics, DepthNoiseModel};
 
 use crate::cameras::{CameraConfig, CameraConfigError, CameraName, RigCamera, camera_rig};
 use crate::embodiment::Embodiment;
 use crate::place::TaskConfigError;
-use crate::render::{Frame, Rasterizer, Scene};
+use crate::render::{Camera, Frame, Rasterizer, Scene};
 use crate::scene::{SceneStyle, compose, labels, paint_background};
 use crate::task::{ActionError, Task, TaskKind, TaskState, TasksConfig};
 
@@ -79,6 +79,8 @@ pub struct CameraView {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Obs {
     pub views: Vec<CameraView>,
+    /// The same cameras at `cameras.full_size` (empty when that is 0), in `views`' order.
+    pub full_views: Vec<CameraView>,
     /// TCP x, y, z (m), gripper rotation θ (rad), finger half-opening (m), held (0/1).
     pub proprio: [f64; 6],
     pub state: TaskState,
@@ -105,6 +107,10 @@ const VISIBILITY_MARGIN_M: f64 = 0.03;
 /// apart from the task's own stream so that rendering options never change the physics.
 const RENDER_STREAM: u64 = 0x9e37_79b9_7f4a_7c15;
 
+/// Seed stream of the full-size twins' depth noise: apart from `RENDER_STREAM`'s draws, which
+/// stay those of a run without twins.
+const FULL_SIZE_NOISE_STREAM: u64 = 0x5851_f42d_4c95_7f2d;
+
 #[derive(Debug)]
 pub struct Env {
     config: EnvConfig,
@@ -118,6 +124,8 @@ pub struct Env {
     /// Per-pixel depth noise draws ~130k numbers per step: a fast generator (xoshiro), seeded
     /// from the episode's stream, so noise stays reproducible per seed.
     noise_rng: SmallRng,
+    /// The full-size twins' depth noise (`cameras.full_size`).
+    full_noise_rng: SmallRng,
     seed: u64,
 }
 
@@ -135,6 +143,7 @@ impl Env {
             frame: Frame::default(),
             rng: StdRng::seed_from_u64(0),
             noise_rng: SmallRng::seed_from_u64(0),
+            full_noise_rng: SmallRng::seed_from_u64(0),
             seed: 0,
             config,
         };
@@ -160,6 +169,7 @@ impl Env {
         };
         self.task.effector_mut().set_appearance(self.style.human);
         self.noise_rng = SmallRng::seed_from_u64(self.rng.random());
+        self.full_noise_rng = SmallRng::seed_from_u64(seed ^ FULL_SIZE_NOISE_STREAM);
         self.seed = seed;
         self.observe()
     }
@@ -204,53 +214,23 @@ impl Env {
         let keypoints_world = effector.keypoints(state.opening);
         let joints = effector.joints();
         let mut views = Vec::with_capacity(self.cameras.len());
-        for rig in &self.cameras {
-            let camera = &rig.camera;
-            self.rasterizer.render(&self.scene, camera, &mut self.frame);
-            paint_background(&mut self.frame, &self.style.background);
-            let (w, h) = (self.frame.width, self.frame.height);
-            let mut depth_mm = vec![0u16; w * h];
-            self.config.depth_noise.apply_into(
-                &self.frame.depth_m,
-                w,
-                &mut depth_mm,
-                &mut self.noise_rng,
-            );
-            let keypoints = keypoints_world.map(|p| {
-                let p_cam = camera.pose.world_to_camera(&p);
-                let Some(uv) = camera.intrinsics.project(&p_cam) else {
-                    return Keypoint2d {
-                        uv: [f64::NAN; 2],
-                        depth_m: p_cam.z,
-                        visible: false,
-                    };
+        let mut full_views = Vec::new();
+        let full_size = self.config.cameras.full_size;
+        // Cameras are small and Copy: iterating a copy lets each render borrow `self` mutably.
+        for rig in self.cameras.clone() {
+            views.push(self.render_view(rig.name, &rig.camera, &keypoints_world, false));
+            if full_size > 0 {
+                let camera = Camera {
+                    intrinsics: CameraIntrinsics::d435_square(full_size),
+                    pose: rig.camera.pose,
                 };
-                let visible = camera.intrinsics.contains(uv) && {
-                    let i = (uv[1] as usize) * w + uv[0] as usize;
-                    let d = f64::from(self.frame.depth_m[i]);
-                    self.frame.labels[i] == labels::EFFECTOR
-                        || d == 0.0
-                        || d > p_cam.z - VISIBILITY_MARGIN_M
-                };
-                Keypoint2d {
-                    uv,
-                    depth_m: p_cam.z,
-                    visible,
-                }
-            });
-            views.push(CameraView {
-                name: rig.name,
-                width: w,
-                height: h,
-                rgb: self.frame.rgb.clone(),
-                depth_mm,
-                labels: self.frame.labels.clone(),
-                keypoints,
-            });
+                full_views.push(self.render_view(rig.name, &camera, &keypoints_world, true));
+            }
         }
         let t = state.tcp.translation.vector;
         Obs {
             views,
+            full_views,
             proprio: [
                 t.x,
                 t.y,
@@ -262,6 +242,60 @@ impl Env {
             state,
             keypoints_world,
             joints,
+        }
+    }
+
+    /// One camera's images and ground-truth keypoints. The full-size twin draws its depth
+    /// noise from its own stream, so turning it on leaves the other frames as they were.
+    fn render_view(
+        &mut self,
+        name: CameraName,
+        camera: &Camera,
+        keypoints_world: &[Point3<f64>; 3],
+        full: bool,
+    ) -> CameraView {
+        self.rasterizer.render(&self.scene, camera, &mut self.frame);
+        paint_background(&mut self.frame, &self.style.background);
+        let (w, h) = (self.frame.width, self.frame.height);
+        let mut depth_mm = vec![0u16; w * h];
+        let noise_rng = if full {
+            &mut self.full_noise_rng
+        } else {
+            &mut self.noise_rng
+        };
+        self.config
+            .depth_noise
+            .apply_into(&self.frame.depth_m, w, &mut depth_mm, noise_rng);
+        let keypoints = keypoints_world.map(|p| {
+            let p_cam = camera.pose.world_to_camera(&p);
+            let Some(uv) = camera.intrinsics.project(&p_cam) else {
+                return Keypoint2d {
+                    uv: [f64::NAN; 2],
+                    depth_m: p_cam.z,
+                    visible: false,
+                };
+            };
+            let visible = camera.intrinsics.contains(uv) && {
+                let i = (uv[1] as usize) * w + uv[0] as usize;
+                let d = f64::from(self.frame.depth_m[i]);
+                self.frame.labels[i] == labels::EFFECTOR
+                    || d == 0.0
+                    || d > p_cam.z - VISIBILITY_MARGIN_M
+            };
+            Keypoint2d {
+                uv,
+                depth_m: p_cam.z,
+                visible,
+            }
+        });
+        CameraView {
+            name,
+            width: w,
+            height: h,
+            rgb: self.frame.rgb.clone(),
+            depth_mm,
+            labels: self.frame.labels.clone(),
+            keypoints,
         }
     }
 

@@ -182,3 +182,49 @@ fn a_wrong_sized_action_is_an_error_naming_the_task() {
         "action has 3 components; task pour expects 4 (dx, dy, dz, dtheta)"
     );
 }
+
+#[test]
+fn full_size_twins_scale_the_keypoints_and_leave_the_other_frames_alone() {
+    for task in TaskKind::ALL {
+        let base = config(task, Embodiment::Human, 64);
+        let mut twin = base.clone();
+        twin.cameras.full_size = 192;
+        let plain = Env::new(base).unwrap().reset(5);
+        let with = Env::new(twin).unwrap().reset(5);
+        assert!(plain.full_views.is_empty());
+        // The camera-size frames, noise included, are those of a run without twins.
+        assert_eq!(plain.views, with.views, "{task:?}");
+        assert_eq!(with.full_views.len(), with.views.len());
+        for (small, full) in with.views.iter().zip(&with.full_views) {
+            assert_eq!((full.name, full.width, full.height), (small.name, 192, 192));
+            for (k, f) in small.keypoints.iter().zip(&full.keypoints) {
+                // Pixel coordinates scale with the image (pixel centres at +0.5 in both).
+                for a in 0..2 {
+                    assert!(
+                        (f.uv[a] - 3.0 * k.uv[a]).abs() < 1e-9,
+                        "{task:?} {k:?} {f:?}"
+                    );
+                }
+                assert!((f.depth_m - k.depth_m).abs() < 1e-12);
+            }
+            let mean = |v: &[u16]| {
+                let valid: Vec<f64> = v
+                    .iter()
+                    .filter(|&&d| d > 0)
+                    .map(|&d| f64::from(d))
+                    .collect();
+                valid.iter().sum::<f64>() / valid.len() as f64
+            };
+            // The same scene at 9× the pixels: the mean valid depth agrees within a few percent.
+            let (m_small, m_full) = (mean(&small.depth_mm), mean(&full.depth_mm));
+            assert!(
+                (m_small - m_full).abs() < 0.05 * m_small,
+                "{m_small} {m_full}"
+            );
+        }
+    }
+    let mut bad = config(TaskKind::Place, Embodiment::Human, 64);
+    bad.cameras.full_size = 64;
+    let err = Env::new(bad).unwrap_err().to_string();
+    assert!(err.contains("cameras.full_size = 64"), "{err}");
+}

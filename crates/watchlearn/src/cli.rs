@@ -707,6 +707,10 @@ pub enum KeypointsAction {
         /// Start the whole model from an earlier `keypoints train` run (fine-tuning).
         #[arg(long, value_name = "RUN")]
         init_model: Option<PathBuf>,
+        /// Train crop-and-refine's second pass: on hand-centred crops of full-resolution
+        /// labelled images ([keypoints.refine] crop_px, jitter_px, crops_per_image).
+        #[arg(long)]
+        refine: bool,
     },
     /// Track keypoints in an episode: writes keypoints_<camera>.jsonl and actions_<camera>.json.
     Track {
@@ -714,6 +718,10 @@ pub enum KeypointsAction {
         /// A `keypoints train` run directory.
         #[arg(long, value_name = "RUN")]
         model: PathBuf,
+        /// Crop-and-refine: a `keypoints train --refine` run that locates the keypoints again
+        /// in the camera's full-resolution frames (camera <camera>_full).
+        #[arg(long, value_name = "RUN")]
+        refine: Option<PathBuf>,
         #[arg(long, default_value = "front")]
         camera: String,
         /// Camera-to-robot frame: naive (camera as set up by eye), calibrated (extrinsics) or
@@ -728,6 +736,9 @@ pub enum KeypointsAction {
         episodes: PathBuf,
         #[arg(long, value_name = "RUN")]
         model: PathBuf,
+        /// Crop-and-refine's second pass (see `keypoints track --refine`).
+        #[arg(long, value_name = "RUN")]
+        refine: Option<PathBuf>,
         #[arg(long, default_value = "front")]
         camera: String,
         #[arg(long)]

@@ -3,6 +3,7 @@
 
 mod common;
 
+use std::path::Path;
 use std::process::Output;
 
 use common::{ok, s, stderr_line, watchlearn};
@@ -329,4 +330,161 @@ fn keypoint_training_checkpoints_every_epoch_and_resumes() {
         s(&root.path().join("run2")),
     ]));
     assert!(err.ends_with("none: no such directory"), "{err}");
+}
+
+#[test]
+fn crop_and_refine_tracks_in_the_full_resolution_twin() {
+    let root = tempfile::tempdir().unwrap();
+    let cfg = root.path().join("refine.toml");
+    // 32² cameras with 64² twins; an untrained model is weak, so accept every detection.
+    std::fs::write(
+        &cfg,
+        "[cameras]\nfull_size = 64\n\n[keypoints.refine]\nfull_size = 64\ncrop_px = 32\n\
+         crops_per_image = 2\n\n[keypoints.track]\nmin_confidence = 0.0\nmax_deviation_m = 10.0\n",
+    )
+    .unwrap();
+    let run = |args: &[&str]| {
+        let mut all = vec!["-q", "--threads", "2", "--config", s(&cfg)];
+        all.extend_from_slice(args);
+        watchlearn(&all)
+    };
+    let (coarse_images, full_images) = (root.path().join("i32"), root.path().join("i64"));
+    for (dir, size) in [(&coarse_images, "32"), (&full_images, "64")] {
+        // Without the config: its 64² twins are no larger than 64² images.
+        ok(&watchlearn(&[
+            "-q",
+            "sim",
+            "images",
+            "--task",
+            "place",
+            "--count",
+            "4",
+            "--size",
+            size,
+            "--out",
+            s(dir),
+        ]));
+    }
+    let (coarse, refine) = (root.path().join("coarse"), root.path().join("refine"));
+    let train = |data: &Path, out: &Path, extra: &[&str]| {
+        let mut args = vec![
+            "keypoints",
+            "train",
+            "--data",
+            s(data),
+            "--out",
+            s(out),
+            "--backbone",
+            "small",
+            "--epochs",
+            "1",
+        ];
+        args.extend_from_slice(extra);
+        run(&args)
+    };
+    ok(&train(&coarse_images, &coarse, &[]));
+    ok(&train(
+        &full_images,
+        &refine,
+        &["--refine", "--init-model", s(&coarse)],
+    ));
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(refine.join("state.json")).unwrap()).unwrap();
+    assert_eq!(
+        state["refine"],
+        serde_json::json!({"crop_px": 32, "frame_size": [64, 64]}),
+        "{state}"
+    );
+    assert_eq!(state["image_size"], serde_json::json!([32, 32]));
+    // Demonstrations with full-resolution twins of both cameras.
+    let demos = root.path().join("demos");
+    ok(&run(&[
+        "demos",
+        "record",
+        "--task",
+        "place",
+        "--episodes",
+        "1",
+        "--size",
+        "32",
+        "--out",
+        s(&demos),
+    ]));
+    let episode = demos.join("episode_0000");
+    let meta = Episode::open(&episode).unwrap().meta;
+    let twin = meta
+        .camera("front_full")
+        .expect("a twin of the front camera");
+    assert_eq!(
+        (twin.intrinsics.width, twin.intrinsics.fx),
+        (64, 2.0 * meta.camera("front").unwrap().intrinsics.fx)
+    );
+    // The twins are not more labelled images of the camera's scale: training on the episode
+    // sees only its 32² frames.
+    ok(&train(&demos, &root.path().join("coarse-demos"), &[]));
+    let stdout = ok(&run(&[
+        "keypoints",
+        "track",
+        s(&episode),
+        "--model",
+        s(&coarse),
+        "--refine",
+        s(&refine),
+        "--camera",
+        "front",
+    ]));
+    assert!(stdout.contains("tracked"), "{stdout}");
+    let frames = Episode::open(&episode).unwrap().len();
+    let tracked = std::fs::read_to_string(episode.join("keypoints_front.jsonl")).unwrap();
+    assert_eq!(tracked.lines().count(), frames);
+    // Coordinates come back in the camera's own pixels.
+    for line in tracked.lines() {
+        let frame: serde_json::Value = serde_json::from_str(line).unwrap();
+        for kp in frame["keypoints"].as_array().unwrap() {
+            for v in kp["uv"].as_array().unwrap() {
+                let v = v.as_f64().unwrap();
+                assert!((0.0..=32.0).contains(&v), "{kp}");
+            }
+        }
+    }
+    // A coarse run is no refine model, and an episode without twins cannot be refined.
+    let err = one_line_error(&run(&[
+        "keypoints",
+        "track",
+        s(&episode),
+        "--model",
+        s(&coarse),
+        "--refine",
+        s(&coarse),
+    ]));
+    assert!(
+        err.contains("a coarse keypoint model, not a refine model"),
+        "{err}"
+    );
+    let plain = root.path().join("plain");
+    ok(&watchlearn(&[
+        "-q",
+        "demos",
+        "record",
+        "--task",
+        "place",
+        "--episodes",
+        "1",
+        "--size",
+        "32",
+        "--out",
+        s(&plain),
+    ]));
+    let err = one_line_error(&run(&[
+        "keypoints",
+        "track",
+        s(&plain.join("episode_0000")),
+        "--model",
+        s(&coarse),
+        "--refine",
+        s(&refine),
+        "--camera",
+        "front",
+    ]));
+    assert!(err.contains("meta.json: no camera 'front_full'"), "{err}");
 }

@@ -7,7 +7,7 @@ use anyhow::{Context, bail};
 use image::{GrayImage, ImageBuffer, Luma, RgbImage};
 use watchlearn_data::{
     CameraMeta, EpisodeMeta, EpisodeWriter, FORMAT_NAME, FORMAT_VERSION, FrameRecord,
-    Keypoint2dRecord, PoseRecord, list_episodes, remove_partial_episodes,
+    Keypoint2dRecord, PoseRecord, full_size_camera_name, list_episodes, remove_partial_episodes,
 };
 use watchlearn_sim::arm::clamp_action;
 use watchlearn_sim::demonstrator::{
@@ -15,6 +15,7 @@ use watchlearn_sim::demonstrator::{
 };
 use watchlearn_sim::embodiment::{Embodiment, KEYPOINT_NAMES};
 use watchlearn_sim::env::{Env, EnvConfig, Obs};
+use watchlearn_sim::geometry::CameraIntrinsics;
 use watchlearn_sim::scene::labels;
 use watchlearn_sim::task::{Task, TaskKind, TasksConfig};
 
@@ -81,7 +82,13 @@ fn frame_record(obs: &Obs, action: Option<Vec<f64>>) -> FrameRecord {
         keypoints_2d: obs
             .views
             .iter()
-            .map(|v| {
+            .map(|v| (v, v.name.name().to_string()))
+            .chain(
+                obs.full_views
+                    .iter()
+                    .map(|v| (v, full_size_camera_name(v.name.name()))),
+            )
+            .map(|(v, name)| {
                 let kps = v
                     .keypoints
                     .iter()
@@ -91,7 +98,7 @@ fn frame_record(obs: &Obs, action: Option<Vec<f64>>) -> FrameRecord {
                         visible: k.visible,
                     })
                     .collect();
-                (v.name.name().to_string(), kps)
+                (name, kps)
             })
             .collect(),
         success: Some(s.success),
@@ -123,9 +130,24 @@ fn episode_meta(
         cameras: env
             .cameras()
             .iter()
-            .map(|rig| CameraMeta {
-                name: rig.name.name().into(),
-                intrinsics: rig.camera.intrinsics,
+            .map(|rig| (rig, rig.name.name().to_string(), rig.camera.intrinsics))
+            .chain(
+                (config.cameras.full_size > 0)
+                    .then(|| {
+                        env.cameras().iter().map(|rig| {
+                            (
+                                rig,
+                                full_size_camera_name(rig.name.name()),
+                                CameraIntrinsics::d435_square(config.cameras.full_size),
+                            )
+                        })
+                    })
+                    .into_iter()
+                    .flatten(),
+            )
+            .map(|(rig, name, intrinsics)| CameraMeta {
+                name,
+                intrinsics,
                 camera_to_world: PoseRecord::from_isometry(&rig.camera.pose.0),
                 depth_scale_m: 0.001,
                 jitter: config
@@ -180,6 +202,11 @@ pub fn record_episode(
         for view in &obs.views {
             let (rgb, depth, labels) = images(view);
             writer.write_images(view.name.name(), &rgb, &depth, Some(&labels))?;
+        }
+        for view in &obs.full_views {
+            let (rgb, depth, labels) = images(view);
+            let name = full_size_camera_name(view.name.name());
+            writer.write_images(&name, &rgb, &depth, Some(&labels))?;
         }
         if obs.state.done || demo.finished() {
             writer.push_frame(frame_record(&obs, None))?;

@@ -8,6 +8,9 @@ use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor, nn};
 use watchlearn_data::read_labelled_images;
+use watchlearn_keypoints::refine::{
+    RefineConfig, RefineSpec, crop_images, crop_origin, detection_centre,
+};
 use watchlearn_keypoints::train::{EpochMetrics, LabelledSet, TrainConfig, split_by_group, train};
 use watchlearn_keypoints::{KeypointModel, KeypointModelConfig, KeypointsConfig};
 use watchlearn_nn::Runtime;
@@ -21,6 +24,9 @@ struct RunState {
     image_size: [i64; 2],
     epochs_done: usize,
     data: Vec<PathBuf>,
+    /// Set for a refine model (crop-and-refine's second pass): what crops it learnt from.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    refine: Option<RefineSpec>,
 }
 
 const CHECKPOINT: &str = "checkpoint.safetensors";
@@ -68,7 +74,9 @@ pub fn labelled_items(dir: &Path) -> anyhow::Result<Vec<watchlearn_data::Labelle
     let mut items = Vec::new();
     for path in episodes {
         let ep = watchlearn_data::Episode::open(&path)?;
-        for camera in &ep.meta.cameras {
+        // A full-resolution twin is another size of the same frames: it is the refine pass's
+        // input, not more labelled images of the camera's scale.
+        for camera in ep.meta.views() {
             for (i, frame) in ep.frames.iter().enumerate().step_by(2) {
                 let Some(kps) = frame.keypoints_2d.get(&camera.name) else {
                     bail!(
@@ -235,6 +243,9 @@ pub struct TrainRequest {
     /// Start from the weights of an earlier `keypoints train` run (a pre-trained module) and
     /// fine-tune; its model config must be the one configured.
     pub init_model: Option<PathBuf>,
+    /// Train a refine model: on hand-centred crops of the (full-resolution) labelled images,
+    /// drawn as this config says.
+    pub refine: Option<RefineConfig>,
 }
 
 /// Loads a pre-trained run's weights into `vs`, refusing a run of another architecture.
@@ -313,12 +324,47 @@ pub fn train_command(
             image_size: [0, 0],
             epochs_done: 0,
             data: request.data.clone(),
+            refine: None,
         }
     };
     // The epoch count may be raised on resume; everything else comes from the run.
     state.train.epochs = config.train.epochs;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    let (data, groups) = load_sets(&state.data, state.model.keypoints)?;
+    let (mut data, mut groups) = load_sets(&state.data, state.model.keypoints)?;
+    if let Some(refine) = &request.refine {
+        refine.validate()?;
+        let full = data.images.size();
+        if full[2] < refine.crop_px || full[3] < refine.crop_px {
+            bail!(
+                "{}: {}×{} images are smaller than the refine crop of {} px",
+                state.data[0].display(),
+                full[3],
+                full[2],
+                refine.crop_px
+            );
+        }
+        let (crops, sources) = watchlearn_keypoints::refine::hand_crops(
+            &data,
+            refine.crop_px,
+            refine.jitter_px,
+            refine.crops_per_image,
+            runtime.seed,
+        );
+        tracing::info!(
+            "refine: {} crops of {} px from {} images of {}×{}",
+            crops.len(),
+            refine.crop_px,
+            data.len(),
+            full[3],
+            full[2]
+        );
+        groups = sources.iter().map(|&i| groups[i].clone()).collect();
+        data = crops;
+        state.refine = Some(RefineSpec {
+            crop_px: refine.crop_px,
+            frame_size: [full[3], full[2]],
+        });
+    }
     let size = data.images.size();
     state.image_size = [size[2], size[3]];
     let (train_idx, test_idx) = split_by_group(&groups, state.train.test_fraction, runtime.seed);
@@ -481,6 +527,37 @@ pub fn load_model(
     run: &Path,
     device: tch::Device,
 ) -> anyhow::Result<(nn::VarStore, KeypointModel)> {
+    let (vs, model, _) = load_run(run, device)?;
+    Ok((vs, model))
+}
+
+/// A refine model (`keypoints train --refine`) and the crops it was trained on.
+pub fn load_refine_model(run: &Path, device: tch::Device) -> anyhow::Result<RefineModel> {
+    let (weights, model, spec) = load_run(run, device)?;
+    let Some(spec) = spec else {
+        bail!(
+            "{}: a coarse keypoint model, not a refine model (train one with `keypoints train --refine`)",
+            run.join(STATE).display()
+        );
+    };
+    Ok(RefineModel {
+        _weights: weights,
+        model,
+        spec,
+    })
+}
+
+/// The second pass of crop-and-refine, loaded.
+pub struct RefineModel {
+    _weights: nn::VarStore,
+    pub model: KeypointModel,
+    pub spec: RefineSpec,
+}
+
+fn load_run(
+    run: &Path,
+    device: tch::Device,
+) -> anyhow::Result<(nn::VarStore, KeypointModel, Option<RefineSpec>)> {
     let state_path = run.join(STATE);
     let text = std::fs::read_to_string(&state_path).with_context(|| {
         format!(
@@ -491,22 +568,26 @@ pub fn load_model(
     let state: RunState = serde_json::from_str(&text)
         .with_context(|| format!("{}: not a keypoint run state", state_path.display()))?;
     let mut vs = nn::VarStore::new(device);
+    let refine = state.refine;
     let model = KeypointModel::new(&vs.root(), state.model);
     let checkpoint = run.join(CHECKPOINT);
     vs.load(&checkpoint)
         .with_context(|| format!("cannot load {}", checkpoint.display()))?;
-    Ok((vs, model))
+    Ok((vs, model, refine))
 }
 
-/// Tracks one camera of an episode.
+/// Tracks one camera of an episode; with `refine`, each frame's keypoints are located again in
+/// a crop of the camera's full-resolution twin (`<camera>_full`) centred on the coarse
+/// detections, depth is read there, and the coordinates are reported in the camera's pixels.
 pub fn track_episode(
-    model: &KeypointModel,
+    models: TrackModels,
     device: tch::Device,
     episode: &watchlearn_data::Episode,
     camera: &str,
     config: &watchlearn_keypoints::track::TrackConfig,
 ) -> anyhow::Result<Vec<Vec<watchlearn_keypoints::track::TrackedKeypoint>>> {
     use watchlearn_keypoints::track::{detect, lift_and_filter, to_frames};
+    let (model, refine) = (models.coarse, models.refine);
     let meta = episode
         .meta
         .camera(camera)
@@ -520,6 +601,10 @@ pub fn track_episode(
             k.height
         );
     }
+    let full = match refine {
+        Some(r) => Some(full_size_twin(episode, camera, r)?),
+        None => None,
+    };
     let mut detections = Vec::with_capacity(episode.len());
     let mut depths = Vec::with_capacity(episode.len());
     let mut start = 0;
@@ -529,13 +614,101 @@ pub fn track_episode(
         for i in start..end {
             let rgb = episode.rgb(camera, i)?;
             batch.push(rgb_tensor(&rgb));
-            depths.push(episode.depth_mm(camera, i)?.into_raw());
         }
         let (uv, conf) = detect(model, &Tensor::stack(&batch, 0).to_device(device));
-        detections.extend(to_frames(&uv, &conf));
+        let coarse = to_frames(&uv, &conf);
+        match (refine, &full) {
+            (Some(r), Some(twin)) => {
+                let scale = f64::from(twin.intrinsics.width) / f64::from(k.width);
+                let frames = (start..end)
+                    .map(|i| episode.rgb(&twin.name, i).map(|rgb| rgb_tensor(&rgb)))
+                    .collect::<Result<Vec<_>, _>>()?;
+                let origins: Vec<[i64; 2]> = coarse
+                    .iter()
+                    .map(|dets| {
+                        let centre = detection_centre(dets, config.min_confidence)
+                            .map_or([-1.0, -1.0], |c| [c[0] * scale, c[1] * scale]);
+                        crop_origin(
+                            centre,
+                            r.spec.crop_px,
+                            i64::from(twin.intrinsics.width),
+                            i64::from(twin.intrinsics.height),
+                        )
+                    })
+                    .collect();
+                let crops = crop_images(&Tensor::stack(&frames, 0), &origins, r.spec.crop_px);
+                let (uv, conf) = detect(&r.model, &crops.to_device(device));
+                for ((refined, origin), dets) in
+                    to_frames(&uv, &conf).into_iter().zip(&origins).zip(&coarse)
+                {
+                    // A frame where the coarse pass found nothing has no crop to trust.
+                    let found = detection_centre(dets, config.min_confidence).is_some();
+                    detections.push(
+                        refined
+                            .into_iter()
+                            .map(|(uv, c)| {
+                                let uv = [uv[0] + origin[0] as f64, uv[1] + origin[1] as f64];
+                                (uv, if found { c } else { 0.0 })
+                            })
+                            .collect::<Vec<_>>(),
+                    );
+                }
+                for i in start..end {
+                    depths.push(episode.depth_mm(&twin.name, i)?.into_raw());
+                }
+            }
+            _ => {
+                detections.extend(coarse);
+                for i in start..end {
+                    depths.push(episode.depth_mm(camera, i)?.into_raw());
+                }
+            }
+        }
         start = end;
     }
-    Ok(lift_and_filter(&detections, &depths, &k, config))
+    let Some(twin) = full else {
+        return Ok(lift_and_filter(&detections, &depths, &k, config));
+    };
+    // Lifted at the twin's resolution (same pose, so the same camera frame), then reported in
+    // the camera's pixels like a coarse track.
+    let scale = f64::from(twin.intrinsics.width) / f64::from(k.width);
+    let mut track = lift_and_filter(&detections, &depths, &twin.intrinsics, config);
+    for frame in &mut track {
+        for kp in frame {
+            kp.uv = [kp.uv[0] / scale, kp.uv[1] / scale];
+        }
+    }
+    Ok(track)
+}
+
+/// The full-resolution twin of `camera` that `refine` was trained for.
+fn full_size_twin(
+    episode: &watchlearn_data::Episode,
+    camera: &str,
+    refine: &RefineModel,
+) -> anyhow::Result<watchlearn_data::CameraMeta> {
+    let name = watchlearn_data::full_size_camera_name(camera);
+    let twin = episode.meta.camera(&name).with_context(|| {
+        format!(
+            "{}: no camera '{name}' (crop-and-refine needs the full-resolution frames; record with [env.cameras] full_size)",
+            episode.dir.join("meta.json").display()
+        )
+    })?;
+    let size = [
+        i64::from(twin.intrinsics.width),
+        i64::from(twin.intrinsics.height),
+    ];
+    if size != refine.spec.frame_size {
+        bail!(
+            "{}: camera '{name}' is {}×{}, but the refine model learnt from {}×{} frames",
+            episode.dir.join("meta.json").display(),
+            size[0],
+            size[1],
+            refine.spec.frame_size[0],
+            refine.spec.frame_size[1]
+        );
+    }
+    Ok(twin.clone())
 }
 
 /// What the grasp actions take from an episode's task: its rotation axis (for an episode
@@ -730,26 +903,41 @@ fn plot_trajectory(
 pub fn track_command(
     episode_dir: &Path,
     run: &Path,
+    refine: Option<&Path>,
     camera: &str,
     mode: FrameMode,
     config: &KeypointsConfig,
     runtime: &Runtime,
 ) -> anyhow::Result<()> {
     let (_vs, model) = load_model(run, runtime.device)?;
-    track_and_write(episode_dir, &model, camera, mode, config, runtime)
+    let refine = refine
+        .map(|r| load_refine_model(r, runtime.device))
+        .transpose()?;
+    let models = TrackModels {
+        coarse: &model,
+        refine: refine.as_ref(),
+    };
+    track_and_write(episode_dir, models, camera, mode, config, runtime)
+}
+
+/// The models a track runs: the coarse one and, for crop-and-refine, the second pass.
+#[derive(Clone, Copy)]
+pub struct TrackModels<'a> {
+    pub coarse: &'a KeypointModel,
+    pub refine: Option<&'a RefineModel>,
 }
 
 /// Tracks one episode with a loaded model and writes what `keypoints track` writes.
 pub fn track_and_write(
     episode_dir: &Path,
-    model: &KeypointModel,
+    models: TrackModels,
     camera: &str,
     mode: FrameMode,
     config: &KeypointsConfig,
     runtime: &Runtime,
 ) -> anyhow::Result<()> {
     let episode = watchlearn_data::Episode::open(episode_dir)?;
-    let track = track_episode(model, runtime.device, &episode, camera, &config.track)?;
+    let track = track_episode(models, runtime.device, &episode, camera, &config.track)?;
     // Actions first: if they cannot be made, nothing is written.
     let meta = episode.meta.camera(camera).expect("checked while tracking");
     let acts = tracked_actions(
@@ -840,12 +1028,13 @@ fn p95(v: &[f64]) -> f64 {
 pub fn eval_command(
     episodes_dir: &Path,
     run: &Path,
+    refine: Option<&Path>,
     camera: &str,
     config: &KeypointsConfig,
     runtime: &Runtime,
     json: bool,
 ) -> anyhow::Result<()> {
-    let report = tracking_report(episodes_dir, run, camera, config, runtime)?;
+    let report = tracking_report(episodes_dir, run, refine, camera, config, runtime)?;
     if json {
         return crate::output::println(&serde_json::to_string_pretty(&report)?);
     }
@@ -912,6 +1101,7 @@ pub fn eval_command(
 pub fn tracking_report(
     episodes_dir: &Path,
     run: &Path,
+    refine: Option<&Path>,
     camera: &str,
     config: &KeypointsConfig,
     runtime: &Runtime,
@@ -921,6 +1111,13 @@ pub fn tracking_report(
         bail!("{}: no episodes", episodes_dir.display());
     }
     let (_vs, model) = load_model(run, runtime.device)?;
+    let refine = refine
+        .map(|r| load_refine_model(r, runtime.device))
+        .transpose()?;
+    let models = TrackModels {
+        coarse: &model,
+        refine: refine.as_ref(),
+    };
     let mut err2d: [Vec<f64>; 3] = Default::default();
     let mut err3d: [Vec<f64>; 3] = Default::default();
     // Per keypoint: image u, v and camera x, y, z, as (truth, tracked) pairs centred on each
@@ -934,7 +1131,7 @@ pub fn tracking_report(
     let mut step_errors: Vec<([f64; 4], [f64; 4])> = Vec::new();
     for dir in &dirs {
         let episode = watchlearn_data::Episode::open(dir)?;
-        let track = track_episode(&model, runtime.device, &episode, camera, &config.track)?;
+        let track = track_episode(models, runtime.device, &episode, camera, &config.track)?;
         let meta = episode.meta.camera(camera).expect("checked while tracking");
         let dt = 1.0 / episode.meta.fps;
         let world_from_cam = meta.camera_to_world.to_isometry();

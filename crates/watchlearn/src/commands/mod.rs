@@ -89,6 +89,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                     backbone,
                     init_weights,
                     init_model,
+                    refine,
                 },
         } => {
             let mut kp = config.keypoints.clone();
@@ -104,6 +105,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 resume,
                 init_weights,
                 init_model,
+                refine: refine.then(|| kp.refine.clone()),
             };
             keypoints::train_command(&kp, &request, &runtime()?, cli.global.quiet)
         }
@@ -112,12 +114,14 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 KeypointsAction::Track {
                     episode,
                     model,
+                    refine,
                     camera,
                     mode,
                 },
         } => keypoints::track_command(
             &episode,
             &model,
+            refine.as_deref(),
             &camera,
             mode,
             &config.keypoints,
@@ -128,12 +132,14 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 KeypointsAction::Eval {
                     episodes,
                     model,
+                    refine,
                     camera,
                     json,
                 },
         } => keypoints::eval_command(
             &episodes,
             &model,
+            refine.as_deref(),
             &camera,
             &config.keypoints,
             &runtime()?,

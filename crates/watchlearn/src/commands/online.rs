@@ -141,12 +141,7 @@ fn load_demo_sequences(
             .task
             .parse()
             .map_err(|e: String| anyhow::anyhow!("{}: {e}", path.display()))?;
-        let cameras: Vec<String> = episode
-            .meta
-            .cameras
-            .iter()
-            .map(|c| c.name.clone())
-            .collect();
+        let cameras: Vec<String> = episode.meta.views().map(|c| c.name.clone()).collect();
         let actions = episode_actions(&episode, run.actions, &run.action_camera)?;
         let steps = actions.len().min(episode.len().saturating_sub(1));
         if steps == 0 {

@@ -428,8 +428,13 @@ fn run_task(
 
     // 1. The human demonstrations and the data sets the stage models learn from.
     let demos_dir = dirs.join("demos");
+    let refine = &config.keypoints.refine;
     let mut demo_env = human_env(config, task, false);
     demo_env.tasks = demo_env.tasks.with_offset_cm(run.demo_offset_cm);
+    if refine.enabled {
+        refine.validate()?;
+        demo_env.cameras.full_size = refine.full_size;
+    }
     let demos_key = cache.run(
         name,
         "demos",
@@ -470,7 +475,10 @@ fn run_task(
     let table1 = (task == TaskKind::Place && run.table1_demos > 0).then(|| dirs.join("table1"));
     let table1_key = match &table1 {
         Some(dir) => {
-            let env = human_env(config, task, false);
+            let mut env = human_env(config, task, false);
+            if refine.enabled {
+                env.cameras.full_size = refine.full_size;
+            }
             Some(cache.run(
                 name,
                 "table1-demos",
@@ -513,6 +521,7 @@ fn run_task(
                         resume,
                         init_weights: None,
                         init_model: run.keypoint_init.clone(),
+                        refine: None,
                     },
                     runtime,
                     quiet,
@@ -520,17 +529,75 @@ fn run_task(
             })
         },
     )?;
+    // Crop-and-refine's second pass: labelled images of the same scenes at the full
+    // resolution, and a model (started from the coarse one) trained on hand-centred crops.
+    let refine_dir = dirs.join("keypoints-refine");
+    let refine_key = if refine.enabled {
+        let data = dirs.join("keypoint-refine-data");
+        let mut env = kp_env.clone();
+        env.cameras.size = refine.full_size;
+        let data_key = cache.run(
+            name,
+            "keypoint-refine-data",
+            serde_json::json!({"env": env, "human": config.human, "images": refine.images,
+                "seed": seed.keypoint_images}),
+            |_| {
+                fresh_dir(&data)?;
+                super::sim::images(&env, refine.images, seed.keypoint_images, &data, quiet)
+            },
+        )?;
+        Some(cache.run(
+            name,
+            "keypoints-refine-train",
+            serde_json::json!({"data": data_key, "coarse": kp_key, "refine": refine,
+                "seed": runtime.seed}),
+            |resume| {
+                resumable(&refine_dir, "state.json", resume, |resume| {
+                    let keypoints = watchlearn_keypoints::KeypointsConfig {
+                        train: refine.train.clone(),
+                        ..config.keypoints.clone()
+                    };
+                    super::keypoints::train_command(
+                        &keypoints,
+                        &super::keypoints::TrainRequest {
+                            data: vec![data.clone()],
+                            out: refine_dir.clone(),
+                            resume,
+                            init_weights: None,
+                            init_model: Some(kp_dir.clone()),
+                            refine: Some(refine.clone()),
+                        },
+                        runtime,
+                        quiet,
+                    )
+                })
+            },
+        )?)
+    } else {
+        None
+    };
+    let refine_run = refine_key.as_ref().map(|_| refine_dir.as_path());
+    // Keys name the refine model only when there is one, so runs without it keep theirs.
+    let with_refine = |mut key: serde_json::Value| {
+        if let Some(k) = &refine_key {
+            key["refine"] = serde_json::json!(k);
+        }
+        key
+    };
     let camera = run.action_camera.get(task).as_str();
     cache.run(
         name,
         "keypoints-eval",
-        serde_json::json!({"model": kp_key, "demos": demos_key, "table1": table1_key,
+        with_refine(
+            serde_json::json!({"model": kp_key, "demos": demos_key, "table1": table1_key,
             "camera": camera, "track": config.keypoints.track,
             "actions": config.keypoints.actions}),
+        ),
         |_| {
             let report = super::keypoints::tracking_report(
                 &demos_dir,
                 &kp_dir,
+                refine_run,
                 camera,
                 &config.keypoints,
                 runtime,
@@ -540,6 +607,7 @@ fn run_task(
                 let report = super::keypoints::tracking_report(
                     dir,
                     &kp_dir,
+                    refine_run,
                     camera,
                     &config.keypoints,
                     runtime,
@@ -552,15 +620,24 @@ fn run_task(
     let track_key = cache.run(
         name,
         "track",
-        serde_json::json!({"model": kp_key, "demos": demos_key, "camera": camera,
+        with_refine(
+            serde_json::json!({"model": kp_key, "demos": demos_key, "camera": camera,
             "mode": run.frame_mode, "track": config.keypoints.track,
             "actions": config.keypoints.actions}),
+        ),
         |_| {
             let (_weights, model) = super::keypoints::load_model(&kp_dir, runtime.device)?;
+            let refine = refine_run
+                .map(|r| super::keypoints::load_refine_model(r, runtime.device))
+                .transpose()?;
+            let models = super::keypoints::TrackModels {
+                coarse: &model,
+                refine: refine.as_ref(),
+            };
             for episode in watchlearn_data::list_episodes(&demos_dir)? {
                 super::keypoints::track_and_write(
                     &episode,
-                    &model,
+                    models,
                     camera,
                     run.frame_mode,
                     &config.keypoints,

@@ -177,12 +177,7 @@ fn load_demos(
                 task
             );
         }
-        let names: Vec<String> = episode
-            .meta
-            .cameras
-            .iter()
-            .map(|c| c.name.clone())
-            .collect();
+        let names: Vec<String> = episode.meta.views().map(|c| c.name.clone()).collect();
         if cameras.get_or_insert_with(|| names.clone()) != &names {
             bail!(
                 "{}: cameras {names:?} differ from the other episodes'",

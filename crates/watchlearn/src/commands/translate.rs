@@ -727,7 +727,7 @@ pub fn apply_command(
     let mut frames_done = 0;
     for path in &list {
         let episode = watchlearn_data::Episode::open(path)?;
-        for camera in &episode.meta.cameras {
+        for camera in episode.meta.views() {
             let files: Vec<PathBuf> = (0..episode.len())
                 .map(|i| {
                     path.join(&camera.name)
