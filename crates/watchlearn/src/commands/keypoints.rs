@@ -1188,7 +1188,8 @@ pub fn tracking_report(
                     rotation_axis: None,
                     start_approach: None,
                 };
-                let acts = tracked_actions(&track, &rotation, no_rotation, &config.actions, dt)?;
+                let acts = tracked_actions(&track, &rotation, no_rotation, &config.actions, dt)
+                    .with_context(|| format!("{}: camera {camera}", dir.display()))?;
                 Ok(std::array::from_fn(|i| {
                     acts.iter().map(|x| x[i]).sum::<f64>() * 100.0
                 }))
@@ -1205,13 +1206,17 @@ pub fn tracking_report(
         if let (Some(a), Some(b)) = (&first.ee, &last.ee) {
             let geometry = task_geometry(&episode)?;
             let rotation = robot_from_camera(&episode, meta, FrameMode::Naive)?;
-            let acts = tracked_actions(&track, &rotation, geometry, &config.actions, dt)?;
+            let acts = tracked_actions(&track, &rotation, geometry, &config.actions, dt)
+                .with_context(|| format!("{}: camera {camera}", dir.display()))?;
             grasp_motion.push((
                 std::array::from_fn(|i| (b.pos[i] - a.pos[i]) * 100.0),
                 std::array::from_fn(|i| acts.iter().map(|x| x[i]).sum::<f64>() * 100.0),
             ));
             wrist_to_grasp.push(
-                grasp_track(&track, &rotation, geometry, &config.actions)?.wrist_to_grasp_m * 100.0,
+                grasp_track(&track, &rotation, geometry, &config.actions)
+                    .with_context(|| format!("{}: camera {camera}", dir.display()))?
+                    .wrist_to_grasp_m
+                    * 100.0,
             );
             if let (Some(t0), Some(t1)) = (first.theta, last.theta) {
                 let seen: f64 = acts.iter().filter_map(|x| x.get(3)).sum();
