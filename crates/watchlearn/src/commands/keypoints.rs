@@ -909,15 +909,8 @@ pub fn track_command(
     config: &KeypointsConfig,
     runtime: &Runtime,
 ) -> anyhow::Result<()> {
-    let (_vs, model) = load_model(run, runtime.device)?;
-    let refine = refine
-        .map(|r| load_refine_model(r, runtime.device))
-        .transpose()?;
-    let models = TrackModels {
-        coarse: &model,
-        refine: refine.as_ref(),
-    };
-    track_and_write(episode_dir, models, camera, mode, config, runtime)
+    let models = LoadedTrackModels::load(run, refine, runtime.device)?;
+    track_and_write(episode_dir, models.get(), camera, mode, config, runtime)
 }
 
 /// The models a track runs: the coarse one and, for crop-and-refine, the second pass.
@@ -925,6 +918,33 @@ pub fn track_command(
 pub struct TrackModels<'a> {
     pub coarse: &'a KeypointModel,
     pub refine: Option<&'a RefineModel>,
+}
+
+/// The models of a track, loaded from their run folders (`keypoints train`, and
+/// `keypoints train --refine` for crop-and-refine).
+pub struct LoadedTrackModels {
+    _weights: nn::VarStore,
+    coarse: KeypointModel,
+    refine: Option<RefineModel>,
+}
+
+impl LoadedTrackModels {
+    pub fn load(run: &Path, refine: Option<&Path>, device: tch::Device) -> anyhow::Result<Self> {
+        let (weights, coarse) = load_model(run, device)?;
+        let refine = refine.map(|r| load_refine_model(r, device)).transpose()?;
+        Ok(Self {
+            _weights: weights,
+            coarse,
+            refine,
+        })
+    }
+
+    pub fn get(&self) -> TrackModels<'_> {
+        TrackModels {
+            coarse: &self.coarse,
+            refine: self.refine.as_ref(),
+        }
+    }
 }
 
 /// Tracks one episode with a loaded model and writes what `keypoints track` writes.
@@ -1110,14 +1130,8 @@ pub fn tracking_report(
     if dirs.is_empty() {
         bail!("{}: no episodes", episodes_dir.display());
     }
-    let (_vs, model) = load_model(run, runtime.device)?;
-    let refine = refine
-        .map(|r| load_refine_model(r, runtime.device))
-        .transpose()?;
-    let models = TrackModels {
-        coarse: &model,
-        refine: refine.as_ref(),
-    };
+    let loaded = LoadedTrackModels::load(run, refine, runtime.device)?;
+    let models = loaded.get();
     let mut err2d: [Vec<f64>; 3] = Default::default();
     let mut err3d: [Vec<f64>; 3] = Default::default();
     // Per keypoint: image u, v and camera x, y, z, as (truth, tracked) pairs centred on each

@@ -626,18 +626,12 @@ fn run_task(
             "actions": config.keypoints.actions}),
         ),
         |_| {
-            let (_weights, model) = super::keypoints::load_model(&kp_dir, runtime.device)?;
-            let refine = refine_run
-                .map(|r| super::keypoints::load_refine_model(r, runtime.device))
-                .transpose()?;
-            let models = super::keypoints::TrackModels {
-                coarse: &model,
-                refine: refine.as_ref(),
-            };
+            let models =
+                super::keypoints::LoadedTrackModels::load(&kp_dir, refine_run, runtime.device)?;
             for episode in watchlearn_data::list_episodes(&demos_dir)? {
                 super::keypoints::track_and_write(
                     &episode,
-                    models,
+                    models.get(),
                     camera,
                     run.frame_mode,
                     &config.keypoints,
