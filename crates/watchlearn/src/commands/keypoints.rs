@@ -690,7 +690,7 @@ fn full_size_twin(
     let name = watchlearn_data::full_size_camera_name(camera);
     let twin = episode.meta.camera(&name).with_context(|| {
         format!(
-            "{}: no camera '{name}' (crop-and-refine needs the full-resolution frames; record with [env.cameras] full_size)",
+            "{}: no camera '{name}' (crop-and-refine needs the full-resolution frames: record with [cameras] full_size, or [keypoints.refine] enabled in `watchlearn run`)",
             episode.dir.join("meta.json").display()
         )
     })?;
