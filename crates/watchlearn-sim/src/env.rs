@@ -216,8 +216,10 @@ impl Env {
         let mut views = Vec::with_capacity(self.cameras.len());
         let mut full_views = Vec::new();
         let full_size = self.config.cameras.full_size;
-        // Cameras are small and Copy: iterating a copy lets each render borrow `self` mutably.
-        for rig in self.cameras.clone() {
+        // By index, each camera copied out (it is Copy): each render borrows `self` mutably,
+        // and a per-step observation allocates no copy of the list.
+        for i in 0..self.cameras.len() {
+            let rig = self.cameras[i];
             views.push(self.render_view(rig.name, &rig.camera, &keypoints_world, false));
             if full_size > 0 {
                 let camera = Camera {

@@ -623,11 +623,14 @@ pub fn track_episode(
                 let frames = (start..end)
                     .map(|i| episode.rgb(&twin.name, i).map(|rgb| rgb_tensor(&rgb)))
                     .collect::<Result<Vec<_>, _>>()?;
-                let origins: Vec<[i64; 2]> = coarse
+                let centres: Vec<Option<[f64; 2]>> = coarse
                     .iter()
-                    .map(|dets| {
-                        let centre = detection_centre(dets, config.min_confidence)
-                            .map_or([-1.0, -1.0], |c| [c[0] * scale, c[1] * scale]);
+                    .map(|dets| detection_centre(dets, config.min_confidence))
+                    .collect();
+                let origins: Vec<[i64; 2]> = centres
+                    .iter()
+                    .map(|c| {
+                        let centre = c.map_or([-1.0, -1.0], |c| [c[0] * scale, c[1] * scale]);
                         crop_origin(
                             centre,
                             r.spec.crop_px,
@@ -638,11 +641,13 @@ pub fn track_episode(
                     .collect();
                 let crops = crop_images(&Tensor::stack(&frames, 0), &origins, r.spec.crop_px);
                 let (uv, conf) = detect(&r.model, &crops.to_device(device));
-                for ((refined, origin), dets) in
-                    to_frames(&uv, &conf).into_iter().zip(&origins).zip(&coarse)
+                for ((refined, origin), centre) in to_frames(&uv, &conf)
+                    .into_iter()
+                    .zip(&origins)
+                    .zip(&centres)
                 {
                     // A frame where the coarse pass found nothing has no crop to trust.
-                    let found = detection_centre(dets, config.min_confidence).is_some();
+                    let found = centre.is_some();
                     detections.push(
                         refined
                             .into_iter()
