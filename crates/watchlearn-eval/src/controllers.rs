@@ -49,6 +49,11 @@ pub struct BcController {
     pub view_indices: Vec<usize>,
     pub device: Device,
     pub label: String,
+    /// For a policy that takes the displacement since the start (`BcConfig::odometry`): its
+    /// normaliser, fitted on the demonstrations' running sums of actions.
+    pub odometry: Option<ActionNormaliser>,
+    /// Each environment's proprioception at step 0 (TCP x, y, z, gripper θ).
+    pub starts: Vec<[f64; 4]>,
 }
 
 /// One camera's RGB8 image as a uint8 tensor 3×H×W.
@@ -69,17 +74,40 @@ impl Controller for BcController {
         self.label.clone()
     }
 
-    fn act(&mut self, _envs: &[Env], obs: &[Obs], _step: usize) -> Vec<Vec<f64>> {
+    fn act(&mut self, _envs: &[Env], obs: &[Obs], step: usize) -> Vec<Vec<f64>> {
         let views: Vec<Tensor> = self
             .view_indices
             .iter()
             .map(|&i| stack_views(obs, i, self.device))
             .collect();
+        let dim = self.normaliser.dim();
+        let odometry = self.odometry.as_ref().map(|normaliser| {
+            if step == 0 || self.starts.len() != obs.len() {
+                self.starts = obs
+                    .iter()
+                    .map(|o| [o.proprio[0], o.proprio[1], o.proprio[2], o.proprio[3]])
+                    .collect();
+            }
+            // The actions' order: dx, dy, dz (, dθ) — the proprioception's first four.
+            let flat: Vec<f64> = obs
+                .iter()
+                .zip(&self.starts)
+                .flat_map(|(o, s)| (0..dim).map(move |k| o.proprio[k] - s[k]))
+                .collect();
+            normaliser
+                .normalise(&Tensor::from_slice(&flat).view([obs.len() as i64, dim as i64]))
+                .to_kind(Kind::Float)
+                .to_device(self.device)
+        });
         let actions = self
             .normaliser
-            .denormalise(&self.policy.act(&views).to_kind(Kind::Double))
+            .denormalise(
+                &self
+                    .policy
+                    .act(&views, odometry.as_ref())
+                    .to_kind(Kind::Double),
+            )
             .to_device(Device::Cpu);
-        let dim = self.normaliser.dim();
         let flat = Vec::<f64>::try_from(actions.flatten(0, -1)).expect("f64 actions");
         flat.chunks(dim).map(<[f64]>::to_vec).collect()
     }

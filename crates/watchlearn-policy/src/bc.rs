@@ -28,6 +28,14 @@ pub struct BcConfig {
     /// The fraction of the tanh output's (−1, 1) that the demonstrations' action range fills
     /// (`ActionNormaliser::fit_within`); 1 = their extremes at ±1, tanh's asymptotes.
     pub action_range_fraction: f64,
+    /// Also feed the head the grasp's displacement since the episode began (its translation and,
+    /// for pouring, its rotation: the running sum of the demonstration's actions; on the robot,
+    /// its measured TCP minus the TCP it started at). Why: every failing BC rollout looked at
+    /// carried the object past the target — the image alone did not tell the policy how far
+    /// it had come. Not the paper's (its policy sees images only); off by default. Relative,
+    /// so it needs no camera-to-robot calibration.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub odometry: bool,
 }
 
 impl Default for BcConfig {
@@ -41,6 +49,7 @@ impl Default for BcConfig {
             shift_fraction: 0.05,
             colour_jitter: 0.0,
             action_range_fraction: 1.0,
+            odometry: false,
         }
     }
 }
@@ -56,11 +65,13 @@ pub struct BcPolicy {
     out: nn::Linear,
 }
 
-/// Demonstrations as tensors: per view N×3×H×W in [0, 1], and N×A actions in (−1, 1).
+/// Demonstrations as tensors: per view N×3×H×W in [0, 1], N×A actions in (−1, 1), and with
+/// `BcConfig::odometry` the N×A normalised displacement since each episode's start.
 #[derive(Debug)]
 pub struct DemoTensors {
     pub views: Vec<Tensor>,
     pub actions: Tensor,
+    pub odometry: Option<Tensor>,
 }
 
 impl DemoTensors {
@@ -83,7 +94,8 @@ impl BcPolicy {
         let width: i64 = encoders
             .iter()
             .map(|e| *e.channels.last().expect("stages"))
-            .sum();
+            .sum::<i64>()
+            + if config.odometry { action_dim } else { 0 };
         let head = root / "head";
         let [h1, h2] = config.hidden;
         Self {
@@ -97,10 +109,11 @@ impl BcPolicy {
         }
     }
 
-    /// Normalised actions N×A in (−1, 1) for images N×3×H×W per view.
-    pub fn forward_t(&self, views: &[Tensor], train: bool) -> Tensor {
+    /// Normalised actions N×A in (−1, 1) for images N×3×H×W per view and, when the policy
+    /// takes it (`BcConfig::odometry`), the N×A normalised displacement since the start.
+    pub fn forward_t(&self, views: &[Tensor], odometry: Option<&Tensor>, train: bool) -> Tensor {
         assert_eq!(views.len(), self.views, "one image batch per view");
-        let features: Vec<Tensor> = self
+        let mut features: Vec<Tensor> = self
             .encoders
             .iter()
             .zip(views)
@@ -112,6 +125,10 @@ impl BcPolicy {
                     .mean_dim([2i64, 3].as_slice(), false, Kind::Float)
             })
             .collect();
+        if self.config.odometry {
+            let odometry = odometry.expect("this policy takes the displacement since the start");
+            features.push(odometry.to_kind(Kind::Float));
+        }
         Tensor::cat(&features, 1)
             .apply(&self.fc1)
             .relu()
@@ -122,8 +139,8 @@ impl BcPolicy {
     }
 
     /// Evaluation-mode actions (normalised), without gradients.
-    pub fn act(&self, views: &[Tensor]) -> Tensor {
-        tch::no_grad(|| self.forward_t(views, false))
+    pub fn act(&self, views: &[Tensor], odometry: Option<&Tensor>) -> Tensor {
+        tch::no_grad(|| self.forward_t(views, odometry, false))
     }
 
     /// MSE of the policy on `data` (normalised units), evaluation mode.
@@ -134,7 +151,8 @@ impl BcPolicy {
         while start < n {
             let len = self.config.batch_size.min(n - start);
             let views: Vec<Tensor> = data.views.iter().map(|v| v.narrow(0, start, len)).collect();
-            let pred = self.act(&views);
+            let odometry = data.odometry.as_ref().map(|o| o.narrow(0, start, len));
+            let pred = self.act(&views, odometry.as_ref());
             sum += (pred - data.actions.narrow(0, start, len))
                 .square()
                 .sum(Kind::Double)
@@ -231,7 +249,17 @@ pub fn recalibrate_batch_norm(policy: &BcPolicy, data: &DemoTensors, passes: usi
                 let idx = order.narrow(0, i, len);
                 let views: Vec<Tensor> =
                     data.views.iter().map(|v| v.index_select(0, &idx)).collect();
-                let _ = policy.forward_t(&views, true);
+                // Batch norm lives in the encoders only: the head's inputs do not change the
+                // statistics, so images without a displacement (`bc adapt`) get zeros.
+                let odometry = match &data.odometry {
+                    Some(o) => Some(o.index_select(0, &idx)),
+                    None if policy.config.odometry => Some(Tensor::zeros(
+                        [len, policy.action_dim],
+                        (Kind::Float, data.actions.device()),
+                    )),
+                    None => None,
+                };
+                let _ = policy.forward_t(&views, odometry.as_ref(), true);
                 i += len;
             }
         }
@@ -281,8 +309,9 @@ pub fn train<E>(
                 })
                 .collect();
             let target = data.actions.index_select(0, &idx);
+            let odometry = data.odometry.as_ref().map(|o| o.index_select(0, &idx));
             let loss = policy
-                .forward_t(&views, true)
+                .forward_t(&views, odometry.as_ref(), true)
                 .mse_loss(&target, tch::Reduction::Mean);
             optimizer.backward_step(&loss);
             sum += loss.double_value(&[]) * len as f64;
@@ -330,7 +359,11 @@ mod tests {
         let actions = norm
             .normalise(&Tensor::from_slice(&flat).view([n, 3]))
             .to_kind(Kind::Float);
-        let data = DemoTensors { views, actions };
+        let data = DemoTensors {
+            views,
+            actions,
+            odometry: None,
+        };
         let vs = nn::VarStore::new(Device::Cpu);
         let config = BcConfig {
             batch_size: 8,
@@ -354,7 +387,7 @@ mod tests {
             "loss {before} -> {after} (last train {:?})",
             losses.last()
         );
-        let predicted = norm.denormalise(&policy.act(&data.views).to_kind(Kind::Double));
+        let predicted = norm.denormalise(&policy.act(&data.views, None).to_kind(Kind::Double));
         let predicted = Vec::<f64>::try_from(predicted.flatten(0, -1)).unwrap();
         let range = [0.02, 0.01, 0.01];
         let mean_error: f64 = predicted
@@ -418,11 +451,59 @@ mod tests {
     }
 
     #[test]
+    fn with_odometry_one_scene_gets_the_action_its_displacement_calls_for() {
+        // Eight scenes, each seen twice: once early (displacement −m, move along +x) and once
+        // late (+m, move back), as when the gripper has passed the target in a frame that
+        // looks like an earlier one. From the image alone the two cannot be told apart.
+        tch::manual_seed(2);
+        let n = 16;
+        let scenes = Tensor::rand([8, 3, 32, 32], (Kind::Float, Device::Cpu));
+        let views = vec![Tensor::cat(&[&scenes, &scenes], 0)];
+        let magnitude: Vec<f32> = (0..n).map(|k| 0.3 + 0.1 * (k % 8) as f32).collect();
+        let sign: Vec<f32> = (0..n).map(|k| if k < 8 { -1.0 } else { 1.0 }).collect();
+        let odometry = (Tensor::from_slice(&magnitude) * Tensor::from_slice(&sign))
+            .unsqueeze(1)
+            .repeat([1, 3]);
+        let actions = &odometry * -0.8;
+        let data = DemoTensors {
+            views,
+            actions,
+            odometry: Some(odometry),
+        };
+        let config = BcConfig {
+            batch_size: 8,
+            epochs: 60,
+            learning_rate: 3e-3,
+            shift_fraction: 0.0,
+            hidden: [32, 32],
+            odometry: true,
+            ..Default::default()
+        };
+        let vs = nn::VarStore::new(Device::Cpu);
+        let policy = BcPolicy::new(&vs.root(), config, 1, 3);
+        let mut adam = Adam::new(&vs, 3e-3);
+        train(&policy, &mut adam, &data, 0, |_, _, _| Ok::<(), ()>(())).unwrap();
+        // A policy blind to the displacement can do no better than each scene's mean action,
+        // 0: MSE 0.64 · mean(m²) = 0.30.
+        let loss = policy.loss_on(&data);
+        assert!(loss < 0.05, "MSE {loss} with the displacement as input");
+        let predicted = policy.act(&data.views, data.odometry.as_ref());
+        let (early, late) = (
+            predicted.double_value(&[7, 0]),
+            predicted.double_value(&[15, 0]),
+        );
+        assert!(
+            early > 0.5 && late < -0.5,
+            "same scene: early {early}, late {late}"
+        );
+    }
+
+    #[test]
     fn outputs_are_in_the_tanh_range_with_one_row_per_sample() {
         let vs = nn::VarStore::new(Device::Cpu);
         let policy = BcPolicy::new(&vs.root(), BcConfig::default(), 1, 4);
         let x = Tensor::rand([3, 3, 32, 32], (Kind::Float, Device::Cpu)) * 10.0;
-        let y = policy.forward_t(&[x], false);
+        let y = policy.forward_t(&[x], None, false);
         assert_eq!(y.size(), vec![3, 4]);
         assert!(y.abs().max().double_value(&[]) <= 1.0);
     }

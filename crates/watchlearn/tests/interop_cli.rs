@@ -10,25 +10,11 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use common::{ok, s, stderr_line, watchlearn};
+use common::{ok, record_demos, s, stderr_line, watchlearn};
 use watchlearn_data::{Episode, list_episodes};
 
 fn record(task: &str, dir: &Path, episodes: &str) {
-    ok(&watchlearn(&[
-        "-q",
-        "demos",
-        "record",
-        "--task",
-        task,
-        "--embodiment",
-        "robot",
-        "--episodes",
-        episodes,
-        "--size",
-        "16",
-        "--out",
-        s(dir),
-    ]));
+    record_demos(dir, task, "robot", episodes.parse().unwrap(), 16, &[]);
 }
 
 fn small_bag(path: &Path) {

@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{ok, s, stderr_line, watchlearn};
+use common::{ok, record_demos, s, stderr_line, watchlearn};
 
 const CONFIG: &str = "\
 [sac]
@@ -38,21 +38,7 @@ fn sqil_and_raq_train_resume_and_are_compared() {
     let root = tempfile::tempdir().unwrap();
     let r = root.path();
     let demos = r.join("demos");
-    ok(&watchlearn(&[
-        "-q",
-        "demos",
-        "record",
-        "--task",
-        "place",
-        "--embodiment",
-        "robot",
-        "--episodes",
-        "2",
-        "--size",
-        "16",
-        "--out",
-        s(&demos),
-    ]));
+    record_demos(&demos, "place", "robot", 2, 16, &[]);
     let cfg = r.join("online.toml");
     std::fs::write(&cfg, CONFIG).unwrap();
     let sqil = r.join("sqil");

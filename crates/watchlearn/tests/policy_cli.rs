@@ -3,28 +3,14 @@
 
 mod common;
 
-use common::{ok, s, stderr_line, watchlearn};
+use common::{ok, record_demos, s, stderr_line, watchlearn};
 
 #[test]
 fn bc_trains_resumes_and_is_evaluated_against_its_floor_and_the_oracle() {
     let root = tempfile::tempdir().unwrap();
     let r = root.path();
     let demos = r.join("demos");
-    ok(&watchlearn(&[
-        "-q",
-        "demos",
-        "record",
-        "--task",
-        "place",
-        "--embodiment",
-        "robot",
-        "--episodes",
-        "2",
-        "--size",
-        "32",
-        "--out",
-        s(&demos),
-    ]));
+    record_demos(&demos, "place", "robot", 2, 32, &[]);
     let cfg = r.join("bc.toml");
     // A short time limit keeps failing rollouts short (the oracle needs ~1 s).
     std::fs::write(
@@ -89,6 +75,63 @@ fn bc_trains_resumes_and_is_evaluated_against_its_floor_and_the_oracle() {
         !r.join("run-from-demos").exists(),
         "no output from a refused start"
     );
+    // With the displacement since the start as an input (`[bc] odometry`): its scaling covers
+    // the demonstrated motion (the oracle carries the object ~20 cm along x), and the policy
+    // acts from the robot's proprioception in `eval`.
+    let odometry_cfg = r.join("odometry.toml");
+    std::fs::write(
+        &odometry_cfg,
+        "[bc]\nbatch_size = 16\nhidden = [16, 16]\nodometry = true\n[place]\ntime_limit_s = 2.0\n",
+    )
+    .unwrap();
+    let with_odometry = r.join("run-odometry");
+    ok(&watchlearn(&[
+        "-q",
+        "--config",
+        s(&odometry_cfg),
+        "bc",
+        "train",
+        "--demos",
+        s(&demos),
+        "--out",
+        s(&with_odometry),
+        "--epochs",
+        "1",
+    ]));
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(with_odometry.join("policy.json")).unwrap())
+            .unwrap();
+    assert_eq!(meta["config"]["odometry"], true);
+    let span = |k: usize| {
+        meta["odometry"]["max"][k].as_f64().unwrap() - meta["odometry"]["min"][k].as_f64().unwrap()
+    };
+    assert!(
+        span(0) > 0.15 && span(0) < 0.3,
+        "x displacement span {}",
+        span(0)
+    );
+    let cells: serde_json::Value = serde_json::from_str(&ok(&watchlearn(&[
+        "-q",
+        "--config",
+        s(&odometry_cfg),
+        "eval",
+        "--policy",
+        s(&with_odometry),
+        "--offsets",
+        "0",
+        "--trials",
+        "2",
+        "--batch",
+        "2",
+        "--json",
+    ])))
+    .unwrap();
+    assert_eq!(cells[0]["trials"], 2);
+    // A run without it keeps its old policy.json and config (no `odometry` key): older runs
+    // and their cache keys are unchanged.
+    let plain: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("policy.json")).unwrap()).unwrap();
+    assert!(plain.get("odometry").is_none() && plain["config"].get("odometry").is_none());
     let table = r.join("table");
     let blind = format!("blind:{}", s(&run));
     // Two trials from the nominal start, as JSON cells.

@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::{ok, s, stderr_line, watchlearn};
+use common::{ok, record_demos, s, stderr_line, watchlearn};
 use watchlearn_data::Episode;
 
 const TINY: &str = "[translate]\nepochs = 2\ndecay_epochs = 1\ncheckpoint_every = 1\n\
@@ -153,19 +153,7 @@ fn cyclegan_trains_resumes_selects_and_translates_an_episode() {
     assert!(run.join("selection.json").is_file());
     // Apply to a recorded episode: one translated frame per frame and camera.
     let demos = r.join("demos");
-    ok(&watchlearn(&[
-        "-q",
-        "demos",
-        "record",
-        "--task",
-        "place",
-        "--episodes",
-        "1",
-        "--size",
-        "32",
-        "--out",
-        s(&demos),
-    ]));
+    record_demos(&demos, "place", "human", 1, 32, &[]);
     let stdout = ok(&watchlearn(&[
         "-q",
         "translate",

@@ -83,6 +83,45 @@ struct PolicyRun {
     /// The keypoint run whose backbone the encoders started from (`--encoder-init`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     encoder_init: Option<PathBuf>,
+    /// With `[bc] odometry`: the displacement-since-start input's scaling, fitted on the
+    /// demonstrations' running sums of actions.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    odometry: Option<ActionNormaliser>,
+}
+
+/// Per step of one demonstration, the displacement since its start: the running sum of the
+/// actions before that step (zero at step 0), what the robot's proprioception measures as its
+/// TCP (and gripper angle) minus where it began.
+fn displacements(actions: &[Vec<f64>]) -> Vec<Vec<f64>> {
+    let dim = actions.first().map_or(0, Vec::len);
+    let mut sum = vec![0.0; dim];
+    actions
+        .iter()
+        .map(|a| {
+            let before = sum.clone();
+            for (s, x) in sum.iter_mut().zip(a) {
+                *s += x;
+            }
+            before
+        })
+        .collect()
+}
+
+/// The odometry input's scaling: the demonstrations' range of each displacement, and at least
+/// ±1 cm (or ±0.01 rad) about its centre, so that a component the demonstrations barely moved
+/// cannot blow a robot's small drift up to a huge input.
+fn fit_odometry(rows: &[Vec<f64>]) -> ActionNormaliser {
+    let fitted = ActionNormaliser::fit(rows);
+    let (min, max) = fitted
+        .min
+        .iter()
+        .zip(&fitted.max)
+        .map(|(a, b)| {
+            let (centre, half) = (0.5 * (a + b), (0.5 * (b - a)).max(0.01));
+            (centre - half, centre + half)
+        })
+        .unzip();
+    ActionNormaliser { min, max }
 }
 
 /// Demonstrations loaded from episodes.
@@ -285,6 +324,14 @@ pub fn bc_train_command(
             r
         }
         None => PolicyRun {
+            odometry: config.odometry.then(|| {
+                let rows: Vec<Vec<f64>> = loaded
+                    .actions
+                    .iter()
+                    .flat_map(|a| displacements(a))
+                    .collect();
+                fit_odometry(&rows)
+            }),
             task: loaded.task,
             cameras: loaded.cameras.clone(),
             image_size: [size[2], size[3]],
@@ -312,7 +359,27 @@ pub fn bc_train_command(
             .normalise(&Tensor::from_slice(&flat).view([rows.len() as i64, dim]))
             .to_kind(Kind::Float)
             .to_device(runtime.device),
+        odometry: state.odometry.as_ref().map(|normaliser| {
+            let rows: Vec<f64> = loaded
+                .actions
+                .iter()
+                .flat_map(|a| displacements(a))
+                .flatten()
+                .collect();
+            normaliser
+                .normalise(&Tensor::from_slice(&rows).view([-1, dim]))
+                .to_kind(Kind::Float)
+                .to_device(runtime.device)
+        }),
     };
+    if state.config.odometry != state.odometry.is_some() {
+        bail!(
+            "{}: [bc] odometry = {} but the run has {} odometry scaling",
+            run_path.display(),
+            state.config.odometry,
+            if state.odometry.is_some() { "an" } else { "no" }
+        );
+    }
     // Seeded here, not only at start-up: inside `watchlearn run` earlier stages draw from the
     // same generator, and BC's transfer to the robot is sensitive to it (two initialisations
     // on the same data: 100 / 86 / 55 % and 0 / 1 / 2 %), so it must not depend on which
@@ -480,6 +547,7 @@ pub fn adapt_command(dir: &Path, images: &Path, runtime: &Runtime) -> anyhow::Re
     let data = DemoTensors {
         views: views.iter().map(|v| v.narrow(0, 0, n)).collect(),
         actions: Tensor::zeros([n, dim], (Kind::Float, runtime.device)),
+        odometry: None,
     };
     watchlearn_policy::bc::recalibrate_batch_norm(
         &policy,
@@ -612,6 +680,8 @@ fn controller(
             view_indices,
             device: runtime.device,
             label: format!("BC ({})", dir.display()),
+            odometry: run.odometry.clone(),
+            starts: Vec::new(),
         }),
         shape,
     ))

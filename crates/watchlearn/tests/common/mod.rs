@@ -39,3 +39,33 @@ pub fn ok(out: &Output) -> String {
 pub fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
+
+/// `demos record` of `episodes` episodes of `task` by `embodiment` at `size`², into `out`;
+/// `extra` adds options. Asserted to succeed.
+pub fn record_demos(
+    out: &Path,
+    task: &str,
+    embodiment: &str,
+    episodes: usize,
+    size: u32,
+    extra: &[&str],
+) -> String {
+    let (episodes, size) = (episodes.to_string(), size.to_string());
+    let mut args = vec![
+        "-q",
+        "demos",
+        "record",
+        "--task",
+        task,
+        "--embodiment",
+        embodiment,
+        "--episodes",
+        &episodes,
+        "--size",
+        &size,
+        "--out",
+        s(out),
+    ];
+    args.extend_from_slice(extra);
+    ok(&watchlearn(&args))
+}
