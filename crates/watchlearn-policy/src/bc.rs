@@ -54,11 +54,27 @@ impl Default for BcConfig {
     }
 }
 
+/// How the views' images are laid out in memory on their way into the encoders.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ImageLayout {
+    /// N×C×H×W strides, as the images arrive.
+    ChannelsFirst,
+    /// The same N×C×H×W tensor with N×H×W×C strides ("channels last"). libtorch's CPU
+    /// convolutions (oneDNN) then run the depthwise and pointwise convs of every MBConv
+    /// block without reordering each activation: a BC training step at 64² is ~1.8× faster
+    /// (`watchlearn bench bc` times both in one run; docs/benchmarks.md). Same values up to
+    /// float rounding (tested).
+    ChannelsLast,
+}
+
 #[derive(Debug)]
 pub struct BcPolicy {
     pub config: BcConfig,
     pub views: usize,
     pub action_dim: i64,
+    /// Channels last unless a benchmark asks for the baseline; not part of the config (it
+    /// changes the speed, not the model).
+    pub layout: ImageLayout,
     encoders: Vec<EfficientNet>,
     fc1: nn::Linear,
     fc2: nn::Linear,
@@ -105,6 +121,7 @@ impl BcPolicy {
             config,
             views,
             action_dim,
+            layout: ImageLayout::ChannelsLast,
             encoders,
         }
     }
@@ -118,7 +135,14 @@ impl BcPolicy {
             .iter()
             .zip(views)
             .map(|(e, x)| {
-                let stages = e.features(&imagenet_normalise(x), train);
+                let x = imagenet_normalise(x);
+                let x = match self.layout {
+                    ImageLayout::ChannelsFirst => x,
+                    ImageLayout::ChannelsLast => {
+                        x.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2])
+                    }
+                };
+                let stages = e.features(&x, train);
                 stages
                     .last()
                     .expect("stages")
@@ -506,5 +530,50 @@ mod tests {
         let y = policy.forward_t(&[x], None, false);
         assert_eq!(y.size(), vec![3, 4]);
         assert!(y.abs().max().double_value(&[]) <= 1.0);
+    }
+
+    #[test]
+    fn channels_last_computes_what_channels_first_does() {
+        tch::manual_seed(3);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let mut policy = BcPolicy::new(&vs.root(), BcConfig::default(), 2, 3);
+        let views: Vec<Tensor> = (0..2)
+            .map(|_| Tensor::rand([8, 3, 64, 64], (Kind::Float, Device::Cpu)))
+            .collect();
+        let target = Tensor::rand([8, 3], (Kind::Float, Device::Cpu)) * 2.0 - 1.0;
+        // Acting outputs first (a train-mode pass moves batch norm's running statistics), then
+        // every parameter's gradient in train mode (batch statistics), per layout.
+        let mut acting = Vec::new();
+        for layout in [ImageLayout::ChannelsFirst, ImageLayout::ChannelsLast] {
+            policy.layout = layout;
+            acting.push(policy.act(&views, None));
+        }
+        let gap = (&acting[0] - &acting[1]).abs().max().double_value(&[]);
+        assert!(gap < 1e-5, "outputs differ by {gap}");
+        let mut gradients = |layout: ImageLayout| -> Vec<Tensor> {
+            policy.layout = layout;
+            let mut vars = vs.trainable_variables();
+            for v in &mut vars {
+                v.zero_grad();
+            }
+            policy
+                .forward_t(&views, None, true)
+                .mse_loss(&target, tch::Reduction::Mean)
+                .backward();
+            vars.iter().map(|v| v.grad().copy()).collect()
+        };
+        let first_grads = gradients(ImageLayout::ChannelsFirst);
+        let last_grads = gradients(ImageLayout::ChannelsLast);
+        assert!(first_grads.len() > 50, "{} parameters", first_grads.len());
+        // Relative to each gradient's size, with a floor for the ones that are zero but for
+        // rounding (a conv's bias ahead of batch norm).
+        for (a, b) in first_grads.iter().zip(&last_grads) {
+            let scale = a.abs().max().double_value(&[]);
+            let gap = (a - b).abs().max().double_value(&[]);
+            assert!(
+                gap <= 1e-3 * scale + 1e-5,
+                "a gradient differs by {gap} (scale {scale})"
+            );
+        }
     }
 }

@@ -401,6 +401,14 @@ pub enum BenchAction {
         #[arg(long, value_name = "PYTHON")]
         reference: Option<PathBuf>,
     },
+    /// BC training step ([bc] config: two views, random shift and colour jitter, Adam) with the
+    /// images channels last, as `bc train` runs, against the channels-first baseline, in one run.
+    Bc {
+        #[arg(long, default_value_t = 64)]
+        size: i64,
+        #[arg(long, default_value_t = 10)]
+        iters: usize,
+    },
     /// CycleGAN training step (both generators, then both discriminators) vs PyTorch.
     Translate {
         #[arg(long, default_value_t = 128)]

@@ -119,3 +119,43 @@ fn config_print_round_trips_and_unknown_keys_fail_with_file_and_line() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn bench_bc_times_both_layouts_in_one_run() {
+    // Small and short: what is checked is that both layouts ran and a ratio came out, never a
+    // timing (docs/benchmarks.md has the figures).
+    let out = watchlearn(&[
+        "--threads",
+        "1",
+        "bench",
+        "bc",
+        "--size",
+        "32",
+        "--iters",
+        "1",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    let row = |name: &str| {
+        text.lines()
+            .find(|l| l.starts_with(&format!("| {name}")))
+            .unwrap_or_else(|| panic!("no row {name}: {text}"))
+            .split('|')
+            .map(str::trim)
+            .filter(|c| !c.is_empty())
+            .map(str::to_string)
+            .collect::<Vec<_>>()
+    };
+    let (first, last) = (row("channels first"), row("channels last"));
+    let ms = |r: &[String]| r[1].parse::<f64>().unwrap();
+    assert!(ms(&first) > 0.0 && ms(&last) > 0.0, "{text}");
+    let speed_up: f64 = last[3].parse().unwrap();
+    assert!(
+        (speed_up - ms(&first) / ms(&last)).abs() < 0.02 * speed_up + 0.01,
+        "the ratio is first / last: {text}"
+    );
+}

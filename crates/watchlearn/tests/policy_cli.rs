@@ -19,11 +19,11 @@ fn bc_trains_resumes_and_is_evaluated_against_its_floor_and_the_oracle() {
     )
     .unwrap();
     let run = r.join("run");
-    let train_into = |out: &std::path::Path, extra: &[&str]| {
+    let train_into = |config: &std::path::Path, out: &std::path::Path, extra: &[&str]| {
         let mut args = vec![
             "-q",
             "--config",
-            s(&cfg),
+            s(config),
             "bc",
             "train",
             "--demos",
@@ -34,7 +34,7 @@ fn bc_trains_resumes_and_is_evaluated_against_its_floor_and_the_oracle() {
         args.extend_from_slice(extra);
         watchlearn(&args)
     };
-    let train = |extra: &[&str]| train_into(&run, extra);
+    let train = |extra: &[&str]| train_into(&cfg, &run, extra);
     let stdout = ok(&train(&["--epochs", "1"]));
     assert!(stdout.contains("trained 1 epochs"), "{stdout}");
     let err = stderr_line(&train(&["--epochs", "2"]));
@@ -56,7 +56,7 @@ fn bc_trains_resumes_and_is_evaluated_against_its_floor_and_the_oracle() {
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/keypoints-small-64");
     let from_module = r.join("run-from-module");
     let init = |out: &std::path::Path, from: &std::path::Path| {
-        train_into(out, &["--epochs", "1", "--encoder-init", s(from)])
+        train_into(&cfg, out, &["--epochs", "1", "--encoder-init", s(from)])
     };
     ok(&init(&from_module, &module));
     let meta: serde_json::Value =
@@ -85,19 +85,11 @@ fn bc_trains_resumes_and_is_evaluated_against_its_floor_and_the_oracle() {
     )
     .unwrap();
     let with_odometry = r.join("run-odometry");
-    ok(&watchlearn(&[
-        "-q",
-        "--config",
-        s(&odometry_cfg),
-        "bc",
-        "train",
-        "--demos",
-        s(&demos),
-        "--out",
-        s(&with_odometry),
-        "--epochs",
-        "1",
-    ]));
+    ok(&train_into(
+        &odometry_cfg,
+        &with_odometry,
+        &["--epochs", "1"],
+    ));
     let meta: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(with_odometry.join("policy.json")).unwrap())
             .unwrap();

@@ -259,6 +259,69 @@ pub fn keypoints(
     crate::output::print(&text)
 }
 
+/// `watchlearn bench bc`: one BC training step as `bc train` takes it (a batch of two 64²
+/// views, random shift and colour jitter as configured, MSE, Adam), with the images channels
+/// last (how BC runs) and channels first (the layout before; the baseline), in one run.
+pub fn bc(
+    config: &watchlearn_policy::BcConfig,
+    size: i64,
+    iters: usize,
+    threads: usize,
+) -> anyhow::Result<()> {
+    use tch::{Kind, Tensor, nn};
+    use watchlearn_policy::augment::{colour_jitter, random_shift};
+    use watchlearn_policy::bc::ImageLayout;
+    tch::set_num_threads(threads as i32);
+    let device = tch::Device::Cpu;
+    let batch = config.batch_size;
+    let time_layout = |layout: ImageLayout| -> f64 {
+        tch::manual_seed(0);
+        let vs = nn::VarStore::new(device);
+        let mut policy = watchlearn_policy::BcPolicy::new(&vs.root(), config.clone(), 2, 4);
+        policy.layout = layout;
+        let mut opt = watchlearn_nn::Adam::new(&vs, config.learning_rate);
+        let images: Vec<Tensor> = (0..2)
+            .map(|_| Tensor::rand([batch, 3, size, size], (Kind::Float, device)))
+            .collect();
+        let target = Tensor::rand([batch, 4], (Kind::Float, device)) * 2.0 - 1.0;
+        let odometry = config
+            .odometry
+            .then(|| Tensor::rand([batch, 4], (Kind::Float, device)) * 2.0 - 1.0);
+        let pad = (config.shift_fraction * size as f64).round() as i64;
+        let mut step = || {
+            let views: Vec<Tensor> = images
+                .iter()
+                .map(|v| colour_jitter(&random_shift(v, pad), config.colour_jitter))
+                .collect();
+            let loss = policy
+                .forward_t(&views, odometry.as_ref(), true)
+                .mse_loss(&target, tch::Reduction::Mean);
+            opt.backward_step(&loss);
+        };
+        for _ in 0..2 {
+            step();
+        }
+        let start = Instant::now();
+        for _ in 0..iters {
+            step();
+        }
+        start.elapsed().as_secs_f64() * 1000.0 / iters as f64
+    };
+    let first = time_layout(ImageLayout::ChannelsFirst);
+    let last = time_layout(ImageLayout::ChannelsLast);
+    let text = format!(
+        "BC training step, {:?} encoders × 2 views of {size}², batch {batch}, {threads} threads\n\
+         | layout | ms per step | ms per sample | speed-up |\n|---|---|---|---|\n\
+         | channels first (baseline) | {first:.1} | {:.2} | 1.00 |\n\
+         | channels last (`bc train`) | {last:.1} | {:.2} | {:.2} |\n",
+        config.backbone,
+        first / batch as f64,
+        last / batch as f64,
+        first / last
+    );
+    crate::output::print(&text)
+}
+
 /// `watchlearn bench translate`: one CycleGAN training step at `size`² (generators, then
 /// discriminators, image pools, Adam), against the same step in PyTorch.
 pub fn translate(

@@ -340,6 +340,15 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             )
         }
         Command::Bench {
+            action: BenchAction::Bc { size, iters },
+        } => {
+            let threads = match config.runtime.threads {
+                0 => 2,
+                n => n,
+            };
+            bench::bc(&config.bc, size, iters, threads)
+        }
+        Command::Bench {
             action:
                 BenchAction::Sim {
                     steps,

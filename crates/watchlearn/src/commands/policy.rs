@@ -317,6 +317,13 @@ pub fn bc_train_command(
     };
     let loaded = load_demos(&demos, images, actions, &action_camera)?;
     let rows: Vec<Vec<f64>> = loaded.actions.iter().flatten().cloned().collect();
+    // Each step's displacement since its episode began, for the odometry input's scaling and
+    // its tensor (a few thousand rows: cheap enough to build whether or not the run uses it).
+    let displaced: Vec<Vec<f64>> = loaded
+        .actions
+        .iter()
+        .flat_map(|a| displacements(a))
+        .collect();
     let size = loaded.views[0].size();
     let mut state = match run.take() {
         Some(mut r) => {
@@ -324,14 +331,7 @@ pub fn bc_train_command(
             r
         }
         None => PolicyRun {
-            odometry: config.odometry.then(|| {
-                let rows: Vec<Vec<f64>> = loaded
-                    .actions
-                    .iter()
-                    .flat_map(|a| displacements(a))
-                    .collect();
-                fit_odometry(&rows)
-            }),
+            odometry: config.odometry.then(|| fit_odometry(&displaced)),
             task: loaded.task,
             cameras: loaded.cameras.clone(),
             image_size: [size[2], size[3]],
@@ -360,12 +360,7 @@ pub fn bc_train_command(
             .to_kind(Kind::Float)
             .to_device(runtime.device),
         odometry: state.odometry.as_ref().map(|normaliser| {
-            let rows: Vec<f64> = loaded
-                .actions
-                .iter()
-                .flat_map(|a| displacements(a))
-                .flatten()
-                .collect();
+            let rows: Vec<f64> = displaced.iter().flatten().copied().collect();
             normaliser
                 .normalise(&Tensor::from_slice(&rows).view([-1, dim]))
                 .to_kind(Kind::Float)
