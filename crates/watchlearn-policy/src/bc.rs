@@ -61,8 +61,8 @@ pub enum ImageLayout {
     ChannelsFirst,
     /// The same N×C×H×W tensor with N×H×W×C strides ("channels last"). libtorch's CPU
     /// convolutions (oneDNN) then run the depthwise and pointwise convs of every MBConv
-    /// block without reordering each activation: a BC training step at 64² is ~1.8× faster
-    /// (`watchlearn bench bc` times both in one run; docs/benchmarks.md). Same values up to
+    /// block without reordering each activation: a BC training step at 64² is 1.4× faster on
+    /// 2 cores (`watchlearn bench bc` times both in one run; docs/benchmarks.md). Same values up to
     /// float rounding (tested).
     ChannelsLast,
 }
