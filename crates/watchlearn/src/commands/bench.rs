@@ -158,24 +158,16 @@ pub fn keypoints(
     let vs = nn::VarStore::new(tch::Device::Cpu);
     let model = watchlearn_keypoints::KeypointModel::new(&vs.root(), model_config.clone());
     let x = Tensor::rand([1, 3, size, size], (Kind::Float, tch::Device::Cpu));
-    let time_ms = |f: &dyn Fn()| {
-        tch::no_grad(|| {
-            for _ in 0..3 {
-                f();
-            }
-            let start = Instant::now();
-            for _ in 0..iters {
-                f();
-            }
-            start.elapsed().as_secs_f64() * 1000.0 / iters as f64
+    let infer_ms = tch::no_grad(|| {
+        mean_ms(3, iters, || {
+            let _ = model.forward_t(&x, false);
         })
-    };
-    let infer_ms = time_ms(&|| {
-        let _ = model.forward_t(&x, false);
     });
-    let backbone_ms = time_ms(&|| {
-        let normalised = watchlearn_nn::efficientnet::imagenet_normalise(&x);
-        let _ = model.backbone().features(&normalised, false);
+    let backbone_ms = tch::no_grad(|| {
+        mean_ms(3, iters, || {
+            let normalised = watchlearn_nn::efficientnet::imagenet_normalise(&x);
+            let _ = model.backbone().features(&normalised, false);
+        })
     });
     // The trainer's own optimizer (state saved with checkpoints), as `keypoints train` runs.
     let mut opt = watchlearn_nn::Adam::new(&vs, 1e-3);
@@ -187,21 +179,12 @@ pub fn keypoints(
         [train_batch, 3, train_size, train_size],
         (Kind::Float, tch::Device::Cpu),
     ) * 255.0;
-    let mut step = || {
+    let train_ms = mean_ms(2, (iters / 4).max(3), || {
         let loss = model
             .forward_t(&xb, true)
             .mse_loss(&target, tch::Reduction::Mean);
         opt.backward_step(&loss);
-    };
-    for _ in 0..2 {
-        step();
-    }
-    let n = (iters / 4).max(3);
-    let start = Instant::now();
-    for _ in 0..n {
-        step();
-    }
-    let train_ms = start.elapsed().as_secs_f64() * 1000.0 / n as f64;
+    });
     let reference = python
         .map(|py| -> anyhow::Result<serde_json::Value> {
             let script = Path::new("bench/reference/keypoint_model.py");
@@ -288,7 +271,7 @@ pub fn bc(
             .odometry
             .then(|| Tensor::rand([batch, 4], (Kind::Float, device)) * 2.0 - 1.0);
         let pad = (config.shift_fraction * size as f64).round() as i64;
-        let mut step = || {
+        mean_ms(2, iters, || {
             let views: Vec<Tensor> = images
                 .iter()
                 .map(|v| colour_jitter(&random_shift(v, pad), config.colour_jitter))
@@ -297,15 +280,7 @@ pub fn bc(
                 .forward_t(&views, odometry.as_ref(), true)
                 .mse_loss(&target, tch::Reduction::Mean);
             opt.backward_step(&loss);
-        };
-        for _ in 0..2 {
-            step();
-        }
-        let start = Instant::now();
-        for _ in 0..iters {
-            step();
-        }
-        start.elapsed().as_secs_f64() * 1000.0 / iters as f64
+        })
     };
     let first = time_layout(ImageLayout::ChannelsFirst);
     let last = time_layout(ImageLayout::ChannelsLast);
@@ -338,14 +313,9 @@ pub fn translate(
     let mut gan = watchlearn_translate::CycleGan::new(config.clone(), size, tch::Device::Cpu, 0);
     let a = Tensor::rand([batch, 3, size, size], (Kind::Float, tch::Device::Cpu)) * 2.0 - 1.0;
     let b = Tensor::rand([batch, 3, size, size], (Kind::Float, tch::Device::Cpu)) * 2.0 - 1.0;
-    for _ in 0..2 {
+    let ours = mean_ms(2, iters, || {
         gan.step(&a, &b);
-    }
-    let start = Instant::now();
-    for _ in 0..iters {
-        gan.step(&a, &b);
-    }
-    let ours = start.elapsed().as_secs_f64() * 1000.0 / iters as f64;
+    });
     let n = &config.network;
     let blocks = n.blocks_for(size);
     let reference = python
@@ -381,6 +351,19 @@ pub fn translate(
         theirs.map_or("not run".into(), |t| format!("{t:.0} ms")),
         theirs.map_or("-".into(), |t| format!("{:.2}", ours / t)),
     ))
+}
+
+/// Mean wall time of `f` in milliseconds over `iters` calls, after `warmup` calls that are not
+/// timed (libtorch allocates its buffers and picks its kernels on the first calls).
+fn mean_ms(warmup: usize, iters: usize, mut f: impl FnMut()) -> f64 {
+    for _ in 0..warmup {
+        f();
+    }
+    let start = Instant::now();
+    for _ in 0..iters {
+        f();
+    }
+    start.elapsed().as_secs_f64() * 1000.0 / iters.max(1) as f64
 }
 
 /// Runs a reference script with `args` and parses the one JSON line it prints.
