@@ -1047,6 +1047,31 @@ fn p95(v: &[f64]) -> f64 {
         .unwrap_or(f64::NAN)
 }
 
+/// A keypoint lying more than this behind where the depth image expects it (the surface at
+/// its true pixel plus the keypoint's `surface_to_keypoint_m`) is hidden from the depth
+/// camera, m. Why it is measured: the placement grasp holds the object between thumb and index,
+/// and from either camera the index tip lies about 5 cm behind the object's (or the thumb's)
+/// surface, so its depth cannot be read at all — no window or filter recovers it.
+const HIDDEN_BEHIND_SURFACE_M: f64 = 0.015;
+
+/// Whether the keypoint at true pixel `uv` and true camera depth `z_m` is hidden from the depth
+/// image (something nearer covers its pixel); none where the pixel has no reading.
+fn hidden_in_depth(
+    depth: &image::ImageBuffer<image::Luma<u16>, Vec<u16>>,
+    uv: [f64; 2],
+    z_m: f64,
+    surface_to_keypoint_m: f64,
+) -> Option<bool> {
+    let (u, v) = (uv[0].floor(), uv[1].floor());
+    if u < 0.0 || v < 0.0 || u >= f64::from(depth.width()) || v >= f64::from(depth.height()) {
+        return None;
+    }
+    let reading = depth.get_pixel(u as u32, v as u32)[0];
+    (reading > 0).then(|| {
+        z_m - f64::from(reading) / 1000.0 > surface_to_keypoint_m + HIDDEN_BEHIND_SURFACE_M
+    })
+}
+
 /// `watchlearn keypoints eval --episodes DIR --model RUN`: tracking against the simulator's
 /// ground truth — 2D error (px), 3D error (cm) per keypoint, and the total wrist motion per axis
 /// recovered in naive and calibrated mode against the true one (the Table 1 experiment).
@@ -1064,19 +1089,22 @@ pub fn eval_command(
         return crate::output::println(&serde_json::to_string_pretty(&report)?);
     }
     let mut text = format!(
-        "{} episodes, camera {camera}\n| keypoint | 2D error px (mean / p95) | 3D error cm (mean / p95) | frames |\n|---|---|---|---|\n",
+        "{} episodes, camera {camera}\n| keypoint | 2D error px (mean / p95) | 3D error cm (mean / p95) | frames | hidden from depth | 3D error cm where seen |\n|---|---|---|---|---|---|\n",
         report["episodes"]
     );
     let f = |v: &serde_json::Value| v.as_f64().unwrap_or(f64::NAN);
     for k in report["keypoints"].as_array().into_iter().flatten() {
         text += &format!(
-            "| {} | {:.2} / {:.2} | {:.2} / {:.2} | {} |\n",
+            "| {} | {:.2} / {:.2} | {:.2} / {:.2} | {} | {:.0} % | {:.2} ({} frames) |\n",
             k["name"].as_str().unwrap_or("?"),
             f(&k["error_2d_px_mean"]),
             f(&k["error_2d_px_p95"]),
             f(&k["error_3d_cm_mean"]),
             f(&k["error_3d_cm_p95"]),
-            k["frames_3d"]
+            k["frames_3d"],
+            f(&k["hidden_in_depth_fraction"]) * 100.0,
+            f(&k["error_3d_cm_mean_seen"]),
+            k["frames_3d_seen"]
         );
     }
     let n = crate::output::numbers;
@@ -1139,6 +1167,10 @@ pub fn tracking_report(
     let models = loaded.get();
     let mut err2d: [Vec<f64>; 3] = Default::default();
     let mut err3d: [Vec<f64>; 3] = Default::default();
+    // Per keypoint: whether the depth image sees it at its true pixel, and the 3D errors of the
+    // frames where it does (see HIDDEN_BEHIND_SURFACE_M).
+    let mut hidden: [Vec<bool>; 3] = Default::default();
+    let mut err3d_seen: [Vec<f64>; 3] = Default::default();
     // Per keypoint: image u, v and camera x, y, z, as (truth, tracked) pairs centred on each
     // episode's mean, for the gain of the tracked motion against the true one.
     let mut gain_pairs: [[Vec<(f64, f64)>; 5]; 3] = Default::default();
@@ -1155,7 +1187,7 @@ pub fn tracking_report(
         let dt = 1.0 / episode.meta.fps;
         let world_from_cam = meta.camera_to_world.to_isometry();
         let mut episode_pairs: [[Vec<(f64, f64)>; 5]; 3] = Default::default();
-        for (frame, record) in track.iter().zip(&episode.frames) {
+        for (index, (frame, record)) in track.iter().zip(&episode.frames).enumerate() {
             let (Some(gt2d), Some(gtw)) =
                 (record.keypoints_2d.get(camera), &record.keypoints_world)
             else {
@@ -1164,16 +1196,30 @@ pub fn tracking_report(
                     dir.display()
                 );
             };
+            let depth = episode.depth_mm(camera, index)?;
             for k in 0..3 {
                 if gt2d[k].visible {
+                    let truth =
+                        world_from_cam.inverse_transform_point(&nalgebra::Point3::from(gtw[k]));
+                    let is_hidden = hidden_in_depth(
+                        &depth,
+                        gt2d[k].uv,
+                        truth.z,
+                        config.track.surface_to_keypoint_m[k],
+                    );
+                    if let Some(h) = is_hidden {
+                        hidden[k].push(h);
+                    }
                     let d = ((frame[k].uv[0] - gt2d[k].uv[0]).powi(2)
                         + (frame[k].uv[1] - gt2d[k].uv[1]).powi(2))
                     .sqrt();
                     err2d[k].push(d);
                     if let (Some(p), true) = (frame[k].xyz_cam, frame[k].measured) {
-                        let truth =
-                            world_from_cam.inverse_transform_point(&nalgebra::Point3::from(gtw[k]));
-                        err3d[k].push((nalgebra::Point3::from(p) - truth).norm() * 100.0);
+                        let error_cm = (nalgebra::Point3::from(p) - truth).norm() * 100.0;
+                        err3d[k].push(error_cm);
+                        if is_hidden == Some(false) {
+                            err3d_seen[k].push(error_cm);
+                        }
                         let (image, camera) = episode_pairs[k].split_at_mut(2);
                         for (a, pairs) in image.iter_mut().enumerate() {
                             pairs.push((gt2d[k].uv[a], frame[k].uv[a]));
@@ -1278,6 +1324,8 @@ pub fn tracking_report(
             "name": n, "error_2d_px_mean": mean(&err2d[k]), "error_2d_px_p95": p95(&err2d[k]),
             "error_3d_cm_mean": mean(&err3d[k]), "error_3d_cm_p95": p95(&err3d[k]),
             "frames_2d": err2d[k].len(), "frames_3d": err3d[k].len(),
+            "hidden_in_depth_fraction": mean(&hidden[k].iter().map(|&h| f64::from(u8::from(h))).collect::<Vec<_>>()),
+            "error_3d_cm_mean_seen": (!err3d_seen[k].is_empty()).then(|| mean(&err3d_seen[k])), "frames_3d_seen": err3d_seen[k].len(),
             "motion_gain": {
                 "image_uv": [gain(&gain_pairs[k][0]), gain(&gain_pairs[k][1])],
                 "camera_xyz": [gain(&gain_pairs[k][2]), gain(&gain_pairs[k][3]), gain(&gain_pairs[k][4])],
@@ -1303,4 +1351,36 @@ pub fn tracking_report(
             "episodes": roll_deg.len(),
         },
     }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_keypoint_behind_a_nearer_surface_is_hidden_from_depth() {
+        // A 4×4 depth image: the object's face at 0.70 m over the left half, the table at
+        // 1.00 m over the right.
+        let depth = image::ImageBuffer::from_fn(4, 4, |x, _| {
+            image::Luma([if x < 2 { 700u16 } else { 1000 }])
+        });
+        // A fingertip 0.8 cm inside its finger, whose skin is the surface seen: not hidden.
+        assert_eq!(
+            hidden_in_depth(&depth, [0.5, 1.5], 0.708, 0.008),
+            Some(false)
+        );
+        // The far fingertip, 5 cm behind the object's face at its pixel: hidden.
+        assert_eq!(hidden_in_depth(&depth, [1.5, 1.5], 0.75, 0.008), Some(true));
+        // The wrist centre 2.5 cm inside the forearm is where the depth image expects it.
+        assert_eq!(
+            hidden_in_depth(&depth, [0.2, 0.2], 0.725, 0.025),
+            Some(false)
+        );
+        // No reading, or off the image: unknown.
+        let mut holed = depth.clone();
+        holed.put_pixel(3, 3, image::Luma([0]));
+        assert_eq!(hidden_in_depth(&holed, [3.5, 3.5], 0.9, 0.008), None);
+        assert_eq!(hidden_in_depth(&depth, [4.0, 1.0], 0.9, 0.008), None);
+        assert_eq!(hidden_in_depth(&depth, [-0.5, 1.0], 0.9, 0.008), None);
+    }
 }

@@ -273,8 +273,17 @@ impl Report {
             tracking["camera"].as_str().unwrap_or("?")
         )));
         let mut rows = Vec::new();
-        for k in tracking["keypoints"].as_array().into_iter().flatten() {
-            rows.push(vec![
+        let keypoints: Vec<&serde_json::Value> = tracking["keypoints"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .collect();
+        // Tracking reports written before the hidden-from-depth measurement lack its columns.
+        let with_hidden = keypoints
+            .iter()
+            .all(|k| k["hidden_in_depth_fraction"].is_number());
+        for k in &keypoints {
+            let mut row = vec![
                 k["name"].as_str().unwrap_or("?").to_string(),
                 format!(
                     "{:.2} / {:.2}",
@@ -286,18 +295,41 @@ impl Report {
                     k["error_3d_cm_mean"].as_f64().unwrap_or(f64::NAN),
                     k["error_3d_cm_p95"].as_f64().unwrap_or(f64::NAN)
                 ),
-            ]);
+            ];
+            if with_hidden {
+                row.push(format!(
+                    "{:.0} %",
+                    k["hidden_in_depth_fraction"].as_f64().unwrap_or(f64::NAN) * 100.0
+                ));
+                row.push(
+                    k["error_3d_cm_mean_seen"]
+                        .as_f64()
+                        .map_or_else(|| "no frame".to_string(), |e| format!("{e:.2}")),
+                );
+            }
+            rows.push(row);
+        }
+        let mut header = vec![
+            "keypoint",
+            "2D error px (mean / p95)",
+            "3D error cm (mean / p95)",
+        ];
+        if with_hidden {
+            header.extend(["hidden from depth", "3D error cm where seen"]);
         }
         blocks.push(Block::Table(
-            [
-                "keypoint",
-                "2D error px (mean / p95)",
-                "3D error cm (mean / p95)",
-            ]
-            .map(String::from)
-            .to_vec(),
+            header.into_iter().map(String::from).collect(),
             rows,
         ));
+        if with_hidden {
+            blocks.push(Block::Text(
+                "Hidden from depth: frames where something nearer covers the keypoint's true \
+                 pixel in the depth image (it lies more than 1.5 cm behind where the depth \
+                 image expects it), so no depth reading can place it; the 3D error is also \
+                 given over the other frames."
+                    .to_string(),
+            ));
+        }
         let g = &tracking["grasp_motion_cm"];
         if g.is_object() {
             let rows = number_rows(
