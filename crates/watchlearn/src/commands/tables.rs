@@ -115,12 +115,19 @@ fn task_tables(text: &mut String, name: &str, task: &serde_json::Value) -> anyho
             kp["episodes"],
             kp["camera"].as_str().unwrap_or("?"),
             list.iter()
-                .map(|k| format!(
-                    "{} {:.2} / {:.2}",
-                    k["name"].as_str().unwrap_or("?"),
-                    f(&k["error_3d_cm_mean"]),
-                    f(&k["error_3d_cm_p95"])
-                ))
+                .map(|k| {
+                    let hidden = k["hidden_in_depth_fraction"]
+                        .as_f64()
+                        .map_or_else(String::new, |h| {
+                            format!(" (hidden from depth in {:.0} % of frames)", h * 100.0)
+                        });
+                    format!(
+                        "{} {:.2} / {:.2}{hidden}",
+                        k["name"].as_str().unwrap_or("?"),
+                        f(&k["error_3d_cm_mean"]),
+                        f(&k["error_3d_cm_p95"])
+                    )
+                })
                 .collect::<Vec<_>>()
                 .join(", ")
         )?;
