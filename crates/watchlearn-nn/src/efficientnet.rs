@@ -130,6 +130,63 @@ struct ConvBnAct {
     conv: nn::Conv2D,
     bn: nn::BatchNorm,
     silu: bool,
+    /// Kernel side and stride, when this conv is depthwise (one filter per channel).
+    depthwise: Option<(i64, i64)>,
+}
+
+/// A depthwise convolution over a map of at most this many pixels runs on a CPU as one small
+/// matrix per channel ([`depthwise_as_matrices`]).
+pub const DENSE_DEPTHWISE_MAX_PIXELS: i64 = 16;
+
+/// A k×k depthwise convolution (padding (k−1)/2, no bias) of a small N×C×H×W map, written as
+/// a product with one (Ho·Wo)×(H·W) matrix per channel gathered from its k×k filter. The same
+/// values as the convolution up to float rounding (tested, with gradients). Why: on 4×4 and
+/// 2×2 maps — the last stages of a 64² EfficientNet — libtorch's CPU backward of a 5×5
+/// depthwise conv takes the im2col-and-GEMM path and cost ~26 % of a BC training step (torch
+/// profiler, PyTorch 2.11, 1 thread); the matrices' product and its gradients are a batched
+/// GEMM and a scatter into the filters (`watchlearn bench bc` times both; docs/benchmarks.md).
+/// The output comes back channels last, as the network's activations are.
+pub fn depthwise_as_matrices(xs: &Tensor, weight: &Tensor, stride: i64) -> Tensor {
+    let size = xs.size();
+    let (n, c, h, w) = (size[0], size[1], size[2], size[3]);
+    let k = weight.size()[3];
+    let pad = (k - 1) / 2;
+    let (ho, wo) = (
+        (h + 2 * pad - k) / stride + 1,
+        (w + 2 * pad - k) / stride + 1,
+    );
+    let entries = (ho * wo * h * w) as usize;
+    let (mut index, mut inside) = (Vec::with_capacity(entries), Vec::with_capacity(entries));
+    for oy in 0..ho {
+        for ox in 0..wo {
+            for iy in 0..h {
+                for ix in 0..w {
+                    let (ky, kx) = (iy - oy * stride + pad, ix - ox * stride + pad);
+                    let within = (0..k).contains(&ky) && (0..k).contains(&kx);
+                    index.push(if within { ky * k + kx } else { 0 });
+                    inside.push(if within { 1f32 } else { 0.0 });
+                }
+            }
+        }
+    }
+    let device = xs.device();
+    let index = Tensor::from_slice(&index).to_device(device);
+    let inside = Tensor::from_slice(&inside)
+        .to_device(device)
+        .to_kind(weight.kind())
+        .view([1, ho * wo, h * w]);
+    let matrices = weight
+        .reshape([c, k * k])
+        .index_select(1, &index)
+        .view([c, ho * wo, h * w])
+        * inside;
+    Tensor::einsum(
+        "ncq,cpq->npc",
+        &[xs.reshape([n, c, h * w]), matrices],
+        None::<&[i64]>,
+    )
+    .reshape([n, ho, wo, c])
+    .permute([0, 3, 1, 2])
 }
 
 impl ConvBnAct {
@@ -161,13 +218,27 @@ impl ConvBnAct {
             conv,
             bn: nn::batch_norm2d(&p / 1, o, bn),
             silu,
+            depthwise: (groups > 1 && groups == i && i == o).then_some((k, stride)),
+        }
+    }
+
+    fn convolve(&self, xs: &Tensor) -> Tensor {
+        let size = xs.size();
+        match self.depthwise {
+            Some((_, stride))
+                if xs.device() == tch::Device::Cpu
+                    && size[2] * size[3] <= DENSE_DEPTHWISE_MAX_PIXELS =>
+            {
+                depthwise_as_matrices(xs, &self.conv.ws, stride)
+            }
+            _ => xs.apply(&self.conv),
         }
     }
 }
 
 impl ModuleT for ConvBnAct {
     fn forward_t(&self, xs: &Tensor, train: bool) -> Tensor {
-        let ys = xs.apply(&self.conv).apply_t(&self.bn, train);
+        let ys = self.convolve(xs).apply_t(&self.bn, train);
         if self.silu { ys.silu() } else { ys }
     }
 }
@@ -200,6 +271,7 @@ struct MbConv {
     se: SqueezeExcitation,
     project: ConvBnAct,
     residual: bool,
+    stride: i64,
 }
 
 impl MbConv {
@@ -243,6 +315,7 @@ impl MbConv {
             se,
             project,
             residual: c.stride == 1 && c.input_channels == c.out_channels,
+            stride: c.stride,
         }
     }
 }
@@ -314,6 +387,19 @@ impl EfficientNet {
             stages,
             head,
             channels,
+        }
+    }
+
+    /// Whether depthwise convolutions over small maps run as matrices on a CPU (on, the
+    /// default) or as libtorch's convolution (the baseline `watchlearn bench bc` times).
+    pub fn set_dense_depthwise(&mut self, on: bool) {
+        for stage in &mut self.stages {
+            for block in stage {
+                let conv = &block.depthwise;
+                let kernel = conv.conv.ws.size()[3];
+                let stride = block.stride;
+                block.depthwise.depthwise = on.then_some((kernel, stride));
+            }
         }
     }
 
@@ -397,5 +483,61 @@ mod tests {
             assert_eq!(t.size()[1], net.channels[i]);
             assert_eq!(t.size()[2], 64 / FEATURE_STRIDES[i], "stage {i}");
         }
+    }
+
+    #[test]
+    fn depthwise_as_matrices_is_the_convolution_with_its_gradients() {
+        tch::manual_seed(3);
+        let opts = (tch::Kind::Double, tch::Device::Cpu);
+        for (c, side, k, stride) in [
+            (6, 4, 5, 1),
+            (6, 4, 5, 2),
+            (5, 2, 3, 1),
+            (4, 3, 5, 2),
+            (3, 1, 3, 1),
+        ] {
+            let x = Tensor::randn([2, c, side, side], opts).set_requires_grad(true);
+            let w = Tensor::randn([c, 1, k, k], opts).set_requires_grad(true);
+            let conv = x.conv2d(&w, None::<&Tensor>, [stride], [(k - 1) / 2], [1], c);
+            let dense = depthwise_as_matrices(&x, &w, stride);
+            assert_eq!(
+                dense.size(),
+                conv.size(),
+                "c {c} side {side} k {k} stride {stride}"
+            );
+            let diff = f64::try_from((&dense - &conv).abs().max()).unwrap();
+            assert!(diff < 1e-12, "values differ by {diff}");
+            // A weighted sum, so that every output's gradient differs.
+            let g = Tensor::randn(conv.size(), opts);
+            let grads = |y: &Tensor| {
+                let grads = Tensor::run_backward(
+                    &[(y * &g).sum(tch::Kind::Double)],
+                    &[&x, &w],
+                    false,
+                    false,
+                );
+                (grads[0].shallow_clone(), grads[1].shallow_clone())
+            };
+            let ((gx_conv, gw_conv), (gx_dense, gw_dense)) = (grads(&conv), grads(&dense));
+            for (a, b, what) in [(gx_dense, gx_conv, "input"), (gw_dense, gw_conv, "filter")] {
+                let diff = f64::try_from((a - b).abs().max()).unwrap();
+                assert!(diff < 1e-12, "{what} gradients differ by {diff}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_small_network_computes_the_same_with_dense_depthwise_convolutions() {
+        // At 64² the last stages' maps are 4×4 and 2×2, which take the dense path; a copy of
+        // the network that convolves everywhere must agree.
+        tch::manual_seed(5);
+        let vs = nn::VarStore::new(tch::Device::Cpu);
+        let mut net = EfficientNet::new(&vs.root(), EfficientNetVariant::Small);
+        let x = Tensor::rand([2, 3, 64, 64], (tch::Kind::Float, tch::Device::Cpu));
+        let dense = net.features(&x, false).pop().unwrap();
+        net.set_dense_depthwise(false);
+        let conv = net.features(&x, false).pop().unwrap();
+        let diff = f64::try_from((&dense - &conv).abs().max()).unwrap();
+        assert!(diff < 1e-4, "features differ by {diff}");
     }
 }

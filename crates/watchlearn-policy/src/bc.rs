@@ -126,6 +126,13 @@ impl BcPolicy {
         }
     }
 
+    /// See [`EfficientNet::set_dense_depthwise`]: speed only, for benchmarks.
+    pub fn set_dense_depthwise(&mut self, on: bool) {
+        for e in &mut self.encoders {
+            e.set_dense_depthwise(on);
+        }
+    }
+
     /// Normalised actions N×A in (−1, 1) for images N×3×H×W per view and, when the policy
     /// takes it (`BcConfig::odometry`), the N×A normalised displacement since the start.
     pub fn forward_t(&self, views: &[Tensor], odometry: Option<&Tensor>, train: bool) -> Tensor {

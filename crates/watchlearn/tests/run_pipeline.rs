@@ -62,11 +62,15 @@ success_window = 2
 ";
 
 fn command(profile: &Path, out: &Path) -> Command {
+    command_with_threads(profile, out, "1")
+}
+
+fn command_with_threads(profile: &Path, out: &Path, threads: &str) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_watchlearn"));
     c.args([
         "-q",
         "--threads",
-        "1",
+        threads,
         "run",
         "--task",
         "place",
@@ -286,6 +290,57 @@ fn the_pipeline_survives_a_kill_during_cyclegan_and_caches_finished_stages() {
     let again = json(&out.join("summary.json"));
     assert!(outcomes(&again).iter().all(|(_, o)| o == "cached"));
     assert_eq!(again["tasks"]["place"]["evaluation"], place["evaluation"]);
+
+    // 4. BC's seeds again, now with 2 threads: they train side by side in child processes of
+    // one thread each, and each trains exactly as it did alone in this process with one
+    // thread (same losses, same Adam moments to the byte); every other stage stays cached.
+    let copy = root.path().join("run-side-by-side");
+    copy_dir(&out, &copy);
+    for seed in [0, 1] {
+        std::fs::remove_file(copy.join(format!("stages/place-bc-train-seed{seed}.json"))).unwrap();
+        std::fs::remove_dir_all(copy.join(format!("place/bc-seed{seed}"))).unwrap();
+    }
+    let fourth = command_with_threads(&profile, &copy, "2").output().unwrap();
+    let stderr = String::from_utf8_lossy(&fourth.stderr);
+    assert!(fourth.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("side by side, 1 thread(s) each"),
+        "{stderr}"
+    );
+    let summary = json(&copy.join("summary.json"));
+    for (stage, outcome) in outcomes(&summary) {
+        let expected = if stage.starts_with("bc-train-seed") {
+            "ran"
+        } else {
+            "cached"
+        };
+        assert_eq!(outcome, expected, "stage {stage}");
+    }
+    for seed in [0, 1] {
+        for file in ["losses.csv", "optimizer.safetensors"] {
+            let (alone, beside) = (
+                out.join(format!("place/bc-seed{seed}/{file}")),
+                copy.join(format!("place/bc-seed{seed}/{file}")),
+            );
+            assert!(
+                std::fs::read(&alone).unwrap() == std::fs::read(&beside).unwrap(),
+                "seed {seed}: {file} differs when trained side by side"
+            );
+        }
+    }
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let target = to.join(entry.file_name());
+        if entry.file_type().unwrap().is_dir() {
+            copy_dir(&entry.path(), &target);
+        } else {
+            std::fs::copy(entry.path(), &target).unwrap();
+        }
+    }
 }
 
 #[test]

@@ -243,8 +243,9 @@ pub fn keypoints(
 }
 
 /// `watchlearn bench bc`: one BC training step as `bc train` takes it (a batch of two 64²
-/// views, random shift and colour jitter as configured, MSE, Adam), with the images channels
-/// last (how BC runs) and channels first (the layout before; the baseline), in one run.
+/// views, random shift and colour jitter as configured, MSE, Adam) three ways in one run: images
+/// channels first with libtorch's convolutions (the baseline), channels last, and channels last
+/// with small depthwise convolutions as matrices (how `bc train` runs on a CPU).
 pub fn bc(
     config: &watchlearn_policy::BcConfig,
     size: i64,
@@ -257,11 +258,12 @@ pub fn bc(
     tch::set_num_threads(threads as i32);
     let device = tch::Device::Cpu;
     let batch = config.batch_size;
-    let time_layout = |layout: ImageLayout| -> f64 {
+    let time_layout = |layout: ImageLayout, dense: bool| -> f64 {
         tch::manual_seed(0);
         let vs = nn::VarStore::new(device);
         let mut policy = watchlearn_policy::BcPolicy::new(&vs.root(), config.clone(), 2, 4);
         policy.layout = layout;
+        policy.set_dense_depthwise(dense);
         let mut opt = watchlearn_nn::Adam::new(&vs, config.learning_rate);
         let images: Vec<Tensor> = (0..2)
             .map(|_| Tensor::rand([batch, 3, size, size], (Kind::Float, device)))
@@ -282,17 +284,21 @@ pub fn bc(
             opt.backward_step(&loss);
         })
     };
-    let first = time_layout(ImageLayout::ChannelsFirst);
-    let last = time_layout(ImageLayout::ChannelsLast);
+    let first = time_layout(ImageLayout::ChannelsFirst, false);
+    let last = time_layout(ImageLayout::ChannelsLast, false);
+    let dense = time_layout(ImageLayout::ChannelsLast, true);
     let text = format!(
         "BC training step, {:?} encoders × 2 views of {size}², batch {batch}, {threads} threads\n\
          | layout | ms per step | ms per sample | speed-up |\n|---|---|---|---|\n\
-         | channels first (baseline) | {first:.1} | {:.2} | 1.00 |\n\
-         | channels last (`bc train`) | {last:.1} | {:.2} | {:.2} |\n",
+         | channels first, convolutions (baseline) | {first:.1} | {:.2} | 1.00 |\n\
+         | channels last, convolutions | {last:.1} | {:.2} | {:.2} |\n\
+         | channels last, small depthwise as matrices (`bc train`) | {dense:.1} | {:.2} | {:.2} |\n",
         config.backbone,
         first / batch as f64,
         last / batch as f64,
-        first / last
+        first / last,
+        dense / batch as f64,
+        first / dense
     );
     crate::output::print(&text)
 }

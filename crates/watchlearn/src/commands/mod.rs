@@ -13,6 +13,7 @@ pub mod pipeline;
 pub mod policy;
 mod report;
 mod robot;
+mod side_by_side;
 mod sim;
 mod smoke;
 mod stages;

@@ -714,42 +714,78 @@ fn run_task(
     // 4. Policies on (translated image, keypoint action).
     let policy_inputs = serde_json::json!({"images": apply_key, "actions": track_key,
         "camera": camera, "seed": runtime.seed});
-    let mut bc_runs: Vec<(u64, PathBuf, String)> = Vec::new();
-    for &bc_seed in &run.bc_seeds {
-        let bc_dir = dirs.join(&bc_dir_name(bc_seed));
-        let bc_runtime = with_seed(bc_seed);
-        let encoder_init = run.bc_encoder_init == BcEncoderInit::Keypoints;
-        let mut inputs = serde_json::json!({"demos": policy_inputs, "bc": config.bc,
-            "images": run.bc_images, "adapt_to": run.adapt_batch_norm.then_some(&pairs_key),
-            "bc_seed": bc_seed});
-        if encoder_init {
-            // Only when set, so that runs from before this option keep their keys.
-            inputs["encoder_init"] = serde_json::json!(kp_key);
-        }
-        let key = cache.run(name, &format!("bc-train-seed{bc_seed}"), inputs, |resume| {
-            resumable(&bc_dir, "policy.json", resume, |resume| {
-                super::policy::bc_train_command(
-                    &config.bc,
-                    &super::policy::BcRequest {
-                        demos: vec![demos_dir.clone()],
-                        out: bc_dir.clone(),
-                        images: run.bc_images,
-                        actions: ActionSource::Keypoints,
-                        action_camera: camera.to_string(),
-                        encoder_init: encoder_init.then(|| kp_dir.clone()),
-                        resume,
-                    },
-                    &bc_runtime,
-                    quiet,
-                )
-            })?;
-            if run.adapt_batch_norm {
-                super::policy::adapt_command(&bc_dir, &pairs.join("b/robot"), &bc_runtime)?;
+    let encoder_init = run.bc_encoder_init == BcEncoderInit::Keypoints;
+    let bc_stages: Vec<(String, serde_json::Value)> = run
+        .bc_seeds
+        .iter()
+        .map(|&bc_seed| {
+            let mut inputs = serde_json::json!({"demos": policy_inputs, "bc": config.bc,
+                "images": run.bc_images, "adapt_to": run.adapt_batch_norm.then_some(&pairs_key),
+                "bc_seed": bc_seed});
+            if encoder_init {
+                // Only when set, so that runs from before this option keep their keys.
+                inputs["encoder_init"] = serde_json::json!(kp_key);
             }
-            Ok(())
-        })?;
-        bc_runs.push((bc_seed, bc_dir, key));
-    }
+            (format!("bc-train-seed{bc_seed}"), inputs)
+        })
+        .collect();
+    let bc_keys = cache.run_group(name, &bc_stages, |pending| {
+        let mut jobs = Vec::with_capacity(pending.len());
+        for &(i, resume) in pending {
+            let seed = run.bc_seeds[i];
+            let out = dirs.join(&bc_dir_name(seed));
+            let resume = resume && out.join("policy.json").is_file();
+            if !resume {
+                fresh_dir(&out)?;
+            }
+            jobs.push(super::side_by_side::SeedJob {
+                seed,
+                request: super::policy::BcRequest {
+                    demos: vec![demos_dir.clone()],
+                    out,
+                    images: run.bc_images,
+                    actions: ActionSource::Keypoints,
+                    action_camera: camera.to_string(),
+                    encoder_init: encoder_init.then(|| kp_dir.clone()),
+                    resume,
+                },
+            });
+        }
+        match super::side_by_side::threads_each(jobs.len(), threads, runtime.device) {
+            Some(each) => {
+                let exe = std::env::current_exe()
+                    .context("cannot find this program to train BC seeds side by side")?;
+                super::side_by_side::train(&exe, &config.bc, &jobs, each, quiet)?;
+            }
+            None => {
+                for job in &jobs {
+                    super::policy::bc_train_command(
+                        &config.bc,
+                        &job.request,
+                        &with_seed(job.seed),
+                        quiet,
+                    )
+                    .with_context(|| format!("BC seed {}", job.seed))?;
+                }
+            }
+        }
+        if run.adapt_batch_norm {
+            for job in &jobs {
+                super::policy::adapt_command(
+                    &job.request.out,
+                    &pairs.join("b/robot"),
+                    &with_seed(job.seed),
+                )?;
+            }
+        }
+        Ok(())
+    })?;
+    let bc_runs: Vec<(u64, PathBuf, String)> = run
+        .bc_seeds
+        .iter()
+        .zip(bc_keys)
+        .map(|(&seed, key)| (seed, dirs.join(&bc_dir_name(seed)), key))
+        .collect();
     let robot_env = env(config, task, Embodiment::Robot);
     let online_size = run.online_image_size.unwrap_or(run.image_size);
     let mut online = config.online.clone();

@@ -172,6 +172,105 @@ impl StageCache {
     }
 }
 
+impl StageCache {
+    /// Runs several stages as one piece of work (BC's seeds, trained side by side): those
+    /// already done for their inputs are skipped, and `body` gets the others as
+    /// `(index into stages, resume)`, once. Only when it returns are their records marked
+    /// done, each with an equal share of the body's wall time, so that the report's total stays
+    /// the run's time. Returns every stage's key, in order.
+    pub fn run_group(
+        &mut self,
+        task: &str,
+        stages: &[(String, serde_json::Value)],
+        body: impl FnOnce(&[(usize, bool)]) -> anyhow::Result<()>,
+    ) -> anyhow::Result<Vec<String>> {
+        let mut keys = Vec::with_capacity(stages.len());
+        let mut pending: Vec<(usize, bool)> = Vec::new();
+        let mut records: Vec<(PathBuf, StageRecord)> = Vec::new();
+        let mut done: Vec<Option<StageSummary>> = Vec::with_capacity(stages.len());
+        for (i, (stage, inputs)) in stages.iter().enumerate() {
+            let inputs = serde_json::json!({
+                "watchlearn": env!("CARGO_PKG_VERSION"),
+                "stage": stage,
+                "inputs": inputs,
+            });
+            let key = key_of(&inputs);
+            let path = self.record_path(task, stage);
+            let previous = self.read(&path).filter(|r| r.key == key);
+            keys.push(key.clone());
+            if let Some(finished) = previous.as_ref().filter(|r| r.complete) {
+                tracing::info!(
+                    "{task}: {stage}: cached ({:.0} s when it ran)",
+                    finished.seconds
+                );
+                done.push(Some(StageSummary {
+                    task: task.into(),
+                    stage: stage.clone(),
+                    key,
+                    outcome: Outcome::Cached,
+                    seconds: finished.seconds,
+                    attempts: finished.attempts,
+                }));
+                continue;
+            }
+            let resume = previous.is_some();
+            let record = StageRecord {
+                stage: stage.clone(),
+                key,
+                complete: false,
+                seconds: 0.0,
+                attempts: previous.map_or(0, |r| r.attempts) + 1,
+                inputs,
+            };
+            self.write(&path, &record)?;
+            tracing::info!(
+                "{task}: {stage}: {}",
+                if resume {
+                    "resuming an interrupted attempt"
+                } else {
+                    "running"
+                }
+            );
+            pending.push((i, resume));
+            records.push((path, record));
+            done.push(None);
+        }
+        if !pending.is_empty() {
+            let start = Instant::now();
+            let names: Vec<&str> = pending.iter().map(|&(i, _)| stages[i].0.as_str()).collect();
+            body(&pending).with_context(|| format!("{task}: stages {}", names.join(", ")))?;
+            let share = start.elapsed().as_secs_f64() / pending.len() as f64;
+            for ((path, record), &(i, resume)) in records.iter_mut().zip(&pending) {
+                record.complete = true;
+                record.seconds = share;
+                self.write(path, record)?;
+                done[i] = Some(StageSummary {
+                    task: task.into(),
+                    stage: record.stage.clone(),
+                    key: record.key.clone(),
+                    outcome: if resume {
+                        Outcome::Resumed
+                    } else {
+                        Outcome::Ran
+                    },
+                    seconds: share,
+                    attempts: record.attempts,
+                });
+            }
+            tracing::info!(
+                "{task}: {}: done in {:.1} s together",
+                names.join(", "),
+                share * pending.len() as f64
+            );
+        }
+        self.summaries.extend(
+            done.into_iter()
+                .map(|s| s.expect("every stage is cached or ran")),
+        );
+        Ok(keys)
+    }
+}
+
 /// Empties `dir` (creating it), for a stage that starts from nothing.
 pub fn fresh_dir(dir: &Path) -> anyhow::Result<()> {
     if dir.exists() {
@@ -224,6 +323,53 @@ mod tests {
             .unwrap();
         assert_eq!(fresh, Some(true));
         assert_ne!(changed, key);
+    }
+
+    #[test]
+    fn a_group_runs_only_its_unfinished_stages_and_shares_their_time() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut cache = StageCache::new(dir.path()).unwrap();
+        let stages: Vec<(String, serde_json::Value)> = (0..3)
+            .map(|i| (format!("bc-train-seed{i}"), serde_json::json!({"seed": i})))
+            .collect();
+        // Seed 1 finished alone earlier; the group then fails: 0 and 2 stay unfinished.
+        let key1 = cache
+            .run(
+                "pour",
+                "bc-train-seed1",
+                serde_json::json!({"seed": 1}),
+                |_| Ok(()),
+            )
+            .unwrap();
+        let err = cache
+            .run_group("pour", &stages, |pending| {
+                assert_eq!(pending, &[(0, false), (2, false)]);
+                anyhow::bail!("killed")
+            })
+            .unwrap_err();
+        assert!(format!("{err:#}").contains("bc-train-seed0, bc-train-seed2"));
+        let mut seen = Vec::new();
+        let keys = cache
+            .run_group("pour", &stages, |pending| {
+                seen = pending.to_vec();
+                std::thread::sleep(std::time::Duration::from_millis(20));
+                Ok(())
+            })
+            .unwrap();
+        assert_eq!(seen, vec![(0, true), (2, true)]);
+        assert_eq!(keys[1], key1);
+        let last: Vec<&StageSummary> = cache.summaries.iter().rev().take(3).rev().collect();
+        assert_eq!(
+            last.iter().map(|s| s.outcome).collect::<Vec<_>>(),
+            [Outcome::Resumed, Outcome::Cached, Outcome::Resumed]
+        );
+        assert_eq!(last[0].seconds, last[2].seconds);
+        assert!(last[0].seconds >= 0.01);
+        // All done: the body is not called, the keys are the same.
+        let again = cache
+            .run_group("pour", &stages, |_| panic!("must not run"))
+            .unwrap();
+        assert_eq!(again, keys);
     }
 
     #[test]

@@ -1,0 +1,233 @@
+//! BC's seeds trained side by side, each in a child process of this program (`watchlearn bc
+//! train`) with its share of the cores. Owns starting, watching and reaping those processes;
+//! what a seed trains and how is `policy::bc_train_command`'s, unchanged.
+//!
+//! Why processes and not threads: libtorch draws every random number (weights, data order,
+//! random shift, colour jitter) from one global generator, so seeds trained in threads of one
+//! process would interleave their draws and no seed's result would be reproducible. A process
+//! has its own generator and thread pool. Why side by side at all: on 2 cores one BC step with
+//! 2 intra-op threads takes 372 ms and with 1 thread 561 ms, and two 1-thread steps run at once
+//! in 557 ms each, so two seeds side by side train 1.34× faster than one after the other
+//! (`watchlearn bench bc`; docs/benchmarks.md): the small convolutions of a 64² EfficientNet do
+//! not keep two cores busy.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use anyhow::Context;
+use clap::ValueEnum;
+use watchlearn_policy::BcConfig;
+
+use super::policy::BcRequest;
+
+/// Intra-op threads per child when `jobs` seeds are to be trained with `threads` in all, or
+/// `None` to train them one after the other in this process (one seed, one thread, or a GPU,
+/// which one process already fills).
+pub fn threads_each(jobs: usize, threads: usize, device: tch::Device) -> Option<usize> {
+    (jobs >= 2 && threads >= 2 && device == tch::Device::Cpu).then(|| (threads / jobs).max(1))
+}
+
+/// One seed to train: its request (`out` already prepared: fresh, or holding the run to resume).
+pub struct SeedJob {
+    pub seed: u64,
+    pub request: BcRequest,
+}
+
+/// What the child reads as its `--config`: only `[bc]` matters to `bc train`.
+#[derive(serde::Serialize)]
+struct BcOnly<'a> {
+    bc: &'a BcConfig,
+}
+
+const CHILD_CONFIG: &str = "bc-config.toml";
+const CHILD_LOG: &str = "train.log";
+
+fn value_name<T: ValueEnum>(value: &T) -> String {
+    value
+        .to_possible_value()
+        .expect("every source has a command-line name")
+        .get_name()
+        .to_string()
+}
+
+fn child_command(
+    exe: &Path,
+    config_path: &Path,
+    job: &SeedJob,
+    threads: usize,
+) -> anyhow::Result<Command> {
+    let r = &job.request;
+    let log_path = r.out.join(CHILD_LOG);
+    let log = std::fs::File::create(&log_path)
+        .with_context(|| format!("cannot create {}", log_path.display()))?;
+    let mut c = Command::new(exe);
+    c.arg("--quiet")
+        .args(["--device", "cpu", "--threads", &threads.to_string()])
+        .args(["--seed", &job.seed.to_string()])
+        .arg("--config")
+        .arg(config_path)
+        .args(["bc", "train", "--out"])
+        .arg(&r.out);
+    for demos in &r.demos {
+        c.arg("--demos").arg(demos);
+    }
+    c.args(["--images", &value_name(&r.images)])
+        .args(["--actions", &value_name(&r.actions)])
+        .args(["--action-camera", &r.action_camera]);
+    if let Some(init) = &r.encoder_init {
+        c.arg("--encoder-init").arg(init);
+    }
+    if r.resume {
+        c.arg("--resume");
+    }
+    // The child's whole configuration is the file written for it, not the caller's.
+    c.env_remove("WATCHLEARN_CONFIG")
+        .stdin(Stdio::null())
+        .stdout(log.try_clone()?)
+        .stderr(log);
+    Ok(c)
+}
+
+/// Epochs a run folder's `policy.json` says are done (0 while there is none yet).
+fn epochs_done(out: &Path) -> u64 {
+    std::fs::read_to_string(out.join("policy.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .and_then(|v| v["epochs_done"].as_u64())
+        .unwrap_or(0)
+}
+
+/// The last non-empty line of a child's log: its one-line error.
+fn last_line(log: &Path) -> String {
+    std::fs::read_to_string(log)
+        .ok()
+        .and_then(|t| {
+            t.lines()
+                .rev()
+                .find(|l| !l.trim().is_empty())
+                .map(String::from)
+        })
+        .unwrap_or_else(|| "no output".into())
+}
+
+/// Trains every job in its own child process of `exe` (this program) with `threads` intra-op
+/// threads, all at once, and waits for them; one progress bar counts their epochs. When a child
+/// fails the others are stopped (their checkpoints stay, so a re-run resumes them) and the
+/// error names the seed, its last log line and its log.
+pub fn train(
+    exe: &Path,
+    config: &BcConfig,
+    jobs: &[SeedJob],
+    threads: usize,
+    quiet: bool,
+) -> anyhow::Result<()> {
+    let mut children: Vec<(&SeedJob, Child)> = Vec::with_capacity(jobs.len());
+    let stop_all = |children: &mut Vec<(&SeedJob, Child)>| {
+        for (_, child) in children.iter_mut() {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    };
+    let text = toml::to_string(&BcOnly { bc: config }).context("cannot write [bc] as TOML")?;
+    for job in jobs {
+        let config_path = job.request.out.join(CHILD_CONFIG);
+        let spawned = std::fs::write(&config_path, &text)
+            .with_context(|| format!("cannot write {}", config_path.display()))
+            .and_then(|()| child_command(exe, &config_path, job, threads))
+            .and_then(|mut c| {
+                c.spawn().with_context(|| {
+                    format!("cannot start {} for BC seed {}", exe.display(), job.seed)
+                })
+            });
+        match spawned {
+            Ok(child) => children.push((job, child)),
+            Err(e) => {
+                stop_all(&mut children);
+                return Err(e);
+            }
+        }
+    }
+    tracing::info!(
+        "BC seeds {:?} side by side, {threads} thread(s) each; logs: <seed folder>/{CHILD_LOG}",
+        jobs.iter().map(|j| j.seed).collect::<Vec<_>>()
+    );
+    let outs: Vec<PathBuf> = jobs.iter().map(|j| j.request.out.clone()).collect();
+    let total = (config.epochs * jobs.len()) as u64;
+    let bar = crate::progress::bar(total, "bc seeds", quiet);
+    let mut running: Vec<bool> = vec![true; children.len()];
+    while running.iter().any(|&r| r) {
+        for (k, (job, child)) in children.iter_mut().enumerate() {
+            if !running[k] {
+                continue;
+            }
+            let status = match child.try_wait() {
+                Ok(s) => s,
+                Err(e) => {
+                    let seed = job.seed;
+                    stop_all(&mut children);
+                    return Err(e).with_context(|| format!("cannot watch BC seed {seed}"));
+                }
+            };
+            if let Some(status) = status {
+                running[k] = false;
+                if !status.success() {
+                    let log = job.request.out.join(CHILD_LOG);
+                    let (seed, line) = (job.seed, last_line(&log));
+                    stop_all(&mut children);
+                    anyhow::bail!(
+                        "BC seed {seed} failed ({status}): {line} (log: {})",
+                        log.display()
+                    );
+                }
+            }
+        }
+        bar.set_position(outs.iter().map(|o| epochs_done(o)).sum());
+        std::thread::sleep(Duration::from_millis(250));
+    }
+    bar.finish_and_clear();
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn seeds_go_side_by_side_only_on_a_cpu_with_threads_to_share() {
+        let cpu = tch::Device::Cpu;
+        assert_eq!(threads_each(3, 2, cpu), Some(1));
+        assert_eq!(threads_each(2, 2, cpu), Some(1));
+        assert_eq!(threads_each(3, 16, cpu), Some(5));
+        assert_eq!(threads_each(1, 16, cpu), None);
+        assert_eq!(threads_each(3, 1, cpu), None);
+        assert_eq!(threads_each(3, 16, tch::Device::Cuda(0)), None);
+    }
+
+    #[test]
+    fn a_failing_child_is_reported_by_seed_with_its_last_log_line() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("bc-seed7");
+        std::fs::create_dir_all(&out).unwrap();
+        let job = SeedJob {
+            seed: 7,
+            request: BcRequest {
+                demos: vec![dir.path().join("no-such-demos")],
+                out: out.clone(),
+                images: super::super::policy::ImageSource::Rgb,
+                actions: super::super::policy::ActionSource::Truth,
+                action_camera: "front".into(),
+                encoder_init: None,
+                resume: false,
+            },
+        };
+        // `false` stands in for a child that fails after printing nothing.
+        let err = train(Path::new("false"), &BcConfig::default(), &[job], 1, true).unwrap_err();
+        let text = format!("{err:#}");
+        assert!(text.contains("BC seed 7 failed"), "{text}");
+        assert!(text.contains("no output"), "{text}");
+        assert!(text.contains("train.log"), "{text}");
+        let written = std::fs::read_to_string(out.join(CHILD_CONFIG)).unwrap();
+        assert!(written.contains("[bc]"), "{written}");
+    }
+}
