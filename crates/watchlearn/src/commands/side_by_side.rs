@@ -8,8 +8,8 @@
 //! has its own generator and thread pool. Why side by side at all: on 2 cores one BC step with
 //! 2 intra-op threads takes 372 ms and with 1 thread 561 ms, and two 1-thread steps run at once
 //! in 557 ms each, so two seeds side by side train 1.34× faster than one after the other
-//! (`watchlearn bench bc`; docs/benchmarks.md): the small convolutions of a 64² EfficientNet do
-//! not keep two cores busy.
+//! (`watchlearn bench bc`), and three seeds' `bc train` 1.40–1.62× (bench/bc_seeds_side_by_side.sh;
+//! docs/benchmarks.md): the small convolutions of a 64² EfficientNet do not keep two cores busy.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
