@@ -14,6 +14,7 @@ pub mod policy;
 mod report;
 mod robot;
 mod side_by_side;
+pub use side_by_side::exit_with_parent_if_asked;
 mod sim;
 mod smoke;
 mod stages;

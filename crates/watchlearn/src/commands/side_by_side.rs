@@ -40,6 +40,37 @@ struct BcOnly<'a> {
     bc: &'a BcConfig,
 }
 
+/// Set in a child's environment to its parent's process id: the child exits once that
+/// process is gone (see [`exit_with_parent_if_asked`]).
+const PARENT_ENV: &str = "WATCHLEARN_EXIT_WITH_PARENT";
+
+/// In a child started by [`train`]: watches the parent and stops this process once it has
+/// gone. Why: a parent killed outright (SIGKILL, a closed session) takes no children with it on
+/// Linux, and a seed left training would race the re-run that resumes it in the same folder.
+/// Checkpoints are written whole and renamed into place, so stopping between two of them loses
+/// at most the epoch in progress. It aborts rather than exits: `exit` would run libtorch's
+/// static destructors while the main thread is inside libtorch (seen: "corrupted double-linked
+/// list"). (`prctl(PR_SET_PDEATHSIG)` would do this in the kernel, but needs `unsafe`, which
+/// the workspace forbids.)
+pub fn exit_with_parent_if_asked() {
+    let Some(parent) = std::env::var(PARENT_ENV)
+        .ok()
+        .and_then(|v| v.parse::<u32>().ok())
+    else {
+        return;
+    };
+    std::thread::spawn(move || {
+        loop {
+            // Orphans are re-parented (to init or a subreaper), so the id changes.
+            if std::os::unix::process::parent_id() != parent {
+                eprintln!("error: the process that started this one ({parent}) has gone; stopping");
+                std::process::abort();
+            }
+            std::thread::sleep(Duration::from_millis(500));
+        }
+    });
+}
+
 const CHILD_CONFIG: &str = "bc-config.toml";
 const CHILD_LOG: &str = "train.log";
 
@@ -83,6 +114,7 @@ fn child_command(
     }
     // The child's whole configuration is the file written for it, not the caller's.
     c.env_remove("WATCHLEARN_CONFIG")
+        .env(PARENT_ENV, std::process::id().to_string())
         .stdin(Stdio::null())
         .stdout(log.try_clone()?)
         .stderr(log);
