@@ -264,3 +264,70 @@ fn bc_trains_resumes_and_is_evaluated_against_its_floor_and_the_oracle() {
     assert_eq!(meta["images"], "translated+rgb");
     assert_eq!(meta["config"]["colour_jitter"], 0.3);
 }
+
+/// A `bc train` started as `watchlearn run` starts its side-by-side seeds (with
+/// WATCHLEARN_EXIT_WITH_PARENT) stops once its parent has gone, rather than training on as an
+/// orphan beside the re-run that resumes it.
+#[test]
+fn a_side_by_side_child_stops_when_its_parent_is_gone() {
+    let root = tempfile::tempdir().unwrap();
+    let r = root.path();
+    let demos = r.join("demos");
+    record_demos(&demos, "place", "robot", 1, 32, &[]);
+    let cfg = r.join("bc.toml");
+    std::fs::write(
+        &cfg,
+        "[bc]\nepochs = 100000\nbatch_size = 16\nhidden = [16, 16]\n",
+    )
+    .unwrap();
+    let (out, log) = (r.join("run"), r.join("child.log"));
+    // The shell starts the child in the background with its own id as the parent's, prints
+    // the child's id and exits: the child is an orphan from then on.
+    let script = format!(
+        "WATCHLEARN_EXIT_WITH_PARENT=$$ '{}' -q --threads 1 --config '{}' bc train --demos '{}' \
+         --out '{}' > '{}' 2>&1 & echo $!",
+        env!("CARGO_BIN_EXE_watchlearn"),
+        s(&cfg),
+        s(&demos),
+        s(&out),
+        s(&log)
+    );
+    let shell = std::process::Command::new("sh")
+        .args(["-c", &script])
+        .env_remove("WATCHLEARN_CONFIG")
+        .output()
+        .unwrap();
+    let pid: u32 = String::from_utf8_lossy(&shell.stdout)
+        .trim()
+        .parse()
+        .unwrap();
+    let alive = || {
+        // Gone, or a zombie waiting for whoever adopted it to reap it.
+        std::fs::read_to_string(format!("/proc/{pid}/stat"))
+            .map(|stat| {
+                !stat
+                    .rsplit(')')
+                    .next()
+                    .unwrap_or("")
+                    .trim_start()
+                    .starts_with('Z')
+            })
+            .unwrap_or(false)
+    };
+    let started = std::time::Instant::now();
+    while alive() && started.elapsed() < std::time::Duration::from_secs(20) {
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    let text = std::fs::read_to_string(&log).unwrap_or_default();
+    let still = alive();
+    if still {
+        let _ = std::process::Command::new("kill")
+            .args(["-9", &pid.to_string()])
+            .status();
+    }
+    assert!(
+        !still,
+        "the orphaned child still runs after 20 s; its log:\n{text}"
+    );
+    assert!(text.contains("has gone; stopping"), "{text}");
+}
