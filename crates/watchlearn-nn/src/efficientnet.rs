@@ -130,8 +130,11 @@ struct ConvBnAct {
     conv: nn::Conv2D,
     bn: nn::BatchNorm,
     silu: bool,
-    /// Kernel side and stride, when this conv is depthwise (one filter per channel).
-    depthwise: Option<(i64, i64)>,
+    /// The stride, when this conv is depthwise (one filter per channel).
+    depthwise_stride: Option<i64>,
+    /// Whether a depthwise conv over a small map runs as matrices on a CPU
+    /// ([`EfficientNet::set_dense_depthwise`]).
+    dense_small_maps: bool,
 }
 
 /// A depthwise convolution over a map of at most this many pixels runs on a CPU as one small
@@ -218,15 +221,17 @@ impl ConvBnAct {
             conv,
             bn: nn::batch_norm2d(&p / 1, o, bn),
             silu,
-            depthwise: (groups > 1 && groups == i && i == o).then_some((k, stride)),
+            depthwise_stride: (groups > 1 && groups == i && i == o).then_some(stride),
+            dense_small_maps: true,
         }
     }
 
     fn convolve(&self, xs: &Tensor) -> Tensor {
         let size = xs.size();
-        match self.depthwise {
-            Some((_, stride))
-                if xs.device() == tch::Device::Cpu
+        match self.depthwise_stride {
+            Some(stride)
+                if self.dense_small_maps
+                    && xs.device() == tch::Device::Cpu
                     && size[2] * size[3] <= DENSE_DEPTHWISE_MAX_PIXELS =>
             {
                 depthwise_as_matrices(xs, &self.conv.ws, stride)
@@ -271,7 +276,6 @@ struct MbConv {
     se: SqueezeExcitation,
     project: ConvBnAct,
     residual: bool,
-    stride: i64,
 }
 
 impl MbConv {
@@ -315,7 +319,6 @@ impl MbConv {
             se,
             project,
             residual: c.stride == 1 && c.input_channels == c.out_channels,
-            stride: c.stride,
         }
     }
 }
@@ -395,10 +398,7 @@ impl EfficientNet {
     pub fn set_dense_depthwise(&mut self, on: bool) {
         for stage in &mut self.stages {
             for block in stage {
-                let conv = &block.depthwise;
-                let kernel = conv.conv.ws.size()[3];
-                let stride = block.stride;
-                block.depthwise.depthwise = on.then_some((kernel, stride));
+                block.depthwise.dense_small_maps = on;
             }
         }
     }

@@ -108,71 +108,12 @@ impl StageCache {
         inputs: serde_json::Value,
         body: impl FnOnce(bool) -> anyhow::Result<()>,
     ) -> anyhow::Result<String> {
-        let inputs = serde_json::json!({
-            "watchlearn": env!("CARGO_PKG_VERSION"),
-            "stage": stage,
-            "inputs": inputs,
-        });
-        let key = key_of(&inputs);
-        let path = self.record_path(task, stage);
-        let previous = self.read(&path).filter(|r| r.key == key);
-        if let Some(done) = previous.as_ref().filter(|r| r.complete) {
-            tracing::info!(
-                "{task}: {stage}: cached ({:.0} s when it ran)",
-                done.seconds
-            );
-            self.summaries.push(StageSummary {
-                task: task.into(),
-                stage: stage.into(),
-                key,
-                outcome: Outcome::Cached,
-                seconds: done.seconds,
-                attempts: done.attempts,
-            });
-            return Ok(self.summaries.last().expect("just pushed").key.clone());
-        }
-        let resume = previous.is_some();
-        let attempts = previous.map_or(0, |r| r.attempts) + 1;
-        let mut record = StageRecord {
-            stage: stage.into(),
-            key: key.clone(),
-            complete: false,
-            seconds: 0.0,
-            attempts,
-            inputs,
-        };
-        self.write(&path, &record)?;
-        tracing::info!(
-            "{task}: {stage}: {}",
-            if resume {
-                "resuming an interrupted attempt"
-            } else {
-                "running"
-            }
-        );
-        let start = Instant::now();
-        body(resume).with_context(|| format!("{task}: stage {stage}"))?;
-        record.complete = true;
-        record.seconds = start.elapsed().as_secs_f64();
-        self.write(&path, &record)?;
-        tracing::info!("{task}: {stage}: done in {:.1} s", record.seconds);
-        self.summaries.push(StageSummary {
-            task: task.into(),
-            stage: stage.into(),
-            key: key.clone(),
-            outcome: if resume {
-                Outcome::Resumed
-            } else {
-                Outcome::Ran
-            },
-            seconds: record.seconds,
-            attempts,
-        });
-        Ok(key)
+        let keys = self.run_group(task, &[(stage.to_string(), inputs)], |pending| {
+            body(pending[0].1)
+        })?;
+        Ok(keys.into_iter().next().expect("one stage, one key"))
     }
-}
 
-impl StageCache {
     /// Runs several stages as one piece of work (BC's seeds, trained side by side): those
     /// already done for their inputs are skipped, and `body` gets the others as
     /// `(index into stages, resume)`, once. Only when it returns are their records marked
@@ -238,7 +179,11 @@ impl StageCache {
         if !pending.is_empty() {
             let start = Instant::now();
             let names: Vec<&str> = pending.iter().map(|&(i, _)| stages[i].0.as_str()).collect();
-            body(&pending).with_context(|| format!("{task}: stages {}", names.join(", ")))?;
+            let what = match names.as_slice() {
+                [one] => format!("{task}: stage {one}"),
+                many => format!("{task}: stages {}", many.join(", ")),
+            };
+            body(&pending).with_context(|| what)?;
             let share = start.elapsed().as_secs_f64() / pending.len() as f64;
             for ((path, record), &(i, resume)) in records.iter_mut().zip(&pending) {
                 record.complete = true;
@@ -257,8 +202,9 @@ impl StageCache {
                     attempts: record.attempts,
                 });
             }
+            let together = if names.len() > 1 { " together" } else { "" };
             tracing::info!(
-                "{task}: {}: done in {:.1} s together",
+                "{task}: {}: done in {:.1} s{together}",
                 names.join(", "),
                 share * pending.len() as f64
             );
