@@ -9,6 +9,7 @@ pub mod check;
 pub mod coco;
 pub mod episode;
 pub mod labelled;
+pub mod streams;
 
 pub use coco::{CocoKeypoints, read_coco_keypoints, to_coco_keypoints, write_coco_keypoints};
 pub use episode::{
@@ -17,3 +18,4 @@ pub use episode::{
     full_size_camera_name, is_full_size_camera, list_episodes, remove_partial_episodes,
 };
 pub use labelled::{LabelledImage, LabelledKeypoint, read_labelled_images};
+pub use streams::{ActionStream, ImageStream};

@@ -43,38 +43,18 @@ pub const CODEBASE_VERSION: &str = "v3.0";
 const CHUNKS_SIZE: usize = 1000;
 const DATA_FILE_TARGET_MB: usize = 100;
 
+pub use watchlearn_data::{ActionStream, ImageStream};
+
 /// Which images and actions to export.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ImageStream {
-    /// The camera's own colour frames.
-    Rgb,
-    /// The frames `translate apply` made (human hand shown as the robot).
-    Translated,
-}
-
-impl ImageStream {
-    fn folder(self) -> &'static str {
-        match self {
-            Self::Rgb => "rgb",
-            Self::Translated => "translated",
-        }
-    }
-}
-
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub enum ActionStream {
-    /// The actions recorded with the episode (simulated demonstrations).
-    Recorded,
-    /// The actions `keypoints track` derived from this camera.
-    Tracked { camera: String },
-}
-
 #[derive(Debug, Clone)]
 pub struct LeRobotExportOptions {
     /// Cameras to export (default: every camera of the first episode).
     pub cameras: Vec<String>,
+    /// One stream: `rgb` or `translated` (a dataset holds one image per camera and frame).
     pub images: ImageStream,
     pub actions: ActionStream,
+    /// The camera whose tracked actions are exported (with `ActionStream::Keypoints`).
+    pub action_camera: String,
     /// `robot_type` in info.json.
     pub robot_type: Option<String>,
 }
@@ -84,10 +64,24 @@ impl Default for LeRobotExportOptions {
         Self {
             cameras: Vec::new(),
             images: ImageStream::Rgb,
-            actions: ActionStream::Recorded,
+            actions: ActionStream::Truth,
+            action_camera: "front".into(),
             robot_type: Some("franka_panda".into()),
         }
     }
+}
+
+/// The frame folder of the options' image stream; both streams at once is an error.
+fn image_folder(options: &LeRobotExportOptions, out: &Path) -> Result<&'static str, InteropError> {
+    options.images.folder().ok_or_else(|| {
+        invalid(
+            out,
+            format!(
+                "image stream '{}': a LeRobot dataset holds one per camera, rgb or translated",
+                options.images
+            ),
+        )
+    })
 }
 
 /// What was written.
@@ -133,7 +127,7 @@ fn episode_columns(
         }
         let mut frames = Vec::with_capacity(n);
         for i in 0..n {
-            let path = episode.frame_path(camera, options.images.folder(), i);
+            let path = episode.frame_path(camera, image_folder(options, &episode.dir)?, i);
             let bytes = fs::read(&path).map_err(|e| {
                 let hint = if options.images == ImageStream::Translated {
                     " (run `translate apply` on the episode first)"
@@ -149,8 +143,8 @@ fn episode_columns(
         }
         images.push(frames);
     }
-    let actions = match &options.actions {
-        ActionStream::Recorded => {
+    let actions = match options.actions {
+        ActionStream::Truth => {
             let a = episode.recorded_actions();
             if a.len() + 1 != n {
                 return Err(invalid(
@@ -164,7 +158,7 @@ fn episode_columns(
             }
             a
         }
-        ActionStream::Tracked { camera } => episode.tracked_actions(camera)?,
+        ActionStream::Keypoints => episode.tracked_actions(&options.action_camera)?,
     };
     let mut actions: Vec<Vec<f32>> = actions
         .iter()
@@ -406,9 +400,10 @@ pub fn export_lerobot(
     if out.exists() {
         return Err(invalid(
             out,
-            "already exists; remove it or choose another --out",
+            "already exists; remove it or choose another folder",
         ));
     }
+    image_folder(options, out)?;
     let Some(first_dir) = episode_dirs.first() else {
         return Err(invalid(out, "no episodes to export"));
     };
@@ -420,11 +415,12 @@ pub fn export_lerobot(
     };
     let action_names = first.meta.action_names.clone();
     let action_dim = if action_names.is_empty() {
-        match &options.actions {
-            ActionStream::Tracked { camera } => {
-                first.tracked_actions(camera)?.first().map_or(0, Vec::len)
-            }
-            ActionStream::Recorded => 0,
+        match options.actions {
+            ActionStream::Keypoints => first
+                .tracked_actions(&options.action_camera)?
+                .first()
+                .map_or(0, Vec::len),
+            ActionStream::Truth => 0,
         }
     } else {
         action_names.len()
@@ -623,7 +619,7 @@ fn write_dataset(
         }
         for (c, frames) in columns.images.iter().enumerate() {
             for (i, png) in frames.iter().enumerate() {
-                let path = episode.frame_path(&cameras[c], options.images.folder(), i);
+                let path = episode.frame_path(&cameras[c], image_folder(options, &episode.dir)?, i);
                 let size = image_stats[c].add(png, &path)?;
                 match image_shapes[c] {
                     None => image_shapes[c] = Some(size),

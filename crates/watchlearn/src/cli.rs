@@ -44,6 +44,16 @@ pub struct GlobalArgs {
 }
 
 impl GlobalArgs {
+    /// What the flags lay over the config files.
+    pub fn overrides(&self) -> watchlearn_pipeline::config::Overrides {
+        watchlearn_pipeline::config::Overrides {
+            config: self.config.clone(),
+            device: self.device,
+            threads: self.threads,
+            seed: self.seed,
+        }
+    }
+
     pub fn verbosity(&self) -> tracing::Level {
         match (self.quiet, self.verbose) {
             (true, _) => tracing::Level::WARN,
@@ -217,6 +227,12 @@ pub enum Command {
         #[command(subcommand)]
         action: ConfigAction,
     },
+    /// Internal: one BC seed of `run`, trained from the request file its parent wrote.
+    #[command(hide = true)]
+    StageChild {
+        #[arg(value_name = "REQUEST_JSON")]
+        request: PathBuf,
+    },
 }
 
 #[derive(Debug, Subcommand)]
@@ -250,6 +266,17 @@ pub struct RenderArgs {
     /// Random scene styles: backgrounds, colours, lighting, skin, distractors.
     #[arg(long)]
     pub variety: bool,
+}
+
+impl RenderArgs {
+    pub fn options(&self) -> watchlearn_pipeline::config::RenderOptions {
+        watchlearn_pipeline::config::RenderOptions {
+            size: self.size,
+            camera_jitter: self.camera_jitter,
+            no_depth_noise: self.no_depth_noise,
+            variety: self.variety,
+        }
+    }
 }
 
 fn parse_demonstrator(s: &str) -> Result<DemonstratorKind, String> {
@@ -530,10 +557,10 @@ pub enum SqilAction {
         task: Option<TaskKind>,
         /// Frames of the demonstrations: rgb (as recorded), translated (`translate apply`) or
         /// translated+rgb (each demonstration in both, the same actions).
-        #[arg(long, value_enum, default_value = "rgb")]
-        images: crate::commands::policy::ImageSource,
-        #[arg(long, value_enum, default_value = "truth")]
-        actions: crate::commands::policy::ActionSource,
+        #[arg(long, default_value = "rgb", value_parser = image_stream())]
+        images: watchlearn_data::ImageStream,
+        #[arg(long, default_value = "truth", value_parser = action_stream())]
+        actions: watchlearn_data::ActionStream,
         #[arg(long, default_value = "front")]
         action_camera: String,
         #[command(flatten)]
@@ -569,11 +596,11 @@ pub enum BcAction {
         out: PathBuf,
         /// Frames to learn from: rgb (as recorded), translated (`translate apply`) or
         /// translated+rgb (each frame in both, the same action).
-        #[arg(long, value_enum, default_value = "rgb")]
-        images: crate::commands::policy::ImageSource,
+        #[arg(long, default_value = "rgb", value_parser = image_stream())]
+        images: watchlearn_data::ImageStream,
         /// Actions to imitate: truth (recorded) or keypoints (`keypoints track`).
-        #[arg(long, value_enum, default_value = "truth")]
-        actions: crate::commands::policy::ActionSource,
+        #[arg(long, default_value = "truth", value_parser = action_stream())]
+        actions: watchlearn_data::ActionStream,
         /// Camera whose tracked actions to use with --actions keypoints.
         #[arg(long, default_value = "front")]
         action_camera: String,
@@ -617,6 +644,18 @@ pub struct RecordingArgs {
     /// (default identity: tracked actions then come out in camera axes).
     #[arg(long, value_name = "FILE")]
     pub camera_pose: Option<PathBuf>,
+}
+
+impl RecordingArgs {
+    pub fn recording(&self) -> watchlearn_pipeline::import::Recording {
+        watchlearn_pipeline::import::Recording {
+            out: self.out.clone(),
+            camera: self.camera.clone(),
+            task: self.task.clone(),
+            embodiment: self.embodiment.clone(),
+            camera_pose: self.camera_pose.clone(),
+        }
+    }
 }
 
 #[derive(Debug, Subcommand)]
@@ -679,11 +718,11 @@ pub enum ExportAction {
         #[arg(long = "camera")]
         cameras: Vec<String>,
         /// Frames to export: the recorded colour frames or the translated ones.
-        #[arg(long, value_enum, default_value_t = crate::commands::policy::ImageSource::Rgb)]
-        images: crate::commands::policy::ImageSource,
+        #[arg(long, default_value = "rgb", value_parser = image_stream())]
+        images: watchlearn_data::ImageStream,
         /// Actions to export: the recorded ones or those tracked from keypoints.
-        #[arg(long, value_enum, default_value_t = crate::commands::policy::ActionSource::Truth)]
-        actions: crate::commands::policy::ActionSource,
+        #[arg(long, default_value = "truth", value_parser = action_stream())]
+        actions: watchlearn_data::ActionStream,
         /// The camera whose tracked actions to export (with --actions keypoints).
         #[arg(long, default_value = "front")]
         action_camera: String,
@@ -734,8 +773,8 @@ pub enum KeypointsAction {
         camera: String,
         /// Camera-to-robot frame: naive (camera as set up by eye), calibrated (extrinsics) or
         /// levelled (naive, tilt corrected by the table plane in the depth).
-        #[arg(long, value_enum, default_value = "calibrated")]
-        mode: crate::commands::keypoints::FrameMode,
+        #[arg(long, default_value = "calibrated", value_parser = frame_mode())]
+        mode: watchlearn_pipeline::keypoints::FrameMode,
     },
     /// Tracking against the simulator's ground truth: 2D/3D errors and total motion recovered.
     Eval {
@@ -752,6 +791,33 @@ pub enum KeypointsAction {
         #[arg(long)]
         json: bool,
     },
+}
+
+/// A parser that lists the accepted names in `--help` and parses them with the library's
+/// `FromStr` (the library knows no clap).
+fn named<T>(
+    names: impl IntoIterator<Item = &'static str>,
+) -> impl clap::builder::TypedValueParser<Value = T>
+where
+    T: std::str::FromStr + Clone + Send + Sync + 'static,
+    T::Err: std::fmt::Debug,
+{
+    use clap::builder::TypedValueParser as _;
+    clap::builder::PossibleValuesParser::new(names)
+        .map(|s| s.parse::<T>().expect("a listed name parses"))
+}
+
+fn image_stream() -> impl clap::builder::TypedValueParser<Value = watchlearn_data::ImageStream> {
+    named(watchlearn_data::ImageStream::ALL.map(|s| s.name()))
+}
+
+fn action_stream() -> impl clap::builder::TypedValueParser<Value = watchlearn_data::ActionStream> {
+    named(watchlearn_data::ActionStream::ALL.map(|s| s.name()))
+}
+
+fn frame_mode()
+-> impl clap::builder::TypedValueParser<Value = watchlearn_pipeline::keypoints::FrameMode> {
+    named(watchlearn_pipeline::keypoints::FrameMode::ALL.map(|m| m.name()))
 }
 
 /// Which of the protocol's trial blocks an evaluation draws its starts from.

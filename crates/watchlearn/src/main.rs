@@ -1,12 +1,10 @@
-//! `watchlearn`: the command-line tool. Owns argument parsing, config files, logging and
-//! progress display; every command is a thin function over a library call, so nothing here
-//! holds an algorithm.
+//! `watchlearn`: the command-line tool. Owns argument grammar, logging, progress bars,
+//! printing and `bench`; every command maps its arguments to a `watchlearn_pipeline` request
+//! and prints the result, so nothing here holds a stage of the method.
 
 mod cli;
 mod commands;
-mod config;
 mod output;
-mod plots;
 mod progress;
 
 use std::io::IsTerminal;
@@ -22,8 +20,7 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) if output::is_broken_pipe(&err) => ExitCode::SUCCESS,
         Err(err) => {
-            // `{:#}` joins the context chain on one line: "reading cfg.toml: unknown field".
-            eprintln!("error: {err:#}");
+            eprintln!("error: {}", output::error_line(&err));
             ExitCode::FAILURE
         }
     }

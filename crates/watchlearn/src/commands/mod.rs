@@ -1,41 +1,37 @@
-//! One function per subcommand; each resolves what it needs (config, libtorch runtime), then
-//! calls a library. Commands without learning never initialise libtorch or a device.
+//! One arm per subcommand: it maps the arguments to a library request, calls
+//! `watchlearn_pipeline` and prints what comes back. Errors that name a flag are made here;
+//! commands without learning never initialise libtorch or a device.
 
 mod bench;
-mod data;
-pub mod demos;
-mod export;
-mod import;
 mod info;
-pub mod keypoints;
-mod online;
-pub mod pipeline;
-pub mod policy;
-mod report;
 mod robot;
-mod side_by_side;
-pub use side_by_side::exit_with_parent_if_asked;
-mod sim;
 mod smoke;
-mod stages;
-mod tables;
-mod translate;
-
-use watchlearn_nn::Runtime;
 
 use anyhow::bail;
+use watchlearn_nn::Runtime;
+use watchlearn_pipeline::config::Config;
+use watchlearn_pipeline::{
+    data, demos, export, import, keypoints, online, pipeline, policy, side_by_side, sim, tables,
+    translate,
+};
 use watchlearn_sim::embodiment::Embodiment;
-use watchlearn_sim::env::EnvConfig;
 use watchlearn_sim::task::TaskKind;
 
 use crate::cli::{
     BcAction, BenchAction, Cli, Command, ConfigAction, DataAction, DemosAction, ExportAction,
-    KeypointsAction, RaqAction, RenderArgs, RobotAction, SimAction, SqilAction, TranslateAction,
+    ImportAction, KeypointsAction, RaqAction, RobotAction, SimAction, SqilAction, TranslateAction,
 };
-use crate::config::Config;
+use crate::output::{println, show};
+use crate::progress::Bars;
+
+pub use side_by_side::exit_with_parent_if_asked;
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
-    let config = Config::effective(&cli.global)?;
+    let config = Config::effective(&cli.global.overrides())?;
+    let bars = Bars {
+        quiet: cli.global.quiet,
+    };
+    let progress = &bars;
     let runtime = || -> anyhow::Result<Runtime> {
         let runtime = Runtime::init(&config.runtime)?;
         tracing::debug!(?runtime, "runtime initialised");
@@ -45,6 +41,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Config {
             action: ConfigAction::Print,
         } => crate::output::print(&config.to_toml()),
+        Command::StageChild { request } => side_by_side::run_child(&request),
         Command::Robot {
             action: RobotAction::Fk { joints },
         } => robot::fk(&joints),
@@ -56,7 +53,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         } => {
             let tasks = parse_tasks(&task)?;
             let (profile_name, text) = pipeline::profile_text(&profile)?;
-            let config = Config::layered(&profile_name, &text, &cli.global)?;
+            let config = Config::layered(&profile_name, &text, &cli.global.overrides())?;
             let runtime = Runtime::init(&config.runtime)?;
             let short = std::path::Path::new(&profile)
                 .file_stem()
@@ -66,21 +63,36 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 profile: profile_name,
                 out: out.unwrap_or_else(|| format!("runs/{task}-{short}").into()),
                 demos,
+                child_launcher: Some(side_by_side::ChildLauncher {
+                    program: std::env::current_exe()
+                        .map_err(|e| anyhow::anyhow!("cannot find this program: {e}"))?,
+                    args: vec!["stage-child".into()],
+                }),
             };
-            pipeline::run_command(
+            if request.demos == Some(0) {
+                bail!("--demos must be at least 1");
+            }
+            let written = pipeline::run_command(
                 &config,
                 &config.to_toml(),
                 &request,
                 &runtime,
-                threads(&config),
-                cli.global.quiet,
-            )
+                config.threads(),
+                progress,
+            )?;
+            crate::output::print(&written)
         }
         Command::Info { json } => info::run(&runtime()?, json),
-        Command::Tables { summaries, out } => tables::tables_command(&summaries, out.as_deref()),
-        Command::Smoke => smoke::run(&config.smoke, &runtime()?, cli.global.quiet),
-        Command::Demos { action } => demos_command(action, &config, cli.global.quiet),
-        Command::Sim { action } => sim_command(action, &config, cli.global.quiet),
+        Command::Tables { summaries, out } => {
+            let text = tables::tables_markdown(&summaries)?;
+            match out {
+                Some(path) => watchlearn_pipeline::io::write_text(&path, &text),
+                None => crate::output::print(&text),
+            }
+        }
+        Command::Smoke => smoke::run(&config.smoke, &runtime()?, progress),
+        Command::Demos { action } => demos_command(action, &config, progress),
+        Command::Sim { action } => sim_command(action, &config, progress),
         Command::Keypoints {
             action:
                 KeypointsAction::Train {
@@ -109,7 +121,12 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 init_model,
                 refine: refine.then(|| kp.refine.clone()),
             };
-            keypoints::train_command(&kp, &request, &runtime()?, cli.global.quiet)
+            println(&keypoints::train_command(
+                &kp,
+                &request,
+                &runtime()?,
+                progress,
+            )?)
         }
         Command::Keypoints {
             action:
@@ -120,7 +137,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                     camera,
                     mode,
                 },
-        } => keypoints::track_command(
+        } => println(&keypoints::track_command(
             &episode,
             &model,
             refine.as_deref(),
@@ -128,7 +145,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             mode,
             &config.keypoints,
             &runtime()?,
-        ),
+        )?),
         Command::Keypoints {
             action:
                 KeypointsAction::Eval {
@@ -138,18 +155,22 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                     camera,
                     json,
                 },
-        } => keypoints::eval_command(
-            &episodes,
-            &model,
-            refine.as_deref(),
-            &camera,
-            &config.keypoints,
-            &runtime()?,
-            json,
-        ),
-        Command::Translate { action } => {
-            translate_command(action, &config, &runtime()?, cli.global.quiet)
+        } => {
+            let report = keypoints::eval_command(
+                &episodes,
+                &model,
+                refine.as_deref(),
+                &camera,
+                &config.keypoints,
+                &runtime()?,
+            )?;
+            show(
+                keypoints::tracking_text(&report, &camera).trim_end(),
+                &report,
+                json,
+            )
         }
+        Command::Translate { action } => translate_command(action, &config, &runtime()?, progress),
         Command::Bc {
             action:
                 BcAction::Train {
@@ -176,11 +197,16 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 encoder_init,
                 resume,
             };
-            policy::bc_train_command(&bc, &request, &runtime()?, cli.global.quiet)
+            println(&policy::bc_train_command(
+                &bc,
+                &request,
+                &runtime()?,
+                progress,
+            )?)
         }
         Command::Bc {
             action: BcAction::Adapt { run, images },
-        } => policy::adapt_command(&run, &images, &runtime()?),
+        } => println(&policy::adapt_command(&run, &images, &runtime()?)?),
         Command::Sqil {
             action:
                 SqilAction::Train {
@@ -204,9 +230,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 out: common.out.clone(),
                 resume: common.resume,
                 checkpoint_every: common.checkpoint_every,
-                threads: threads(&config),
+                threads: config.threads(),
             };
-            online_train(&config, &common, &request, &runtime()?, cli.global.quiet)
+            online_train(&config, &common, &request, &runtime()?, progress)
         }
         Command::Raq {
             action:
@@ -221,17 +247,17 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 method: online::Method::Raq,
                 task: Some(task),
                 demos: Vec::new(),
-                images: policy::ImageSource::Rgb,
-                actions: policy::ActionSource::Truth,
+                images: watchlearn_data::ImageStream::Rgb,
+                actions: watchlearn_data::ActionStream::Truth,
                 action_camera: String::new(),
                 size,
                 positives,
                 out: common.out.clone(),
                 resume: common.resume,
                 checkpoint_every: common.checkpoint_every,
-                threads: threads(&config),
+                threads: config.threads(),
             };
-            online_train(&config, &common, &request, &runtime()?, cli.global.quiet)
+            online_train(&config, &common, &request, &runtime()?, progress)
         }
         Command::Compare {
             runs,
@@ -243,21 +269,25 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             trial_seeds,
         } => {
             let runtime = runtime()?;
-            let env = env_config(&config, TaskKind::Place, Embodiment::Robot, None);
+            let env = config.env(TaskKind::Place, Embodiment::Robot);
             let threads = std::thread::available_parallelism().map_or(2, |n| n.get());
+            if gifs > 0 && out.is_none() {
+                bail!("--gifs needs --out (the GIFs go beside it)");
+            }
             let request = policy::EvalRequest {
                 policies: runs.iter().map(|r| r.display().to_string()).collect(),
                 task: None,
                 offsets_cm: offsets,
                 trials,
                 batch,
-                json: false,
                 out,
                 gifs,
                 gif_camera: None,
                 first_seed: trial_seeds.first(trials)?,
             };
-            online::compare_command(&env, &request, &runtime, threads, cli.global.quiet)
+            println(
+                &online::compare_command(&env, &request, &runtime, threads, progress)?.to_string(),
+            )
         }
         Command::Eval {
             policies,
@@ -272,30 +302,28 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             trial_seeds,
         } => {
             let runtime = runtime()?;
-            let env = env_config(
-                &config,
-                task.unwrap_or(TaskKind::Place),
-                Embodiment::Robot,
-                None,
-            );
+            let env = config.env(task.unwrap_or(TaskKind::Place), Embodiment::Robot);
+            if gifs > 0 && out.is_none() {
+                bail!("--gifs needs --out (the GIFs go beside it)");
+            }
             let request = policy::EvalRequest {
                 policies,
                 task,
                 offsets_cm: offsets,
                 trials,
                 batch,
-                json,
                 out,
                 gifs,
                 gif_camera,
                 first_seed: trial_seeds.first(trials)?,
             };
             let threads = std::thread::available_parallelism().map_or(2, |n| n.get());
-            policy::eval_command(&env, &request, &runtime, threads, cli.global.quiet)
+            let table = policy::eval_command(&env, &request, &runtime, threads, progress)?;
+            show(&table, &table.cells, json)
         }
         Command::Export {
             action: ExportAction::Coco { data, out },
-        } => export::coco(&data, &out),
+        } => println(&export::coco(&data, &out)?),
         Command::Export {
             action:
                 ExportAction::Lerobot {
@@ -306,19 +334,42 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                     actions,
                     action_camera,
                 },
-        } => export::lerobot(
-            &demos,
-            &out,
-            cameras,
-            images,
-            actions,
-            action_camera,
-            cli.global.quiet,
-        ),
-        Command::Import { action } => import::run(action, cli.global.quiet),
+        } => {
+            if images == watchlearn_data::ImageStream::TranslatedAndRgb {
+                bail!("export lerobot: --images takes one stream (rgb or translated)");
+            }
+            let options = watchlearn_interop::lerobot::LeRobotExportOptions {
+                cameras,
+                images,
+                actions,
+                action_camera,
+                ..Default::default()
+            };
+            println(&export::lerobot(&demos, &out, &options, progress)?.to_string())
+        }
+        Command::Import {
+            action: ImportAction::Bag { file, recording },
+        } => println(&import::bag(&file, &recording.recording(), progress)?),
+        Command::Import {
+            action:
+                ImportAction::Folder {
+                    dir,
+                    recording,
+                    fps,
+                },
+        } => println(&import::folder(
+            &dir,
+            &recording.recording(),
+            fps,
+            progress,
+        )?),
         Command::Data {
             action: DataAction::Check { dir, json },
-        } => data::check_command(&dir, json),
+        } => {
+            let report = data::check_dir(&dir)?;
+            show(&report, &report.results, json)?;
+            report.ensure_clean()
+        }
         Command::Bench {
             action:
                 BenchAction::Translate {
@@ -359,7 +410,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                     json,
                 },
         } => {
-            let mut env = env_config(&config, TaskKind::Place, Embodiment::Robot, None);
+            let mut env = config.env(TaskKind::Place, Embodiment::Robot);
             if let Some(size) = size {
                 env.cameras.size = size;
             }
@@ -403,7 +454,7 @@ fn online_train(
     common: &crate::cli::OnlineArgs,
     request: &online::OnlineRequest,
     runtime: &Runtime,
-    quiet: bool,
+    progress: &Bars,
 ) -> anyhow::Result<()> {
     let mut settings = config.online.clone();
     if let Some(steps) = common.steps {
@@ -413,53 +464,19 @@ fn online_train(
         settings.stop_success_rate = None;
     }
     let task = request.task.unwrap_or(TaskKind::Place);
-    let env = env_config(config, task, Embodiment::Robot, None);
-    online::train_command(
+    let env = config.env(task, Embodiment::Robot);
+    println(&online::train_command(
         &env,
         &config.sac,
         &settings,
         &config.raq,
         request,
         runtime,
-        quiet,
-    )
+        progress,
+    )?)
 }
 
-fn env_config(
-    config: &Config,
-    task: TaskKind,
-    embodiment: Embodiment,
-    render: Option<&RenderArgs>,
-) -> EnvConfig {
-    let mut env = EnvConfig {
-        task,
-        embodiment,
-        tasks: config.tasks(),
-        cameras: config.cameras.clone(),
-        depth_noise: config.depth_noise.clone(),
-        variety: false,
-    };
-    if let Some(r) = render {
-        if let Some(size) = r.size {
-            env.cameras.size = size;
-        }
-        env.cameras.jitter.enabled |= r.camera_jitter;
-        if r.no_depth_noise {
-            env.depth_noise.enabled = false;
-        }
-        env.variety = r.variety;
-    }
-    env
-}
-
-fn threads(config: &Config) -> usize {
-    match config.runtime.threads {
-        0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
-        n => n,
-    }
-}
-
-fn demos_command(action: DemosAction, config: &Config, quiet: bool) -> anyhow::Result<()> {
+fn demos_command(action: DemosAction, config: &Config, progress: &Bars) -> anyhow::Result<()> {
     match action {
         DemosAction::Record {
             task,
@@ -482,7 +499,7 @@ fn demos_command(action: DemosAction, config: &Config, quiet: bool) -> anyhow::R
                     v.len()
                 );
             }
-            let mut env = env_config(config, task, embodiment, Some(&render));
+            let mut env = config.render_env(task, embodiment, &render.options());
             env.tasks = env.tasks.with_offset_cm(offset_cm);
             let request = demos::RecordRequest {
                 env,
@@ -493,7 +510,7 @@ fn demos_command(action: DemosAction, config: &Config, quiet: bool) -> anyhow::R
                 out,
                 translate_m: translate_cm.map(|v| [v[0] / 100.0, v[1] / 100.0, v[2] / 100.0]),
             };
-            demos::record(&request, quiet)
+            println(&demos::record(&request, progress)?)
         }
         DemosAction::Stats {
             tasks,
@@ -508,7 +525,8 @@ fn demos_command(action: DemosAction, config: &Config, quiet: bool) -> anyhow::R
                 offsets,
                 trials,
             };
-            demos::stats(config, &grid, threads(config), json, quiet)
+            let rows = demos::stats(config, &grid, config.threads(), progress)?;
+            show(demos::stats_table(&rows).trim_end(), &rows, json)
         }
     }
 }
@@ -524,7 +542,7 @@ fn parse_tasks(task: &str) -> anyhow::Result<Vec<TaskKind>> {
     }
 }
 
-fn sim_command(action: SimAction, config: &Config, quiet: bool) -> anyhow::Result<()> {
+fn sim_command(action: SimAction, config: &Config, progress: &Bars) -> anyhow::Result<()> {
     let seed = config.runtime.seed;
     match action {
         SimAction::Render {
@@ -534,15 +552,20 @@ fn sim_command(action: SimAction, config: &Config, quiet: bool) -> anyhow::Resul
             render,
         } => {
             let tasks = parse_tasks(&task)?;
-            let env = env_config(config, tasks[0], Embodiment::Robot, Some(&render));
-            sim::render(&env, &tasks, steps, seed, &out)
+            let env = config.render_env(tasks[0], Embodiment::Robot, &render.options());
+            println(&sim::render(&env, &tasks, steps, seed, &out)?)
         }
         SimAction::Gif {
             episode,
             camera,
             out,
             every,
-        } => sim::gif(&episode, camera.as_deref(), out.as_deref(), every),
+        } => println(&sim::gif(
+            &episode,
+            camera.as_deref(),
+            out.as_deref(),
+            every,
+        )?),
         SimAction::Images {
             task,
             embodiment,
@@ -550,8 +573,8 @@ fn sim_command(action: SimAction, config: &Config, quiet: bool) -> anyhow::Resul
             out,
             render,
         } => {
-            let env = env_config(config, task, embodiment, Some(&render));
-            sim::images(&env, count, seed, &out, quiet)
+            let env = config.render_env(task, embodiment, &render.options());
+            println(&sim::images(&env, count, seed, &out, progress)?)
         }
         SimAction::Pairs {
             task,
@@ -559,8 +582,8 @@ fn sim_command(action: SimAction, config: &Config, quiet: bool) -> anyhow::Resul
             out,
             render,
         } => {
-            let env = env_config(config, task, Embodiment::Human, Some(&render));
-            sim::pairs(&env, count, seed, &out, quiet)
+            let env = config.render_env(task, Embodiment::Human, &render.options());
+            println(&sim::pairs(&env, count, seed, &out, progress)?)
         }
     }
 }
@@ -569,7 +592,7 @@ fn translate_command(
     action: TranslateAction,
     config: &Config,
     runtime: &watchlearn_nn::Runtime,
-    quiet: bool,
+    progress: &Bars,
 ) -> anyhow::Result<()> {
     match action {
         TranslateAction::Train {
@@ -597,7 +620,7 @@ fn translate_command(
                 size,
                 init_model,
             };
-            translate::train_command(&c, &request, runtime, quiet)
+            println(&translate::train_command(&c, &request, runtime, progress)?)
         }
         TranslateAction::Select {
             model,
@@ -606,26 +629,35 @@ fn translate_command(
             keypoints,
             min_variation,
             json,
-        } => translate::select_command(
-            &model,
-            &hand,
-            robot.as_deref(),
-            keypoints.as_deref(),
-            min_variation,
-            runtime,
-            json,
-        ),
+        } => {
+            if keypoints.is_some() && robot.is_none() {
+                bail!("--keypoints compares against the true robot images: give --robot too");
+            }
+            let selection = translate::select_command(
+                &model,
+                &hand,
+                robot.as_deref(),
+                keypoints.as_deref(),
+                min_variation,
+                runtime,
+            )?;
+            show(&selection, &selection, json)
+        }
         TranslateAction::Apply {
             episodes,
             model,
             epoch,
-        } => translate::apply_command(&episodes, &model, epoch, runtime, quiet),
+        } => println(&translate::apply_command(
+            &episodes, &model, epoch, runtime, progress,
+        )?),
         TranslateAction::Grid {
             model,
             hand,
             epoch,
             count,
             out,
-        } => translate::grid_command(&model, &hand, epoch, count, &out, runtime),
+        } => println(&translate::grid_command(
+            &model, &hand, epoch, count, &out, runtime,
+        )?),
     }
 }

@@ -1,6 +1,7 @@
 //! `watchlearn sim render|gif|images|pairs`: looking at the simulator, labelled images for
 //! training perception, and hand/robot image pairs for translation.
 
+use crate::progress::Progress;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -51,7 +52,7 @@ pub fn render(
     steps: usize,
     seed: u64,
     out: &Path,
-) -> anyhow::Result<()> {
+) -> anyhow::Result<String> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let mut written = Vec::new();
     for &task in tasks {
@@ -87,7 +88,7 @@ pub fn render(
             }
         }
     }
-    crate::output::println(&format!(
+    Ok(format!(
         "wrote {} images to {}",
         written.len(),
         out.display()
@@ -131,7 +132,7 @@ pub fn gif(
     camera: Option<&str>,
     out: Option<&Path>,
     every: usize,
-) -> anyhow::Result<()> {
+) -> anyhow::Result<String> {
     let episode = Episode::open(episode_dir)?;
     let camera = match camera {
         Some(c) => c.to_string(),
@@ -150,7 +151,7 @@ pub fn gif(
         .step_by(every)
         .map(|i| episode.rgb(&camera, i).map_err(anyhow::Error::from));
     write_gif(&out, frames, delay_ms)?;
-    crate::output::println(&format!(
+    Ok(format!(
         "wrote {} ({} frames of camera {camera})",
         out.display(),
         episode.len().div_ceil(every)
@@ -185,8 +186,8 @@ pub fn images(
     count: usize,
     seed: u64,
     out: &Path,
-    quiet: bool,
-) -> anyhow::Result<()> {
+    progress: &dyn Progress,
+) -> anyhow::Result<String> {
     for sub in ["rgb", "depth", "labels"] {
         let dir = out.join(sub);
         std::fs::create_dir_all(&dir)
@@ -202,7 +203,7 @@ pub fn images(
         ..base.clone()
     })?;
     let mut rng = StdRng::seed_from_u64(seed ^ 0x1abe_11ed);
-    let bar = crate::progress::bar(count as u64, "images", quiet);
+    let bar = progress.bar(count as u64, "images");
     for i in 0..count {
         env.reset(seed.wrapping_add(i as u64));
         let pose = random_tcp_pose(base.task, &mut rng);
@@ -245,14 +246,14 @@ pub fn images(
         }
         bar.inc(1);
     }
-    bar.finish_and_clear();
+    bar.finish();
     labels
         .flush()
         .with_context(|| format!("cannot write {}", temp.display()))?;
     drop(labels);
     std::fs::rename(&temp, &labels_path)
         .with_context(|| format!("cannot write {}", labels_path.display()))?;
-    crate::output::println(&format!(
+    Ok(format!(
         "wrote {} labelled images ({} per camera) to {}",
         count * env.cameras().len(),
         count,
@@ -269,8 +270,8 @@ pub fn pairs(
     count: usize,
     seed: u64,
     out: &Path,
-    quiet: bool,
-) -> anyhow::Result<()> {
+    progress: &dyn Progress,
+) -> anyhow::Result<String> {
     let mut envs = Vec::new();
     let mut dirs = Vec::new();
     for (embodiment, name) in [(Embodiment::Human, "hand"), (Embodiment::Robot, "robot")] {
@@ -280,14 +281,14 @@ pub fn pairs(
         })?);
         let (done, temp) = (out.join(name), out.join(format!("{name}.partial")));
         if done.exists() {
-            bail!("{}: exists; choose another --out", done.display());
+            bail!("{}: exists; choose another folder", done.display());
         }
         std::fs::create_dir_all(&temp)
             .with_context(|| format!("cannot create {}", temp.display()))?;
         dirs.push((temp, done));
     }
     let mut rng = StdRng::seed_from_u64(seed ^ 0x9a12_5e75);
-    let bar = crate::progress::bar(count as u64, "pairs", quiet);
+    let bar = progress.bar(count as u64, "pairs");
     for i in 0..count {
         let pose = random_tcp_pose(base.task, &mut rng);
         for (env, (temp, _)) in envs.iter_mut().zip(&dirs) {
@@ -300,11 +301,11 @@ pub fn pairs(
         }
         bar.inc(1);
     }
-    bar.finish_and_clear();
+    bar.finish();
     for (temp, done) in &dirs {
         std::fs::rename(temp, done).with_context(|| format!("cannot write {}", done.display()))?;
     }
-    crate::output::println(&format!(
+    Ok(format!(
         "wrote {count} states × {} cameras as hand/ and robot/ images in {}",
         envs[0].cameras().len(),
         out.display()

@@ -23,6 +23,7 @@ pub fn read_csv_rows(path: &Path) -> anyhow::Result<Vec<Vec<f64>>> {
 }
 
 /// One curve of a panel.
+#[derive(Debug)]
 pub struct Series<'a> {
     pub label: &'a str,
     pub points: Vec<(f64, f64)>,

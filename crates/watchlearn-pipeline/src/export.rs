@@ -1,11 +1,12 @@
 //! `watchlearn export …`: data in the field's standard formats.
 
+use crate::progress::Progress;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 
 /// `watchlearn export coco`: the labelled images of `data` as one COCO keypoint file.
-pub fn coco(data: &[PathBuf], out: &Path) -> anyhow::Result<()> {
+pub fn coco(data: &[PathBuf], out: &Path) -> anyhow::Result<String> {
     let mut images = Vec::new();
     for path in data {
         images.extend(super::keypoints::labelled_items(path)?);
@@ -41,7 +42,7 @@ pub fn coco(data: &[PathBuf], out: &Path) -> anyhow::Result<()> {
         .collect();
     let coco = watchlearn_data::to_coco_keypoints(&absolute, &sizes, &json_dir);
     watchlearn_data::write_coco_keypoints(&coco, out)?;
-    crate::output::println(&format!(
+    Ok(format!(
         "{} images, keypoints {:?}, written to {}",
         coco.images.len(),
         coco.categories[0].keypoints,
@@ -49,48 +50,44 @@ pub fn coco(data: &[PathBuf], out: &Path) -> anyhow::Result<()> {
     ))
 }
 
-/// `watchlearn export lerobot`: episodes as a LeRobotDataset v3.0.
+/// What [`lerobot`] wrote.
+#[derive(Debug, Clone)]
+pub struct LerobotExported {
+    pub out: PathBuf,
+    pub report: watchlearn_interop::lerobot::LeRobotExportReport,
+}
+
+impl std::fmt::Display for LerobotExported {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let r = &self.report;
+        write!(
+            f,
+            "{}: LeRobotDataset v3.0, {} episodes, {} frames in {} data file(s); features: {}",
+            self.out.display(),
+            r.episodes,
+            r.frames,
+            r.data_files,
+            r.features.join(", ")
+        )
+    }
+}
+
+/// Episodes as a LeRobotDataset v3.0 at `out`.
 pub fn lerobot(
     demos: &[PathBuf],
     out: &Path,
-    cameras: Vec<String>,
-    images: super::policy::ImageSource,
-    actions: super::policy::ActionSource,
-    action_camera: String,
-    quiet: bool,
-) -> anyhow::Result<()> {
-    use watchlearn_interop::lerobot::{
-        ActionStream, ImageStream, LeRobotExportOptions, export_lerobot,
-    };
+    options: &watchlearn_interop::lerobot::LeRobotExportOptions,
+    progress: &dyn Progress,
+) -> anyhow::Result<LerobotExported> {
     let episodes = super::policy::episode_dirs(demos)?;
-    let options = LeRobotExportOptions {
-        cameras,
-        images: match images {
-            super::policy::ImageSource::Rgb => ImageStream::Rgb,
-            super::policy::ImageSource::Translated => ImageStream::Translated,
-            super::policy::ImageSource::TranslatedAndRgb => {
-                anyhow::bail!("export lerobot: --images takes one stream (rgb or translated)")
-            }
-        },
-        actions: match actions {
-            super::policy::ActionSource::Truth => ActionStream::Recorded,
-            super::policy::ActionSource::Keypoints => ActionStream::Tracked {
-                camera: action_camera,
-            },
-        },
-        ..LeRobotExportOptions::default()
-    };
-    let bar = crate::progress::bar(episodes.len() as u64, "export", quiet);
-    let report = export_lerobot(&episodes, out, &options, &mut |done, _| {
-        bar.set_position(done as u64)
-    })?;
-    bar.finish_and_clear();
-    crate::output::println(&format!(
-        "{}: LeRobotDataset v3.0, {} episodes, {} frames in {} data file(s); features: {}",
-        out.display(),
-        report.episodes,
-        report.frames,
-        report.data_files,
-        report.features.join(", ")
-    ))
+    let bar = progress.bar(episodes.len() as u64, "export");
+    let report =
+        watchlearn_interop::lerobot::export_lerobot(&episodes, out, options, &mut |done, _| {
+            bar.set_position(done as u64)
+        });
+    bar.finish();
+    Ok(LerobotExported {
+        out: out.to_path_buf(),
+        report: report?,
+    })
 }

@@ -2,6 +2,7 @@
 //! frames or translated ones; true or keypoint-tracked actions), and success rates in the
 //! simulator per start offset.
 
+use crate::progress::Progress;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -18,51 +19,15 @@ use watchlearn_policy::{ActionNormaliser, BcConfig, BcPolicy, BlindReplay};
 use watchlearn_sim::env::EnvConfig;
 use watchlearn_sim::task::TaskKind;
 
-use super::keypoints::{load_image_rgb, rgb_tensor};
-use super::translate::write_json;
+use crate::images::{load_image_rgb, rgb_tensor};
+use crate::io::write_json;
 
 const POLICY_JSON: &str = "policy.json";
 const WEIGHTS: &str = "policy.safetensors";
 const OPTIMIZER: &str = "optimizer.safetensors";
 const LOSSES: &str = "losses.csv";
 
-/// Which frames a policy learns from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum ImageSource {
-    /// The recorded frames (`<camera>/rgb/`).
-    Rgb,
-    /// CycleGAN's robot-domain frames (`<camera>/translated/`, from `translate apply`).
-    Translated,
-    /// Both, each frame twice with the same action (BC only): the translated frame and the
-    /// recorded one. Seeing one motion in two embodiments' appearances, the policy keys on
-    /// the scene's geometry rather than on the translator's artefacts (measured: README,
-    /// "The whole method").
-    #[serde(rename = "translated+rgb")]
-    #[value(name = "translated+rgb")]
-    TranslatedAndRgb,
-}
-
-impl ImageSource {
-    /// The single streams this source reads, in order.
-    pub fn streams(self) -> &'static [ImageSource] {
-        match self {
-            ImageSource::Rgb => &[ImageSource::Rgb],
-            ImageSource::Translated => &[ImageSource::Translated],
-            ImageSource::TranslatedAndRgb => &[ImageSource::Translated, ImageSource::Rgb],
-        }
-    }
-}
-
-/// Which actions a policy imitates.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum ActionSource {
-    /// The actions recorded with the episode (the demonstrator's own).
-    Truth,
-    /// Actions from tracked keypoints (`actions_<camera>.json`, from `keypoints track`).
-    Keypoints,
-}
+pub use watchlearn_data::{ActionStream, ImageStream};
 
 /// What a BC run records about itself.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -70,8 +35,8 @@ struct PolicyRun {
     task: TaskKind,
     cameras: Vec<String>,
     image_size: [i64; 2],
-    images: ImageSource,
-    actions: ActionSource,
+    images: ImageStream,
+    actions: ActionStream,
     action_camera: String,
     demos: Vec<PathBuf>,
     normaliser: ActionNormaliser,
@@ -152,12 +117,12 @@ pub(crate) fn episode_dirs(dirs: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
 /// An episode's actions from `source` (the recorded ones, or tracked ones of `camera`).
 pub(crate) fn episode_actions(
     episode: &Episode,
-    source: ActionSource,
+    source: ActionStream,
     camera: &str,
 ) -> anyhow::Result<Vec<Vec<f64>>> {
     Ok(match source {
-        ActionSource::Truth => episode.recorded_actions(),
-        ActionSource::Keypoints => episode.tracked_actions(camera)?,
+        ActionStream::Truth => episode.recorded_actions(),
+        ActionStream::Keypoints => episode.tracked_actions(camera)?,
     })
 }
 
@@ -165,13 +130,13 @@ pub(crate) fn episode_actions(
 pub(crate) fn frame_path(
     episode: &Path,
     camera: &str,
-    images: ImageSource,
+    images: ImageStream,
     t: usize,
 ) -> anyhow::Result<PathBuf> {
     let folder = match images {
-        ImageSource::Rgb => "rgb",
-        ImageSource::Translated => "translated",
-        ImageSource::TranslatedAndRgb => {
+        ImageStream::Rgb => "rgb",
+        ImageStream::Translated => "translated",
+        ImageStream::TranslatedAndRgb => {
             bail!(
                 "{}: translated+rgb is two image streams; pick one",
                 episode.display()
@@ -182,7 +147,7 @@ pub(crate) fn frame_path(
         .join(camera)
         .join(folder)
         .join(format!("{t:06}.png"));
-    if images == ImageSource::Translated && !file.is_file() {
+    if images == ImageStream::Translated && !file.is_file() {
         bail!(
             "{}: missing (run `translate apply` on the episode first)",
             file.display()
@@ -193,8 +158,8 @@ pub(crate) fn frame_path(
 
 fn load_demos(
     dirs: &[PathBuf],
-    images: ImageSource,
-    actions: ActionSource,
+    images: ImageStream,
+    actions: ActionStream,
     action_camera: &str,
 ) -> anyhow::Result<LoadedDemos> {
     let mut task = None;
@@ -259,13 +224,13 @@ fn load_demos(
     })
 }
 
-/// Options of `bc train` that are not in the config file.
-#[derive(Debug, Clone)]
+/// What to train a BC policy on, besides `[bc]`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct BcRequest {
     pub demos: Vec<PathBuf>,
     pub out: PathBuf,
-    pub images: ImageSource,
-    pub actions: ActionSource,
+    pub images: ImageStream,
+    pub actions: ActionStream,
     pub action_camera: String,
     /// A `keypoints train` run whose backbone starts every view's encoder.
     pub encoder_init: Option<PathBuf>,
@@ -277,8 +242,8 @@ pub fn bc_train_command(
     config: &BcConfig,
     request: &BcRequest,
     runtime: &Runtime,
-    quiet: bool,
-) -> anyhow::Result<()> {
+    progress: &dyn Progress,
+) -> anyhow::Result<String> {
     let fraction = config.action_range_fraction;
     if !(fraction > 0.0 && fraction <= 1.0) {
         bail!("[bc] action_range_fraction = {fraction}: must be in (0, 1]");
@@ -287,17 +252,18 @@ pub fn bc_train_command(
     let run_path = out.join(POLICY_JSON);
     let mut run: Option<PolicyRun> = if request.resume {
         let text = std::fs::read_to_string(&run_path)
-            .with_context(|| format!("--resume: cannot read {}", run_path.display()))?;
+            .with_context(|| format!("cannot resume: cannot read {}", run_path.display()))?;
         Some(
             serde_json::from_str(&text)
                 .with_context(|| format!("{}: not a BC run", run_path.display()))?,
         )
     } else {
         if run_path.exists() {
-            bail!(
-                "{}: already holds a policy; use --resume or another --out",
-                out.display()
-            );
+            return Err(crate::io::OccupiedRunFolder {
+                dir: out.to_path_buf(),
+                holds: "a policy",
+            }
+            .into());
         }
         None
     };
@@ -412,11 +378,7 @@ pub fn bc_train_command(
         runtime.device_label()
     );
     let first = state.epochs_done;
-    let bar = crate::progress::bar(
-        state.config.epochs.saturating_sub(first) as u64,
-        "epochs",
-        quiet,
-    );
+    let bar = progress.bar(state.config.epochs.saturating_sub(first) as u64, "epochs");
     let history = train(&policy, &mut adam, &data, first, |epoch, loss, adam| {
         let (weights_temp, moments_temp) = (
             out.join(format!(".partial-{WEIGHTS}")),
@@ -441,8 +403,8 @@ pub fn bc_train_command(
         bar.inc(1);
         anyhow::Ok(())
     })?;
-    bar.finish_and_clear();
-    crate::output::println(&format!(
+    bar.finish();
+    Ok(format!(
         "trained {} epochs; final loss {}; policy in {}",
         history.len(),
         history
@@ -483,7 +445,7 @@ fn init_encoders_from_keypoints(
 /// re-estimating each encoder's batch-norm statistics on unpaired robot images — no actions
 /// needed, the translator's robot training set will do — moves the features back to where the
 /// trained layers expect them. Weights other than the running statistics are unchanged.
-pub fn adapt_command(dir: &Path, images: &Path, runtime: &Runtime) -> anyhow::Result<()> {
+pub fn adapt_command(dir: &Path, images: &Path, runtime: &Runtime) -> anyhow::Result<String> {
     let run_path = dir.join(POLICY_JSON);
     let text = std::fs::read_to_string(&run_path).with_context(|| {
         format!(
@@ -556,7 +518,7 @@ pub fn adapt_command(dir: &Path, images: &Path, runtime: &Runtime) -> anyhow::Re
         .with_context(|| format!("cannot write {}", dir.join(WEIGHTS).display()))?;
     run.adapted_to = Some(images.to_path_buf());
     write_json(&run_path, &run)?;
-    crate::output::println(&format!(
+    Ok(format!(
         "re-estimated batch-norm statistics of {} on {n} images per camera from {}",
         dir.display(),
         images.display()
@@ -584,14 +546,14 @@ fn controller(
         for member in list.split(',') {
             if member.is_empty() || member.starts_with("ensemble:") {
                 bail!(
-                    "--policy {spec}: members are comma-separated policies, not empty or ensembles"
+                    "policy {spec}: members are comma-separated policies, not empty or ensembles"
                 );
             }
             let (c, trained_on) = controller(member, env_cameras, runtime)?;
             all_bc &= c.name().starts_with("BC");
             match (shape, trained_on) {
                 (Some(a), Some(b)) if a != b => bail!(
-                    "--policy {spec}: {member} was trained on {} at {}×{}, the first member on {} at {}×{}",
+                    "policy {spec}: {member} was trained on {} at {}×{}, the first member on {} at {}×{}",
                     b.0.name(),
                     b.1[0],
                     b.1[1],
@@ -605,7 +567,7 @@ fn controller(
             members.push(c);
         }
         if members.len() < 2 {
-            bail!("--policy {spec}: an ensemble needs two or more members");
+            bail!("policy {spec}: an ensemble needs two or more members");
         }
         let label = format!(
             "{} of {}",
@@ -626,7 +588,7 @@ fn controller(
         return Ok((Box::new(c), Some((task, [i64::from(size); 2]))));
     }
     if sampled.is_some() {
-        bail!("--policy {spec}: sampled: takes a `sqil train`/`raq train` run");
+        bail!("policy {spec}: sampled: takes a `sqil train`/`raq train` run");
     }
     let (blind, dir) = match spec.strip_prefix("blind:") {
         Some(d) => (true, PathBuf::from(d)),
@@ -635,7 +597,7 @@ fn controller(
     let path = dir.join(POLICY_JSON);
     let text = std::fs::read_to_string(&path).with_context(|| {
         format!(
-            "--policy {spec}: cannot read {} (expected oracle, blind:RUN, a `bc train` run, a `sqil train`/`raq train` run or sampled:RUN)",
+            "policy {spec}: cannot read {} (expected oracle, blind:RUN, a `bc train` run, a `sqil train`/`raq train` run or sampled:RUN)",
             path.display()
         )
     })?;
@@ -690,7 +652,6 @@ pub struct EvalRequest {
     pub offsets_cm: Vec<f64>,
     pub trials: usize,
     pub batch: usize,
-    pub json: bool,
     pub out: Option<PathBuf>,
     /// Rollout GIFs of the first `gifs` trials per policy and offset (needs `out`).
     pub gifs: usize,
@@ -706,20 +667,20 @@ pub fn eval_command(
     request: &EvalRequest,
     runtime: &Runtime,
     threads: usize,
-    quiet: bool,
-) -> anyhow::Result<()> {
+    progress: &dyn Progress,
+) -> anyhow::Result<EvalTable> {
     let mut cells: Vec<CellResult> = Vec::new();
     // `oracle` without --task takes the task of a BC run evaluated with it.
     let mut known: Option<TrainedOn> = None;
     if request.gifs > 0 && request.out.is_none() {
-        bail!("--gifs needs --out (the GIFs go beside it)");
+        bail!("rollout GIFs need an output path for the table (they go beside it)");
     }
     let names: Vec<&str> = base.cameras.views.iter().map(|v| v.name()).collect();
     let gif_view = match &request.gif_camera {
         Some(c) => names
             .iter()
             .position(|n| n == c)
-            .with_context(|| format!("--gif-camera {c}: not one of {names:?}"))?,
+            .with_context(|| format!("GIF camera {c}: not one of {names:?}"))?,
         None => 0,
     };
     for (p, spec) in request.policies.iter().enumerate() {
@@ -729,7 +690,10 @@ pub fn eval_command(
         match (shape, request.task) {
             (Some((task, size)), requested) => {
                 if requested.is_some_and(|t| t != task) {
-                    bail!("--policy {spec} was trained on {}, not --task", task.name());
+                    bail!(
+                        "policy {spec} was trained on {}, not on the task asked for",
+                        task.name()
+                    );
                 }
                 env.task = task;
                 env.cameras.size = size[0] as u32;
@@ -741,13 +705,12 @@ pub fn eval_command(
                     env.task = task;
                     env.cameras.size = size[0] as u32;
                 }
-                None => bail!("--policy {spec}: give --task (or list a BC run before it)"),
+                None => bail!("policy {spec}: give the task (or list a BC run before it)"),
             },
         }
-        let bar = crate::progress::bar(
+        let bar = progress.bar(
             (request.trials * request.offsets_cm.len()) as u64,
             "episodes",
-            quiet,
         );
         let mut frames: std::collections::BTreeMap<(usize, usize), Vec<image::RgbImage>> =
             Default::default();
@@ -776,7 +739,7 @@ pub fn eval_command(
                 }
             },
         )?;
-        bar.finish_and_clear();
+        bar.finish();
         if let (Some(out), false) = (&request.out, frames.is_empty()) {
             let dir = out.with_file_name(format!(
                 "{}-gifs",
@@ -801,19 +764,35 @@ pub fn eval_command(
     let table = watchlearn_eval::markdown_table(&cells);
     if let Some(path) = &request.out {
         write_json(&path.with_extension("json"), &cells)?;
-        super::keypoints::write_atomically(&path.with_extension("md"), |p| {
+        crate::io::write_atomically(&path.with_extension("md"), |p| {
             Ok(std::fs::write(p, &table)?)
         })?;
     }
-    if request.json {
-        crate::output::println(&serde_json::to_string_pretty(&cells)?)
-    } else {
-        crate::output::print(&format!(
-            "{} trials per cell, seeds {}..{}; success % [95 % Wilson interval]\n{table}",
-            request.trials,
-            request.first_seed,
-            request.first_seed + request.trials as u64 - 1
-        ))
+    Ok(EvalTable {
+        cells,
+        trials: request.trials,
+        first_seed: request.first_seed,
+    })
+}
+
+/// The success table of [`eval_command`]: one cell per policy and offset, same seeds for all.
+#[derive(Debug, Clone)]
+pub struct EvalTable {
+    pub cells: Vec<CellResult>,
+    pub trials: usize,
+    pub first_seed: u64,
+}
+
+impl std::fmt::Display for EvalTable {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} trials per cell, seeds {}..{}; success % [95 % Wilson interval]\n{}",
+            self.trials,
+            self.first_seed,
+            self.first_seed + self.trials as u64 - 1,
+            watchlearn_eval::markdown_table(&self.cells).trim_end()
+        )
     }
 }
 

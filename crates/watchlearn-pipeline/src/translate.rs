@@ -1,6 +1,7 @@
 //! `watchlearn translate train|select|apply|grid`: CycleGAN from hand images to robot images,
 //! with resumable training, score-based checkpoint selection, and translation of episodes.
 
+use crate::progress::Progress;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -13,7 +14,8 @@ use watchlearn_nn::Runtime;
 use watchlearn_translate::model::{Generator, to_signed, to_unit};
 use watchlearn_translate::{CycleGan, CycleGanConfig, StepLosses, scores};
 
-use super::keypoints::{load_image_rgb, rgb_tensor};
+use crate::images::{load_image_rgb, rgb_tensor};
+use crate::io::{read_json, replace_dir, write_json};
 
 const RUN: &str = "run.json";
 const STATE: &str = "state";
@@ -33,7 +35,7 @@ struct RunInfo {
 }
 
 #[derive(Debug, Clone, Copy, Serialize, Deserialize)]
-struct Progress {
+struct EpochsDone {
     epochs_done: usize,
 }
 
@@ -99,41 +101,6 @@ fn unit_to_rgb(image: &Tensor) -> RgbImage {
         .to_device(Device::Cpu);
     let data = Vec::<u8>::try_from(bytes.flatten(0, -1)).expect("uint8 image");
     RgbImage::from_raw(size[2] as u32, size[1] as u32, data).expect("buffer matches size")
-}
-
-fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> anyhow::Result<T> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    serde_json::from_str(&text)
-        .with_context(|| format!("{}: not the expected JSON", path.display()))
-}
-
-pub(crate) fn write_json(path: &Path, value: &impl Serialize) -> anyhow::Result<()> {
-    let text = serde_json::to_string_pretty(value)?;
-    super::keypoints::write_atomically(path, |p| Ok(std::fs::write(p, &text)?))
-}
-
-/// Replaces directory `dir` by what `fill` writes into a fresh temporary one, so that `dir`
-/// is always either the old or the new complete state.
-pub(crate) fn replace_dir(
-    dir: &Path,
-    fill: impl FnOnce(&Path) -> anyhow::Result<()>,
-) -> anyhow::Result<()> {
-    let name = dir
-        .file_name()
-        .map_or_else(Default::default, |n| n.to_string_lossy().to_string());
-    let temp = dir.with_file_name(format!("{name}.partial"));
-    let old = dir.with_file_name(format!("{name}.old"));
-    let _ = std::fs::remove_dir_all(&temp);
-    std::fs::create_dir_all(&temp).with_context(|| format!("cannot create {}", temp.display()))?;
-    fill(&temp)?;
-    let _ = std::fs::remove_dir_all(&old);
-    if dir.exists() {
-        std::fs::rename(dir, &old).with_context(|| format!("cannot replace {}", dir.display()))?;
-    }
-    std::fs::rename(&temp, dir).with_context(|| format!("cannot write {}", dir.display()))?;
-    let _ = std::fs::remove_dir_all(&old);
-    Ok(())
 }
 
 /// A run's training state folder; if a kill came between the two renames of
@@ -240,15 +207,15 @@ pub fn train_command(
     config: &CycleGanConfig,
     request: &TrainRequest,
     runtime: &Runtime,
-    quiet: bool,
-) -> anyhow::Result<()> {
+    progress: &dyn Progress,
+) -> anyhow::Result<String> {
     let out = &request.out;
     let run_path = out.join(RUN);
     let (info, epochs_done) = if request.resume {
         let mut info: RunInfo = read_json(&run_path)
-            .with_context(|| format!("--resume: {} holds no translation run", out.display()))?;
+            .with_context(|| format!("cannot resume: {} holds no translation run", out.display()))?;
         let done = match state_dir(out) {
-            Some(dir) => read_json::<Progress>(&dir.join(PROGRESS))?.epochs_done,
+            Some(dir) => read_json::<EpochsDone>(&dir.join(PROGRESS))?.epochs_done,
             None => 0,
         };
         // The schedule may be lengthened on resume; the networks come from the run.
@@ -263,10 +230,11 @@ pub fn train_command(
         (info, done)
     } else {
         if run_path.exists() {
-            bail!(
-                "{}: already holds a translation run; use --resume or another --out",
-                out.display()
-            );
+            return Err(crate::io::OccupiedRunFolder {
+                dir: out.to_path_buf(),
+                holds: "a translation run",
+            }
+            .into());
         }
         let probe = load_images(&image_files(&request.hand)?[..1], None)?;
         let size = match request.size {
@@ -275,7 +243,7 @@ pub fn train_command(
         };
         if size[0] % 4 != 0 || size[1] % 4 != 0 {
             bail!(
-                "{}: {}×{} images; the generator needs sides that are multiples of 4 (use --size)",
+                "{}: {}×{} images; the generator needs sides that are multiples of 4 (resize them)",
                 request.hand.display(),
                 size[1],
                 size[0]
@@ -362,7 +330,7 @@ pub fn train_command(
         )
         .with_context(|| format!("cannot write {}", losses_path.display()))?;
         let first = out.join(CHECKPOINTS).join(checkpoint_name(0));
-        super::keypoints::write_atomically(&first, |p| {
+        crate::io::write_atomically(&first, |p| {
             gan.generators
                 .save(p)
                 .with_context(|| format!("cannot write {}", p.display()))
@@ -378,10 +346,9 @@ pub fn train_command(
         runtime.device_label(),
         epochs_done + 1
     );
-    let bar = crate::progress::bar(
+    let bar = progress.bar(
         (total.saturating_sub(epochs_done) as i64 * steps_per_epoch) as u64,
         "steps",
-        quiet,
     );
     let grid_hand = hand.narrow(0, 0, n_a.min(6));
     for epoch in epochs_done..total {
@@ -421,7 +388,7 @@ pub fn train_command(
         plot_losses(&losses_path, &out.join("losses.png"))?;
         if done % c.checkpoint_every.max(1) == 0 || done == total {
             let path = out.join(CHECKPOINTS).join(checkpoint_name(done));
-            super::keypoints::write_atomically(&path, |p| {
+            crate::io::write_atomically(&path, |p| {
                 gan.generators
                     .save(p)
                     .with_context(|| format!("cannot write {}", p.display()))
@@ -431,7 +398,7 @@ pub fn train_command(
         replace_dir(&out.join(STATE), |dir| {
             gan.save_training_state(dir)
                 .with_context(|| format!("cannot write {}", dir.display()))?;
-            write_json(&dir.join(PROGRESS), &Progress { epochs_done: done })
+            write_json(&dir.join(PROGRESS), &EpochsDone { epochs_done: done })
         })?;
         tracing::info!(
             "epoch {done}/{total} (lr {:.2e}): D_A {:.3} D_B {:.3} G_A {:.3} G_B {:.3} cycle {:.3}/{:.3}, {seconds:.1} s",
@@ -444,8 +411,8 @@ pub fn train_command(
             mean.cycle_b
         );
     }
-    bar.finish_and_clear();
-    crate::output::println(&format!(
+    bar.finish();
+    Ok(format!(
         "trained epochs {}..{total}; generator checkpoints in {}",
         epochs_done + 1,
         out.join(CHECKPOINTS).display()
@@ -535,10 +502,11 @@ pub fn select_command(
     keypoints: Option<&Path>,
     min_variation: f64,
     runtime: &Runtime,
-    json: bool,
-) -> anyhow::Result<()> {
+) -> anyhow::Result<Selection> {
     if keypoints.is_some() && robot.is_none() {
-        bail!("--keypoints compares against the true robot images: give --robot too");
+        bail!(
+            "a keypoint model compares translated images against the true robot images: give those too"
+        );
     }
     let info: RunInfo = read_json(&run.join(RUN))?;
     let files = image_files(hand)?;
@@ -641,25 +609,32 @@ pub fn select_command(
         scores: table.clone(),
     };
     write_json(&run.join(SELECTION), &selection)?;
-    if json {
-        return crate::output::println(&serde_json::to_string_pretty(&selection)?);
-    }
-    let mut text = String::from(
-        "| epoch | variation ratio | PSNR (dB) | SSIM | wrist error (px) |\n|---|---|---|---|---|\n",
-    );
-    for s in &table {
-        let mark = if s.epoch == chosen.epoch { " ←" } else { "" };
-        text += &format!(
-            "| {}{mark} | {:.3} | {} | {} | {} |\n",
-            s.epoch,
-            s.variation_ratio,
-            s.psnr_db.map_or("-".into(), |v| format!("{v:.2}")),
-            s.ssim.map_or("-".into(), |v| format!("{v:.3}")),
-            s.wrist_error_px.map_or("-".into(), |v| format!("{v:.2}"))
+    Ok(selection)
+}
+
+impl std::fmt::Display for Selection {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let mut text = String::from(
+            "| epoch | variation ratio | PSNR (dB) | SSIM | wrist error (px) |\n|---|---|---|---|---|\n",
         );
+        for s in &self.scores {
+            let mark = if s.epoch == self.selected_epoch {
+                " ←"
+            } else {
+                ""
+            };
+            text += &format!(
+                "| {}{mark} | {:.3} | {} | {} | {} |\n",
+                s.epoch,
+                s.variation_ratio,
+                s.psnr_db.map_or("-".into(), |v| format!("{v:.2}")),
+                s.ssim.map_or("-".into(), |v| format!("{v:.3}")),
+                s.wrist_error_px.map_or("-".into(), |v| format!("{v:.2}"))
+            );
+        }
+        text += &format!("selected epoch {}: {}", self.selected_epoch, self.reason);
+        f.write_str(&text)
     }
-    text += &format!("selected epoch {}: {}\n", chosen.epoch, selection.reason);
-    crate::output::print(&text)
 }
 
 /// The checkpoint to use: `epoch` if given, else the run's selection, else its latest.
@@ -700,7 +675,7 @@ fn module_discriminators(module: &Path, epoch: usize) -> anyhow::Result<Option<P
     let Some(dir) = state_dir(module) else {
         return Ok(None);
     };
-    let done = read_json::<Progress>(&dir.join(PROGRESS))?.epochs_done;
+    let done = read_json::<EpochsDone>(&dir.join(PROGRESS))?.epochs_done;
     Ok((done == epoch).then(|| dir.join("discriminators.safetensors")))
 }
 
@@ -711,8 +686,8 @@ pub fn apply_command(
     run: &Path,
     epoch: Option<usize>,
     runtime: &Runtime,
-    quiet: bool,
-) -> anyhow::Result<()> {
+    progress: &dyn Progress,
+) -> anyhow::Result<String> {
     let (epoch, checkpoint) = chosen_checkpoint(run, epoch)?;
     let info: RunInfo = read_json(&run.join(RUN))?;
     let (g_a, _, _vs) = load_generators(run, &checkpoint, runtime.device)?;
@@ -748,7 +723,7 @@ pub fn apply_command(
                 );
             }
             let inputs = load_images(&files, Some((w, h)))?;
-            let bar = crate::progress::bar(files.len() as u64, &camera.name, quiet);
+            let bar = progress.bar(files.len() as u64, &camera.name);
             let dir = path.join(&camera.name).join("translated");
             replace_dir(&dir, |temp| {
                 let n = inputs.size()[0];
@@ -776,11 +751,11 @@ pub fn apply_command(
                     }),
                 )
             })?;
-            bar.finish_and_clear();
+            bar.finish();
             frames_done += files.len();
         }
     }
-    crate::output::println(&format!(
+    Ok(format!(
         "translated {frames_done} frames of {} episode(s) with epoch {epoch} of {}",
         list.len(),
         run.display()
@@ -796,7 +771,7 @@ pub fn grid_command(
     count: usize,
     out: &Path,
     runtime: &Runtime,
-) -> anyhow::Result<()> {
+) -> anyhow::Result<String> {
     let (epoch, checkpoint) = chosen_checkpoint(run, epoch)?;
     let info: RunInfo = read_json(&run.join(RUN))?;
     let (g_a, g_b, _vs) = load_generators(run, &checkpoint, runtime.device)?;
@@ -805,7 +780,7 @@ pub fn grid_command(
     let images = load_images(files, Some((info.size[1] as u32, info.size[0] as u32)))?
         .to_device(runtime.device);
     write_grid(&g_a, &g_b, &images, out)?;
-    crate::output::println(&format!(
+    Ok(format!(
         "grid of {} images (input | translated | reconstructed), epoch {epoch}: {}",
         files.len(),
         out.display()

@@ -9,6 +9,7 @@
 //! the one that did best in evaluation episodes, logged in `evaluations.csv`) and `state/`
 //! (everything to resume, replaced atomically at episode ends every `checkpoint_every` steps).
 
+use crate::progress::Progress;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -31,9 +32,10 @@ use watchlearn_sim::embodiment::Embodiment;
 use watchlearn_sim::env::{Env, EnvConfig};
 use watchlearn_sim::task::TaskKind;
 
-use super::keypoints::{load_image_rgb, write_atomically};
-use super::policy::{ActionSource, ImageSource, episode_actions, episode_dirs, frame_path};
-use super::translate::{replace_dir, write_json};
+use super::policy::{ActionStream, ImageStream, episode_actions, episode_dirs, frame_path};
+use crate::images::load_image_rgb;
+use crate::io::write_atomically;
+use crate::io::{replace_dir, write_json};
 
 pub(crate) const ONLINE_JSON: &str = "online.json";
 const EPISODES_CSV: &str = "episodes.csv";
@@ -84,8 +86,8 @@ pub(crate) struct OnlineRun {
     seed: u64,
     /// SQIL: the demonstrations and which frames and actions of them.
     demos: Vec<PathBuf>,
-    images: ImageSource,
-    actions: ActionSource,
+    images: ImageStream,
+    actions: ActionStream,
     action_camera: String,
     /// SQIL: demonstration frames resized to this side on loading (None: learn at theirs).
     #[serde(default)]
@@ -107,8 +109,8 @@ pub struct OnlineRequest {
     pub method: Method,
     pub task: Option<TaskKind>,
     pub demos: Vec<PathBuf>,
-    pub images: ImageSource,
-    pub actions: ActionSource,
+    pub images: ImageStream,
+    pub actions: ActionStream,
     pub action_camera: String,
     pub size: Option<u32>,
     pub positives: Option<usize>,
@@ -285,13 +287,13 @@ pub fn train_command(
     raq_config: &RaqConfig,
     request: &OnlineRequest,
     runtime: &Runtime,
-    quiet: bool,
-) -> anyhow::Result<()> {
+    progress: &dyn Progress,
+) -> anyhow::Result<String> {
     let out = &request.out;
     let run_path = out.join(ONLINE_JSON);
     let mut run: OnlineRun = if request.resume {
         let text = std::fs::read_to_string(&run_path)
-            .with_context(|| format!("--resume: cannot read {}", run_path.display()))?;
+            .with_context(|| format!("cannot resume: cannot read {}", run_path.display()))?;
         let mut r: OnlineRun = serde_json::from_str(&text)
             .with_context(|| format!("{}: not an online run", run_path.display()))?;
         if r.method != request.method {
@@ -306,13 +308,14 @@ pub fn train_command(
         r
     } else {
         if run_path.exists() {
-            bail!(
-                "{}: already holds a run; use --resume or another --out",
-                out.display()
-            );
+            return Err(crate::io::OccupiedRunFolder {
+                dir: out.to_path_buf(),
+                holds: "a run",
+            }
+            .into());
         }
         let task = match (request.method, request.task) {
-            (Method::Raq, None) => bail!("raq train needs --task"),
+            (Method::Raq, None) => bail!("RAQ needs the task (it has no demonstrations to take it from)"),
             (_, t) => t.unwrap_or(TaskKind::Place),
         };
         OnlineRun {
@@ -357,7 +360,7 @@ pub fn train_command(
             && t != task
         {
             bail!(
-                "--task {} but the demonstrations are {} episodes",
+                "the task asked for is {} but the demonstrations are {} episodes",
                 t.name(),
                 task.name()
             );
@@ -406,9 +409,9 @@ pub fn train_command(
             Box::new(replay)
         }
         Method::Raq => {
-            let bar = crate::progress::bar(run.positives as u64, "goal images", quiet);
+            let bar = progress.bar(run.positives as u64, "goal images");
             let (positives, negatives) = goal_images(&env_config, &views, run.positives)?;
-            bar.finish_and_clear();
+            bar.finish();
             let raq = Raq::new(
                 run.raq.clone(),
                 positives,
@@ -471,7 +474,7 @@ pub fn train_command(
         .with_context(|| format!("cannot write {}", episodes_csv.display()))?;
         write_json(&run_path, &run)?;
     }
-    let bar = crate::progress::bar(run.online.steps, "steps", quiet);
+    let bar = progress.bar(run.online.steps, "steps");
     bar.set_position(run.progress.steps);
     let started = Instant::now();
     let wall_before = run.wall_s;
@@ -614,7 +617,7 @@ pub fn train_command(
     );
     let mut run = shared.into_inner();
     let progress = progress?;
-    bar.finish_and_clear();
+    bar.finish();
     // Steps after the last episode end are not in a checkpoint: the run stands where the
     // last episode ended (resuming re-runs the partial episode).
     run.wall_s = wall_before + started.elapsed().as_secs_f64();
@@ -637,7 +640,7 @@ pub fn train_command(
         &out.join("curve.png"),
         run.method.label(),
     )?;
-    crate::output::println(&format!(
+    Ok(format!(
         "{}: {} steps, {} episodes{}; {}; run in {}",
         run.method.label(),
         progress.steps,
@@ -808,13 +811,13 @@ pub fn compare_command(
     request: &super::policy::EvalRequest,
     runtime: &Runtime,
     threads: usize,
-    quiet: bool,
-) -> anyhow::Result<()> {
+    progress: &dyn Progress,
+) -> anyhow::Result<Comparison> {
     let mut budgets = Vec::new();
     for dir in request.policies.iter().map(Path::new) {
         if !is_online_run(dir) {
             bail!(
-                "--run {}: no {ONLINE_JSON} (expected a `sqil train` or `raq train` run)",
+                "{}: no {ONLINE_JSON} (expected a `sqil train` or `raq train` run)",
                 dir.display()
             );
         }
@@ -825,6 +828,25 @@ pub fn compare_command(
             dir.display()
         ));
     }
-    crate::output::print(&format!("step budgets: {}\n", budgets.join("; ")))?;
-    super::policy::eval_command(base, request, runtime, threads, quiet)
+    let table = super::policy::eval_command(base, request, runtime, threads, progress)?;
+    Ok(Comparison { budgets, table })
+}
+
+/// The paper's Table 5: each online run's step budget, then their success table.
+#[derive(Debug, Clone)]
+pub struct Comparison {
+    /// "SQIL (RUN): N steps", one per run.
+    pub budgets: Vec<String>,
+    pub table: super::policy::EvalTable,
+}
+
+impl std::fmt::Display for Comparison {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "step budgets: {}\n{}",
+            self.budgets.join("; "),
+            self.table
+        )
+    }
 }

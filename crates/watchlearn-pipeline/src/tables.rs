@@ -3,14 +3,14 @@
 //! no figure in the docs is typed by hand. Reads summaries only; trains and evaluates nothing.
 
 use std::fmt::Write;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::{Context, bail};
 use watchlearn_eval::CellResult;
 use watchlearn_sim::task::TaskKind;
 
-use super::report::{paper_rows, read_json};
-use crate::output::numbers;
+use super::report::{paper_rows, read_value as read_json};
+use crate::report::numbers;
 
 /// Markdown for every task of every summary, in the order given.
 pub fn tables_markdown(summaries: &[PathBuf]) -> anyhow::Result<String> {
@@ -168,17 +168,6 @@ fn task_tables(text: &mut String, name: &str, task: &serde_json::Value) -> anyho
 
 fn f(v: &serde_json::Value) -> f64 {
     v.as_f64().unwrap_or(f64::NAN)
-}
-
-/// `watchlearn tables SUMMARY… [--out FILE]`.
-pub fn tables_command(summaries: &[PathBuf], out: Option<&Path>) -> anyhow::Result<()> {
-    let text = tables_markdown(summaries)?;
-    match out {
-        Some(path) => super::keypoints::write_atomically(path, |p| {
-            std::fs::write(p, &text).with_context(|| format!("cannot write {}", p.display()))
-        }),
-        None => crate::output::print(&text),
-    }
 }
 
 #[cfg(test)]

@@ -6,6 +6,7 @@ use std::fmt::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
+
 use base64::Engine;
 use watchlearn_eval::CellResult;
 use watchlearn_nn::{LibtorchInfo, Runtime};
@@ -53,14 +54,22 @@ fn paper_table5(task: TaskKind) -> (f64, f64) {
     }
 }
 
+/// A JSON file as a value; the error names the file.
+pub(crate) fn read_value(path: &Path) -> anyhow::Result<serde_json::Value> {
+    crate::io::read_json(path)
+}
+
+/// The first `n` numbers of a JSON array, two decimals, joined by `separator` (NaN where a
+/// value is missing): how reports print a vector such as x / y / z.
+pub fn numbers(v: &serde_json::Value, n: usize, separator: &str) -> String {
+    (0..n)
+        .map(|i| format!("{:.2}", v[i].as_f64().unwrap_or(f64::NAN)))
+        .collect::<Vec<_>>()
+        .join(separator)
+}
+
 /// The paper's Table 1: mean total wrist motion recovered from 20 demonstrations, cm.
 const PAPER_TABLE1: [f64; 3] = [21.385, 20.455, -1.114];
-
-pub(crate) fn read_json(path: &Path) -> anyhow::Result<serde_json::Value> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("{}: not valid JSON", path.display()))
-}
 
 /// Table rows "label | a | b | …" from `v[key]`, each a JSON array of `columns` numbers.
 fn number_rows(v: &serde_json::Value, rows: &[(&str, &str)], columns: usize) -> Vec<Vec<String>> {
@@ -223,7 +232,7 @@ impl Report {
             ("report.html", &html),
         ] {
             let path = self.out.join(name);
-            super::keypoints::write_atomically(&path, |p| Ok(std::fs::write(p, text)?))?;
+            crate::io::write_atomically(&path, |p| Ok(std::fs::write(p, text)?))?;
         }
         Ok(format!(
             "{printed}stages: {:.0} s in all, this invocation {:.0} s\nreport: {} ({}, {})\n",
@@ -247,7 +256,7 @@ impl Report {
         let mut printed = String::new();
         // BC may also learn from the recorded frames (`[run] bc_images`); its run says which.
         let kept_bc = dir.join(super::pipeline::bc_dir_name(t.bc_choice.best_seed));
-        let bc_images = read_json(&kept_bc.join("policy.json"))?["images"]
+        let bc_images = read_value(&kept_bc.join("policy.json"))?["images"]
             .as_str()
             .unwrap_or("translated")
             .to_string();
@@ -265,7 +274,7 @@ impl Report {
 
         // Keypoints (and the paper's Table 1).
         let kp = dir.join("keypoints");
-        let tracking = read_json(&kp.join("eval-demos.json"))?;
+        let tracking = read_value(&kp.join("eval-demos.json"))?;
         blocks.push(Block::Heading(3, "Keypoint tracking".into()));
         blocks.push(Block::Text(format!(
             "Tracked on the {} demonstrations (camera {}) against the simulator's truth:",
@@ -384,7 +393,7 @@ impl Report {
         json.insert("keypoints".into(), tracking);
         let table1_path = kp.join("eval-table1.json");
         if table1_path.is_file() {
-            let table1 = read_json(&table1_path)?;
+            let table1 = read_value(&table1_path)?;
             let m = &table1["total_motion_cm"];
             let mut rows = number_rows(
                 m,
@@ -428,7 +437,7 @@ impl Report {
 
         // Translation.
         let tr = dir.join("translate");
-        let selection = read_json(&tr.join("selection.json"))?;
+        let selection = read_value(&tr.join("selection.json"))?;
         blocks.push(Block::Heading(3, "Image translation (CycleGAN)".into()));
         blocks.push(Block::Text(format!(
             "Selected epoch {}: {}. Scores on paired validation images (the same states \
@@ -475,7 +484,7 @@ impl Report {
 
         // Policies: Tables 3/4.
         let cells: Vec<CellResult> =
-            serde_json::from_value(read_json(&dir.join("eval/table.json"))?)
+            serde_json::from_value(read_value(&dir.join("eval/table.json"))?)
                 .context("eval/table.json: not evaluation cells")?;
         let offsets: Vec<f64> = {
             let mut o: Vec<f64> = Vec::new();
@@ -640,7 +649,7 @@ impl Report {
         }
         if t.raq {
             let table5: Vec<CellResult> =
-                serde_json::from_value(read_json(&dir.join("compare/table5.json"))?)
+                serde_json::from_value(read_value(&dir.join("compare/table5.json"))?)
                     .context("compare/table5.json: not evaluation cells")?;
             let (sqil_paper, raq_paper) = paper_table5(task);
             blocks.push(Block::Heading(

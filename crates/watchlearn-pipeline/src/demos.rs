@@ -1,6 +1,7 @@
 //! `watchlearn demos record|stats`: demonstrations from the simulator into episodes, and the
 //! success rates of the demonstrators.
 
+use crate::progress::Progress;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
@@ -229,7 +230,7 @@ pub fn record_episode(
 }
 
 /// `watchlearn demos record`.
-pub fn record(request: &RecordRequest, quiet: bool) -> anyhow::Result<()> {
+pub fn record(request: &RecordRequest, progress: &dyn Progress) -> anyhow::Result<String> {
     let out = &request.out;
     if out.is_file() {
         bail!("{}: is a file, not a directory", out.display());
@@ -245,7 +246,7 @@ pub fn record(request: &RecordRequest, quiet: bool) -> anyhow::Result<()> {
         let existing = list_episodes(out)?;
         if !existing.is_empty() {
             bail!(
-                "{}: already holds {} episode(s); choose an empty --out",
+                "{}: already holds {} episode(s); choose an empty folder",
                 out.display(),
                 existing.len()
             );
@@ -253,7 +254,7 @@ pub fn record(request: &RecordRequest, quiet: bool) -> anyhow::Result<()> {
     }
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let mut env = Env::new(request.env.clone())?;
-    let bar = crate::progress::bar(request.episodes as u64, "episodes", quiet);
+    let bar = progress.bar(request.episodes as u64, "episodes");
     let (mut successes, mut frames) = (0, 0);
     for i in 0..request.episodes {
         let seed = request.first_seed + i as u64;
@@ -262,8 +263,8 @@ pub fn record(request: &RecordRequest, quiet: bool) -> anyhow::Result<()> {
         frames += n;
         bar.inc(1);
     }
-    bar.finish_and_clear();
-    crate::output::println(&format!(
+    bar.finish();
+    Ok(format!(
         "recorded {} {} {} episode(s) ({} frames, {} successful) in {}",
         request.episodes,
         request.env.task.name(),
@@ -319,9 +320,8 @@ pub fn stats(
     config: &Config,
     grid: &StatsGrid,
     threads: usize,
-    json: bool,
-    quiet: bool,
-) -> anyhow::Result<()> {
+    progress: &dyn Progress,
+) -> anyhow::Result<Vec<StatsRow>> {
     let trials = grid.trials;
     let mut cells = Vec::new();
     for &task in &grid.tasks {
@@ -331,7 +331,7 @@ pub fn stats(
             }
         }
     }
-    let bar = crate::progress::bar((cells.len() * trials) as u64, "episodes", quiet);
+    let bar = progress.bar((cells.len() * trials) as u64, "episodes");
     let base_seed = config.runtime.seed;
     let mut rows = Vec::new();
     for (task, embodiment, offset_cm) in cells {
@@ -380,14 +380,16 @@ pub fn stats(
             trials,
         });
     }
-    bar.finish_and_clear();
-    if json {
-        return crate::output::println(&serde_json::to_string_pretty(&rows)?);
-    }
+    bar.finish();
+    Ok(rows)
+}
+
+/// The rows of [`stats`] as a Markdown table.
+pub fn stats_table(rows: &[StatsRow]) -> String {
     let mut text = String::from(
         "| task | embodiment | demonstrator | offset (cm) | success |\n|---|---|---|---|---|\n",
     );
-    for r in &rows {
+    for r in rows {
         text += &format!(
             "| {} | {} | {} | {} | {}/{} ({:.0} %) |\n",
             r.task.name(),
@@ -402,5 +404,5 @@ pub fn stats(
             100.0 * r.successes as f64 / r.trials.max(1) as f64
         );
     }
-    crate::output::print(&text)
+    text
 }

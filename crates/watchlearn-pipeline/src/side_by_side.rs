@@ -1,6 +1,8 @@
-//! BC's seeds trained side by side, each in a child process of this program (`watchlearn bc
-//! train`) with its share of the cores. Owns starting, watching and reaping those processes;
-//! what a seed trains and how is `policy::bc_train_command`'s, unchanged.
+//! BC's seeds trained side by side, each in a child process with its share of the cores. Owns
+//! starting, watching and reaping those processes, and the child's side ([`run_child`]); what a
+//! seed trains and how is `policy::bc_train_command`'s, unchanged. The caller says how to start
+//! a child ([`ChildLauncher`]: the command line starts itself with a hidden subcommand), so this
+//! crate knows no command-line grammar.
 //!
 //! Why processes and not threads: libtorch draws every random number (weights, data order,
 //! random shift, colour jitter) from one global generator, so seeds trained in threads of one
@@ -16,10 +18,20 @@ use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
 use anyhow::Context;
-use clap::ValueEnum;
+use serde::{Deserialize, Serialize};
+use watchlearn_nn::{DeviceSpec, Runtime, RuntimeConfig};
 use watchlearn_policy::BcConfig;
 
 use super::policy::BcRequest;
+use crate::progress::Progress;
+
+/// How to start a child process that runs [`run_child`] on a request file: `program`, then
+/// `args`, then the file's path.
+#[derive(Debug, Clone)]
+pub struct ChildLauncher {
+    pub program: PathBuf,
+    pub args: Vec<std::ffi::OsString>,
+}
 
 /// Intra-op threads per child when `jobs` seeds are to be trained with `threads` in all, or
 /// `None` to train them one after the other in this process (one seed, one thread, or a GPU,
@@ -29,15 +41,32 @@ pub fn threads_each(jobs: usize, threads: usize, device: tch::Device) -> Option<
 }
 
 /// One seed to train: its request (`out` already prepared: fresh, or holding the run to resume).
+#[derive(Debug)]
 pub struct SeedJob {
     pub seed: u64,
     pub request: BcRequest,
 }
 
-/// What the child reads as its `--config`: only `[bc]` matters to `bc train`.
-#[derive(serde::Serialize)]
-struct BcOnly<'a> {
-    bc: &'a BcConfig,
+/// Everything a child trains from: the file it is started with.
+#[derive(Debug, Serialize, Deserialize)]
+pub struct ChildRequest {
+    pub runtime: RuntimeConfig,
+    pub bc: BcConfig,
+    pub request: BcRequest,
+}
+
+/// The child's side: trains the seed its request file describes, silently (its log is its
+/// stderr, which the parent reads when it fails).
+pub fn run_child(request_file: &Path) -> anyhow::Result<()> {
+    let child: ChildRequest = crate::io::read_json(request_file)?;
+    let runtime = Runtime::init(&child.runtime)?;
+    super::policy::bc_train_command(
+        &child.bc,
+        &child.request,
+        &runtime,
+        &crate::progress::NoProgress,
+    )
+    .map(drop)
 }
 
 /// Set in a child's environment to its parent's process id: the child exits once that
@@ -63,7 +92,7 @@ pub fn exit_with_parent_if_asked() {
         loop {
             // Orphans are re-parented (to init or a subreaper), so the id changes.
             if std::os::unix::process::parent_id() != parent {
-                eprintln!("error: the process that started this one ({parent}) has gone; stopping");
+                tracing::error!("the process that started this one ({parent}) has gone; stopping");
                 std::process::abort();
             }
             std::thread::sleep(Duration::from_millis(500));
@@ -71,47 +100,19 @@ pub fn exit_with_parent_if_asked() {
     });
 }
 
-const CHILD_CONFIG: &str = "bc-config.toml";
+const CHILD_REQUEST: &str = "bc-request.json";
 const CHILD_LOG: &str = "train.log";
 
-fn value_name<T: ValueEnum>(value: &T) -> String {
-    value
-        .to_possible_value()
-        .expect("every source has a command-line name")
-        .get_name()
-        .to_string()
-}
-
 fn child_command(
-    exe: &Path,
-    config_path: &Path,
-    job: &SeedJob,
-    threads: usize,
+    launcher: &ChildLauncher,
+    request_path: &Path,
+    out: &Path,
 ) -> anyhow::Result<Command> {
-    let r = &job.request;
-    let log_path = r.out.join(CHILD_LOG);
+    let log_path = out.join(CHILD_LOG);
     let log = std::fs::File::create(&log_path)
         .with_context(|| format!("cannot create {}", log_path.display()))?;
-    let mut c = Command::new(exe);
-    c.arg("--quiet")
-        .args(["--device", "cpu", "--threads", &threads.to_string()])
-        .args(["--seed", &job.seed.to_string()])
-        .arg("--config")
-        .arg(config_path)
-        .args(["bc", "train", "--out"])
-        .arg(&r.out);
-    for demos in &r.demos {
-        c.arg("--demos").arg(demos);
-    }
-    c.args(["--images", &value_name(&r.images)])
-        .args(["--actions", &value_name(&r.actions)])
-        .args(["--action-camera", &r.action_camera]);
-    if let Some(init) = &r.encoder_init {
-        c.arg("--encoder-init").arg(init);
-    }
-    if r.resume {
-        c.arg("--resume");
-    }
+    let mut c = Command::new(&launcher.program);
+    c.args(&launcher.args).arg(request_path);
     // The child's whole configuration is the file written for it, not the caller's.
     c.env_remove("WATCHLEARN_CONFIG")
         .env(PARENT_ENV, std::process::id().to_string())
@@ -143,16 +144,16 @@ fn last_line(log: &Path) -> String {
         .unwrap_or_else(|| "no output".into())
 }
 
-/// Trains every job in its own child process of `exe` (this program) with `threads` intra-op
+/// Trains every job in its own child process (started by `launcher`) with `threads` intra-op
 /// threads, all at once, and waits for them; one progress bar counts their epochs. When a child
 /// fails the others are stopped (their checkpoints stay, so a re-run resumes them) and the
 /// error names the seed, its last log line and its log.
 pub fn train(
-    exe: &Path,
+    launcher: &ChildLauncher,
     config: &BcConfig,
     jobs: &[SeedJob],
     threads: usize,
-    quiet: bool,
+    progress: &dyn Progress,
 ) -> anyhow::Result<()> {
     let mut children: Vec<(&SeedJob, Child)> = Vec::with_capacity(jobs.len());
     let stop_all = |children: &mut Vec<(&SeedJob, Child)>| {
@@ -161,15 +162,26 @@ pub fn train(
             let _ = child.wait();
         }
     };
-    let text = toml::to_string(&BcOnly { bc: config }).context("cannot write [bc] as TOML")?;
     for job in jobs {
-        let config_path = job.request.out.join(CHILD_CONFIG);
-        let spawned = std::fs::write(&config_path, &text)
-            .with_context(|| format!("cannot write {}", config_path.display()))
-            .and_then(|()| child_command(exe, &config_path, job, threads))
+        let request_path = job.request.out.join(CHILD_REQUEST);
+        let child = ChildRequest {
+            runtime: RuntimeConfig {
+                device: DeviceSpec::Cpu,
+                threads,
+                seed: job.seed,
+            },
+            bc: config.clone(),
+            request: job.request.clone(),
+        };
+        let spawned = crate::io::write_json(&request_path, &child)
+            .and_then(|()| child_command(launcher, &request_path, &job.request.out))
             .and_then(|mut c| {
                 c.spawn().with_context(|| {
-                    format!("cannot start {} for BC seed {}", exe.display(), job.seed)
+                    format!(
+                        "cannot start {} for BC seed {}",
+                        launcher.program.display(),
+                        job.seed
+                    )
                 })
             });
         match spawned {
@@ -186,7 +198,7 @@ pub fn train(
     );
     let outs: Vec<PathBuf> = jobs.iter().map(|j| j.request.out.clone()).collect();
     let total = (config.epochs * jobs.len()) as u64;
-    let bar = crate::progress::bar(total, "bc seeds", quiet);
+    let bar = progress.bar(total, "bc seeds");
     let mut running: Vec<bool> = vec![true; children.len()];
     while running.iter().any(|&r| r) {
         for (k, (job, child)) in children.iter_mut().enumerate() {
@@ -217,7 +229,7 @@ pub fn train(
         bar.set_position(outs.iter().map(|o| epochs_done(o)).sum());
         std::thread::sleep(Duration::from_millis(250));
     }
-    bar.finish_and_clear();
+    bar.finish();
     Ok(())
 }
 
@@ -246,20 +258,32 @@ mod tests {
             request: BcRequest {
                 demos: vec![dir.path().join("no-such-demos")],
                 out: out.clone(),
-                images: super::super::policy::ImageSource::Rgb,
-                actions: super::super::policy::ActionSource::Truth,
+                images: crate::policy::ImageStream::Rgb,
+                actions: crate::policy::ActionStream::Truth,
                 action_camera: "front".into(),
                 encoder_init: None,
                 resume: false,
             },
         };
         // `false` stands in for a child that fails after printing nothing.
-        let err = train(Path::new("false"), &BcConfig::default(), &[job], 1, true).unwrap_err();
+        let launcher = ChildLauncher {
+            program: "false".into(),
+            args: Vec::new(),
+        };
+        let err = train(
+            &launcher,
+            &BcConfig::default(),
+            &[job],
+            1,
+            &crate::progress::NoProgress,
+        )
+        .unwrap_err();
         let text = format!("{err:#}");
         assert!(text.contains("BC seed 7 failed"), "{text}");
         assert!(text.contains("no output"), "{text}");
         assert!(text.contains("train.log"), "{text}");
-        let written = std::fs::read_to_string(out.join(CHILD_CONFIG)).unwrap();
-        assert!(written.contains("[bc]"), "{written}");
+        let written: ChildRequest = crate::io::read_json(&out.join(CHILD_REQUEST)).unwrap();
+        assert_eq!(written.runtime.seed, 7);
+        assert_eq!(written.request.out, out);
     }
 }

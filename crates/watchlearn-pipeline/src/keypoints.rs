@@ -1,12 +1,13 @@
 //! `watchlearn keypoints train`: labelled images in, a keypoint model out, with per-epoch
 //! metrics (CSV) and resumable checkpoints.
 
+use crate::progress::Progress;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
-use tch::{Kind, Tensor, nn};
+use tch::{Tensor, nn};
 use watchlearn_data::read_labelled_images;
 use watchlearn_keypoints::refine::{
     RefineConfig, RefineSpec, crop_images, crop_origin, detection_centre,
@@ -33,22 +34,6 @@ const CHECKPOINT: &str = "checkpoint.safetensors";
 const OPTIMIZER: &str = "optimizer.safetensors";
 const STATE: &str = "state.json";
 const METRICS: &str = "metrics.csv";
-
-/// An RGB8 image as a 3×H×W float tensor in [0, 1], the model's input.
-pub(crate) fn rgb_tensor(rgb: &image::RgbImage) -> Tensor {
-    let (w, h) = rgb.dimensions();
-    Tensor::from_slice(rgb.as_raw())
-        .view([i64::from(h), i64::from(w), 3])
-        .permute([2, 0, 1])
-        .to_kind(Kind::Float)
-        / 255.0
-}
-
-pub(crate) fn load_image_rgb(path: &Path) -> anyhow::Result<image::RgbImage> {
-    Ok(image::open(path)
-        .with_context(|| format!("cannot read image {}", path.display()))?
-        .to_rgb8())
-}
 
 /// Labelled images of a path: a COCO keypoint `.json` file, a folder with `labels.jsonl` (from
 /// `sim images`), a simulated episode (every other frame of every camera, ground-truth
@@ -140,7 +125,7 @@ fn load_sets(dirs: &[PathBuf], keypoints: i64) -> anyhow::Result<(LabelledSet, V
                     item.keypoints.len()
                 );
             }
-            let rgb = load_image_rgb(&item.rgb)?;
+            let rgb = crate::images::load_image_rgb(&item.rgb)?;
             let (w, h) = rgb.dimensions();
             match size {
                 None => {
@@ -160,7 +145,7 @@ fn load_sets(dirs: &[PathBuf], keypoints: i64) -> anyhow::Result<(LabelledSet, V
                 ),
                 Some(_) => {}
             }
-            images.push(rgb_tensor(&rgb));
+            images.push(crate::images::rgb_tensor(&rgb));
             groups.push(item.group.clone());
             for k in &item.keypoints {
                 uv.extend([k.uv[0] as f32, k.uv[1] as f32]);
@@ -189,19 +174,6 @@ fn load_sets(dirs: &[PathBuf], keypoints: i64) -> anyhow::Result<(LabelledSet, V
         foreground: (all_masks && !masks.is_empty()).then(|| Tensor::stack(&masks, 0)),
     };
     Ok((set, groups))
-}
-
-pub(crate) fn write_atomically(
-    path: &Path,
-    write: impl FnOnce(&Path) -> anyhow::Result<()>,
-) -> anyhow::Result<()> {
-    // Same extension as the target: libtorch picks the file format from it.
-    let name = path
-        .file_name()
-        .map_or_else(Default::default, |n| n.to_string_lossy().to_string());
-    let temp = path.with_file_name(format!(".partial-{name}"));
-    write(&temp)?;
-    std::fs::rename(&temp, path).with_context(|| format!("cannot write {}", path.display()))
 }
 
 /// Training curves from `metrics.csv` (like the paper's Figs. 4–5): heat-map MSE, coordinate
@@ -285,14 +257,14 @@ pub fn train_command(
     config: &KeypointsConfig,
     request: &TrainRequest,
     runtime: &Runtime,
-    quiet: bool,
-) -> anyhow::Result<()> {
+    progress: &dyn Progress,
+) -> anyhow::Result<String> {
     let out = &request.out;
     let state_path = out.join(STATE);
     let mut state = if request.resume {
         let text = std::fs::read_to_string(&state_path).with_context(|| {
             format!(
-                "--resume: cannot read {} (no run to resume there)",
+                "cannot resume: cannot read {} (no run there)",
                 state_path.display()
             )
         })?;
@@ -300,7 +272,7 @@ pub fn train_command(
             .with_context(|| format!("{}: not a keypoint run state", state_path.display()))?;
         if state.data != request.data {
             tracing::warn!(
-                "resuming on the run's own data ({} folders), not the --data given now",
+                "resuming on the run's own data ({} folders), not the data given now",
                 state.data.len()
             );
         }
@@ -313,10 +285,11 @@ pub fn train_command(
         state
     } else {
         if out.join(CHECKPOINT).exists() {
-            bail!(
-                "{}: already holds a trained model; use --resume or another --out",
-                out.display()
-            );
+            return Err(crate::io::OccupiedRunFolder {
+                dir: out.to_path_buf(),
+                holds: "a trained model",
+            }
+            .into());
         }
         RunState {
             model: config.model.clone(),
@@ -402,7 +375,7 @@ pub fn train_command(
             .with_context(|| format!("cannot write {}", metrics_path.display()))?;
     }
     let remaining = state.train.epochs.saturating_sub(state.epochs_done);
-    let bar = crate::progress::bar(remaining as u64, "epochs", quiet);
+    let bar = progress.bar(remaining as u64, "epochs");
     let first = state.epochs_done;
     let train_config = state.train.clone();
     let history = train(
@@ -439,7 +412,7 @@ pub fn train_command(
             plot_curves(&metrics_path, &out.join("curves.png"))?;
             state.epochs_done = m.epoch;
             let text = serde_json::to_string_pretty(&state)?;
-            write_atomically(&state_path, |p| Ok(std::fs::write(p, &text)?))?;
+            crate::io::write_atomically(&state_path, |p| Ok(std::fs::write(p, &text)?))?;
             tracing::info!(
                 "epoch {}: test PCK {:.3}, coordinate RMSE {:.2} px (train {:.3}, {:.2} px), {:.1} s",
                 m.epoch,
@@ -453,16 +426,16 @@ pub fn train_command(
             Ok(())
         },
     )?;
-    bar.finish_and_clear();
+    bar.finish();
     plot_curves(&metrics_path, &out.join("curves.png"))?;
     let Some(last) = history.last() else {
-        return crate::output::println(&format!(
+        return Ok(format!(
             "{}: already trained for {} epochs",
             out.display(),
             state.epochs_done
         ));
     };
-    crate::output::println(&format!(
+    Ok(format!(
         "trained {} epochs ({} to {}): test PCK@{:.0}% {:.3}, test RMSE {:.2} px; model in {}",
         history.len(),
         first + 1,
@@ -477,7 +450,7 @@ pub fn train_command(
 /// How the camera's axes are turned into the robot's: `naive` takes the camera as set up by
 /// eye to be exactly where it was meant to be (the nominal pose, the paper's mode); `calibrated`
 /// uses the measured extrinsics in the episode's metadata.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum FrameMode {
     Naive,
@@ -485,6 +458,30 @@ pub enum FrameMode {
     /// Naive, levelled by the table plane fitted (RANSAC) in the first depth frame: corrects the
     /// by-eye tilt without any calibration, not the heading.
     Levelled,
+}
+
+impl FrameMode {
+    pub const ALL: [FrameMode; 3] = [Self::Naive, Self::Calibrated, Self::Levelled];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Naive => "naive",
+            Self::Calibrated => "calibrated",
+            Self::Levelled => "levelled",
+        }
+    }
+}
+
+impl std::str::FromStr for FrameMode {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Self::ALL
+            .into_iter()
+            .find(|m| m.name() == s)
+            .ok_or_else(|| {
+                format!("unknown frame mode '{s}' (expected naive, calibrated or levelled)")
+            })
+    }
 }
 
 /// Rotation from the camera frame to the robot (world) frame for `mode`.
@@ -548,6 +545,7 @@ pub fn load_refine_model(run: &Path, device: tch::Device) -> anyhow::Result<Refi
 }
 
 /// The second pass of crop-and-refine, loaded.
+#[derive(Debug)]
 pub struct RefineModel {
     _weights: nn::VarStore,
     pub model: KeypointModel,
@@ -561,7 +559,7 @@ fn load_run(
     let state_path = run.join(STATE);
     let text = std::fs::read_to_string(&state_path).with_context(|| {
         format!(
-            "cannot read {} (is --model a `keypoints train` run?)",
+            "cannot read {} (is it a `keypoints train` run?)",
             state_path.display()
         )
     })?;
@@ -613,7 +611,7 @@ pub fn track_episode(
         let mut batch = Vec::new();
         for i in start..end {
             let rgb = episode.rgb(camera, i)?;
-            batch.push(rgb_tensor(&rgb));
+            batch.push(crate::images::rgb_tensor(&rgb));
         }
         let (uv, conf) = detect(model, &Tensor::stack(&batch, 0).to_device(device));
         let coarse = to_frames(&uv, &conf);
@@ -621,7 +619,11 @@ pub fn track_episode(
             (Some(r), Some(twin)) => {
                 let scale = f64::from(twin.intrinsics.width) / f64::from(k.width);
                 let frames = (start..end)
-                    .map(|i| episode.rgb(&twin.name, i).map(|rgb| rgb_tensor(&rgb)))
+                    .map(|i| {
+                        episode
+                            .rgb(&twin.name, i)
+                            .map(|rgb| crate::images::rgb_tensor(&rgb))
+                    })
                     .collect::<Result<Vec<_>, _>>()?;
                 let centres: Vec<Option<[f64; 2]>> = coarse
                     .iter()
@@ -840,7 +842,7 @@ fn write_overlay_gif(
     path: &Path,
 ) -> anyhow::Result<()> {
     use image::codecs::gif::{GifEncoder, Repeat};
-    write_atomically(path, |temp| {
+    crate::io::write_atomically(path, |temp| {
         let file = std::fs::File::create(temp)
             .with_context(|| format!("cannot write {}", temp.display()))?;
         let mut gif = GifEncoder::new_with_speed(std::io::BufWriter::new(file), 10);
@@ -913,13 +915,13 @@ pub fn track_command(
     mode: FrameMode,
     config: &KeypointsConfig,
     runtime: &Runtime,
-) -> anyhow::Result<()> {
+) -> anyhow::Result<String> {
     let models = LoadedTrackModels::load(run, refine, runtime.device)?;
     track_and_write(episode_dir, models.get(), camera, mode, config, runtime)
 }
 
 /// The models a track runs: the coarse one and, for crop-and-refine, the second pass.
-#[derive(Clone, Copy)]
+#[derive(Debug, Clone, Copy)]
 pub struct TrackModels<'a> {
     pub coarse: &'a KeypointModel,
     pub refine: Option<&'a RefineModel>,
@@ -927,6 +929,7 @@ pub struct TrackModels<'a> {
 
 /// The models of a track, loaded from their run folders (`keypoints train`, and
 /// `keypoints train --refine` for crop-and-refine).
+#[derive(Debug)]
 pub struct LoadedTrackModels {
     _weights: nn::VarStore,
     coarse: KeypointModel,
@@ -960,7 +963,7 @@ pub fn track_and_write(
     mode: FrameMode,
     config: &KeypointsConfig,
     runtime: &Runtime,
-) -> anyhow::Result<()> {
+) -> anyhow::Result<String> {
     let episode = watchlearn_data::Episode::open(episode_dir)?;
     let track = track_episode(models, runtime.device, &episode, camera, &config.track)?;
     // Actions first: if they cannot be made, nothing is written.
@@ -979,7 +982,7 @@ pub fn track_and_write(
         text += &serde_json::to_string(&serde_json::json!({ "index": i, "keypoints": frame }))?;
         text.push('\n');
     }
-    write_atomically(&path, |p| Ok(std::fs::write(p, &text)?))?;
+    crate::io::write_atomically(&path, |p| Ok(std::fs::write(p, &text)?))?;
     let actions_path = episode_dir.join(format!("actions_{camera}.json"));
     let json = serde_json::to_string_pretty(&serde_json::json!({
         "mode": mode,
@@ -989,7 +992,7 @@ pub fn track_and_write(
         "action_names": episode.meta.action_names,
         "actions": acts,
     }))?;
-    write_atomically(&actions_path, |p| Ok(std::fs::write(p, &json)?))?;
+    crate::io::write_atomically(&actions_path, |p| Ok(std::fs::write(p, &json)?))?;
     write_overlay_gif(
         &episode,
         camera,
@@ -1002,7 +1005,7 @@ pub fn track_and_write(
         &episode_dir.join(format!("trajectory_{camera}.png")),
     )?;
     let measured = track.iter().filter(|f| f[0].measured).count();
-    crate::output::println(&format!(
+    Ok(format!(
         "tracked {} frames of camera {camera} (wrist measured in {measured}); wrote {} and {}",
         track.len(),
         path.display(),
@@ -1082,12 +1085,12 @@ pub fn eval_command(
     camera: &str,
     config: &KeypointsConfig,
     runtime: &Runtime,
-    json: bool,
-) -> anyhow::Result<()> {
-    let report = tracking_report(episodes_dir, run, refine, camera, config, runtime)?;
-    if json {
-        return crate::output::println(&serde_json::to_string_pretty(&report)?);
-    }
+) -> anyhow::Result<serde_json::Value> {
+    tracking_report(episodes_dir, run, refine, camera, config, runtime)
+}
+
+/// A [`tracking_report`] as Markdown tables.
+pub fn tracking_text(report: &serde_json::Value, camera: &str) -> String {
     let mut text = format!(
         "{} episodes, camera {camera}\n| keypoint | 2D error px (mean / p95) | 3D error cm (mean / p95) | frames | hidden from depth | 3D error cm where seen |\n|---|---|---|---|---|---|\n",
         report["episodes"]
@@ -1107,7 +1110,7 @@ pub fn eval_command(
             k["frames_3d_seen"]
         );
     }
-    let n = crate::output::numbers;
+    let n = crate::report::numbers;
     text += "\nmotion gain, tracked on true (1 = no shrinkage): image u / v, camera x / y / z\n";
     for k in report["keypoints"].as_array().into_iter().flatten() {
         let g = &k["motion_gain"];
@@ -1146,7 +1149,7 @@ pub fn eval_command(
         let v = &report["total_motion_cm"][label];
         text += &format!("| {label} | {} |\n", n(v, 3, " | "));
     }
-    crate::output::print(&text)
+    text
 }
 
 /// Tracking of every episode under `episodes_dir` against the simulator's ground truth, as

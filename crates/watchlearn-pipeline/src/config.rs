@@ -12,13 +12,13 @@ use watchlearn_nn::smoke::SmokeConfig;
 use watchlearn_policy::{BcConfig, OnlineConfig, RaqConfig, SacConfig};
 use watchlearn_sim::cameras::CameraConfig;
 use watchlearn_sim::demonstrator::HumanMotionConfig;
+use watchlearn_sim::embodiment::Embodiment;
+use watchlearn_sim::env::EnvConfig;
 use watchlearn_sim::geometry::DepthNoiseModel;
 use watchlearn_sim::place::PlaceTaskConfig;
 use watchlearn_sim::pour::PourTaskConfig;
-use watchlearn_sim::task::TasksConfig;
+use watchlearn_sim::task::{TaskKind, TasksConfig};
 use watchlearn_translate::CycleGanConfig;
-
-use crate::cli::GlobalArgs;
 
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -43,12 +43,23 @@ pub struct Config {
     /// RAQ's success classifier and query schedule.
     pub raq: RaqConfig,
     /// What `watchlearn run` records, trains and evaluates (the profiles set it).
-    pub run: crate::commands::pipeline::RunConfig,
+    pub run: crate::pipeline::RunConfig,
+}
+
+/// What a caller lays over the files: a config file and the `[runtime]` keys every command
+/// can set (the command line's global flags).
+#[derive(Debug, Clone, Default)]
+pub struct Overrides {
+    /// A TOML file laid over the defaults (or over a profile).
+    pub config: Option<std::path::PathBuf>,
+    pub device: Option<watchlearn_nn::DeviceSpec>,
+    pub threads: Option<usize>,
+    pub seed: Option<u64>,
 }
 
 impl Config {
-    /// Defaults, overlaid by the file named by `--config` (if any), overlaid by flags.
-    pub fn effective(global: &GlobalArgs) -> anyhow::Result<Self> {
+    /// Defaults, overlaid by the overrides' config file (if any), overlaid by their keys.
+    pub fn effective(global: &Overrides) -> anyhow::Result<Self> {
         let config = match &global.config {
             Some(path) => Self::load(path)?,
             None => Self::default(),
@@ -56,8 +67,8 @@ impl Config {
         Ok(config.with_flags(global))
     }
 
-    /// The global flags over the `[runtime]` section.
-    fn with_flags(mut self, global: &GlobalArgs) -> Self {
+    /// The overrides' keys over the `[runtime]` section.
+    fn with_flags(mut self, global: &Overrides) -> Self {
         if let Some(device) = global.device {
             self.runtime.device = device;
         }
@@ -70,9 +81,9 @@ impl Config {
         self
     }
 
-    /// A base file (a `run` profile) with `--config FILE` laid over it key by key (tables
+    /// A base file (a `run` profile) with the overrides' config file laid over it key by key (tables
     /// merge, other values replace), then the flags; returns the config and its TOML.
-    pub fn layered(base_name: &str, base: &str, global: &GlobalArgs) -> anyhow::Result<Self> {
+    pub fn layered(base_name: &str, base: &str, global: &Overrides) -> anyhow::Result<Self> {
         let mut table: toml::Table = base
             .parse()
             .map_err(|e: toml::de::Error| anyhow::anyhow!("{}", e.message().trim()))
@@ -115,9 +126,61 @@ impl Config {
         }
     }
 
+    /// The simulated environment of `task` in `embodiment` as this config describes it.
+    pub fn env(&self, task: TaskKind, embodiment: Embodiment) -> EnvConfig {
+        EnvConfig {
+            task,
+            embodiment,
+            tasks: self.tasks(),
+            cameras: self.cameras.clone(),
+            depth_noise: self.depth_noise.clone(),
+            variety: false,
+        }
+    }
+
+    /// [`Config::env`] with a command's rendering choices laid over it.
+    pub fn render_env(
+        &self,
+        task: TaskKind,
+        embodiment: Embodiment,
+        render: &RenderOptions,
+    ) -> EnvConfig {
+        let mut env = self.env(task, embodiment);
+        if let Some(size) = render.size {
+            env.cameras.size = size;
+        }
+        env.cameras.jitter.enabled |= render.camera_jitter;
+        if render.no_depth_noise {
+            env.depth_noise.enabled = false;
+        }
+        env.variety = render.variety;
+        env
+    }
+
+    /// libtorch intra-op threads: `[runtime] threads`, or one per core when 0.
+    pub fn threads(&self) -> usize {
+        match self.runtime.threads {
+            0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+            n => n,
+        }
+    }
+
     pub fn to_toml(&self) -> String {
         toml::to_string_pretty(self).expect("config types serialise to TOML")
     }
+}
+
+/// Rendering choices of the commands that produce images, over `[cameras]`/`[depth_noise]`.
+#[derive(Debug, Clone, Default)]
+pub struct RenderOptions {
+    /// Square image size in pixels (instead of `[cameras] size`).
+    pub size: Option<u32>,
+    /// Perturb the camera poses per episode as if set up by eye.
+    pub camera_jitter: bool,
+    /// Exact depth (quantised to 1 mm) instead of the D435 noise model.
+    pub no_depth_noise: bool,
+    /// Random scene styles: backgrounds, colours, lighting, skin, distractors.
+    pub variety: bool,
 }
 
 /// Lays `overlay` over `base`: tables merge recursively, everything else is replaced.
@@ -141,13 +204,10 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let overlay = dir.path().join("mine.toml");
         std::fs::write(&overlay, "[bc]\nepochs = 3\n[run]\ntrials = 7\n").unwrap();
-        let global = GlobalArgs {
-            device: None,
-            threads: None,
+        let global = Overrides {
             seed: Some(5),
             config: Some(overlay),
-            verbose: 0,
-            quiet: false,
+            ..Overrides::default()
         };
         let base = "[bc]\nepochs = 30\nbatch_size = 8\n[run]\nimage_size = 32\n";
         let config = Config::layered("profile test", base, &global).unwrap();
@@ -160,7 +220,7 @@ mod tests {
 
     #[test]
     fn the_shipped_profiles_parse() {
-        for (name, text) in crate::commands::pipeline::PROFILES {
+        for (name, text) in crate::pipeline::PROFILES {
             Config::parse(text).unwrap_or_else(|e| panic!("profile {name}: {e}"));
         }
     }

@@ -94,7 +94,7 @@ impl StageCache {
 
     fn write(&self, path: &Path, record: &StageRecord) -> anyhow::Result<()> {
         let text = serde_json::to_string_pretty(record)?;
-        super::keypoints::write_atomically(path, |p| Ok(std::fs::write(p, &text)?))
+        crate::io::write_atomically(path, |p| Ok(std::fs::write(p, &text)?))
     }
 
     /// Runs `body(resume)` unless the stage is already done for these inputs; returns the
@@ -215,14 +215,6 @@ impl StageCache {
         );
         Ok(keys)
     }
-}
-
-/// Empties `dir` (creating it), for a stage that starts from nothing.
-pub fn fresh_dir(dir: &Path) -> anyhow::Result<()> {
-    if dir.exists() {
-        std::fs::remove_dir_all(dir).with_context(|| format!("cannot remove {}", dir.display()))?;
-    }
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))
 }
 
 #[cfg(test)]

@@ -5,6 +5,7 @@
 //! report. Every stage goes through [`StageCache`], keyed by its config and its inputs' keys,
 //! so a re-run skips finished stages and a killed run resumes where it stopped.
 
+use crate::progress::Progress;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
@@ -17,9 +18,10 @@ use watchlearn_sim::task::TaskKind;
 
 use super::keypoints::FrameMode;
 use super::online::{Method, OnlineRequest};
-use super::policy::{ActionSource, EvalRequest, ImageSource};
-use super::stages::{StageCache, fresh_dir};
+use super::policy::{ActionStream, EvalRequest, ImageStream};
 use crate::config::Config;
+use crate::io::fresh_dir;
+use crate::stages::StageCache;
 
 /// The `[run]` section: what `watchlearn run` records, trains and evaluates. The other
 /// sections (`[keypoints]`, `[translate]`, `[bc]`, `[sac]`, `[online]`, …) configure the stages
@@ -71,7 +73,7 @@ pub struct RunConfig {
     pub adapt_batch_norm: bool,
     /// The demonstration frames BC learns from: `translated` (the paper's) or
     /// `translated+rgb` (each frame also as recorded, with the same action).
-    pub bc_images: ImageSource,
+    pub bc_images: ImageStream,
     /// Where BC's encoders start: `random` (the paper's) or `keypoints`, the backbone of this
     /// run's keypoint model (needs [keypoints.model] backbone = [bc] backbone).
     pub bc_encoder_init: BcEncoderInit,
@@ -85,7 +87,7 @@ pub struct RunConfig {
     /// SQIL interaction budget in environment steps; 0 skips SQIL.
     pub sqil_steps: u64,
     /// The demonstration frames SQIL learns from (as `bc_images`; the paper's: `translated`).
-    pub sqil_images: ImageSource,
+    pub sqil_images: ImageStream,
     /// Image side for SQIL and RAQ (their demonstrations are resized to it); unset: the run's.
     /// Online RL steps the simulator and updates SAC-AE every step, so it is the stage that
     /// most needs small images on a CPU.
@@ -129,12 +131,12 @@ impl Default for RunConfig {
             },
             frame_mode: FrameMode::Naive,
             adapt_batch_norm: true,
-            bc_images: ImageSource::Translated,
+            bc_images: ImageStream::Translated,
             bc_encoder_init: BcEncoderInit::Random,
             bc_seeds: vec![0],
             validation_trials: 30,
             sqil_steps: 0,
-            sqil_images: ImageSource::Translated,
+            sqil_images: ImageStream::Translated,
             online_image_size: None,
             raq: false,
             offsets_cm: vec![0.0, 3.0, 5.0],
@@ -165,14 +167,8 @@ impl<T> PerTask<T> {
 /// The profiles shipped with watchlearn; `--profile NAME` takes one of these, `--profile FILE`
 /// any file of the same form (copy one to start).
 pub const PROFILES: [(&str, &str); 2] = [
-    (
-        "quick",
-        include_str!("../../../../config/profiles/quick.toml"),
-    ),
-    (
-        "paper",
-        include_str!("../../../../config/profiles/paper.toml"),
-    ),
+    ("quick", include_str!("../../../config/profiles/quick.toml")),
+    ("paper", include_str!("../../../config/profiles/paper.toml")),
 ];
 
 /// The profile's text: a shipped name or a path.
@@ -183,7 +179,7 @@ pub fn profile_text(profile: &str) -> anyhow::Result<(String, String)> {
     let path = Path::new(profile);
     if !path.is_file() {
         anyhow::bail!(
-            "--profile {profile}: neither a shipped profile (quick, paper) nor a file that exists"
+            "profile {profile}: neither a shipped profile (quick, paper) nor a file that exists"
         );
     }
     let text = std::fs::read_to_string(path)
@@ -199,6 +195,9 @@ pub struct RunRequest {
     pub out: PathBuf,
     /// Human demonstrations per task instead of the profile's.
     pub demos: Option<usize>,
+    /// How to start a child process for each BC seed, to train them side by side on a CPU;
+    /// `None` trains them one after the other in this process.
+    pub child_launcher: Option<super::side_by_side::ChildLauncher>,
 }
 
 /// First seeds of the run's random streams, from the evaluation protocol's blocks
@@ -292,8 +291,8 @@ pub fn run_command(
     request: &RunRequest,
     runtime: &Runtime,
     threads: usize,
-    quiet: bool,
-) -> anyhow::Result<()> {
+    progress: &dyn Progress,
+) -> anyhow::Result<String> {
     let run = &config.run;
     if run.bc_seeds.is_empty() {
         anyhow::bail!("[run] bc_seeds is empty: give at least one BC seed, e.g. [0]");
@@ -327,14 +326,18 @@ pub fn run_command(
             TaskKind::Pour => run.pour_demos,
         });
         if demos == 0 {
-            anyhow::bail!("--demos must be at least 1");
+            anyhow::bail!("[run] {}_demos = 0: a task needs at least one demonstration", task.name());
         }
         let dirs = TaskDirs {
             root: request.out.join(task.name()),
         };
-        let result = run_task(
-            config, task, demos, &dirs, &mut cache, runtime, threads, quiet,
-        )?;
+        let context = TaskContext {
+            runtime,
+            threads,
+            launcher: request.child_launcher.as_ref(),
+            progress,
+        };
+        let result = run_task(config, task, demos, &dirs, &mut cache, &context)?;
         tasks.push(TaskOutputs {
             task,
             dir: dirs.root.clone(),
@@ -359,13 +362,18 @@ pub fn run_command(
         stages: cache.summaries.clone(),
         wall_s: started.elapsed().as_secs_f64(),
     };
-    let written = report.write()?;
-    crate::output::print(&written)
+    report.write()
+}
+
+/// A stage function's account of what it did, into the log: the pipeline's result is the run
+/// folder, not these lines.
+fn said<T: std::fmt::Display>(outcome: anyhow::Result<T>) -> anyhow::Result<()> {
+    outcome.map(|what| tracing::info!("{what}"))
 }
 
 /// The env of a stage: the config's sections at the run's image size.
 fn env(config: &Config, task: TaskKind, embodiment: Embodiment) -> EnvConfig {
-    let mut env = super::env_config(config, task, embodiment, None);
+    let mut env = config.env(task, embodiment);
     env.cameras.size = config.run.image_size;
     env
 }
@@ -393,17 +401,28 @@ fn resumable(
     body(continue_it)
 }
 
-#[allow(clippy::too_many_arguments)]
+/// What every stage of a task runs with.
+struct TaskContext<'a> {
+    runtime: &'a Runtime,
+    threads: usize,
+    launcher: Option<&'a super::side_by_side::ChildLauncher>,
+    progress: &'a dyn Progress,
+}
+
 fn run_task(
     config: &Config,
     task: TaskKind,
     demos: usize,
     dirs: &TaskDirs,
     cache: &mut StageCache,
-    runtime: &Runtime,
-    threads: usize,
-    quiet: bool,
+    context: &TaskContext,
 ) -> anyhow::Result<TaskResult> {
+    let TaskContext {
+        runtime,
+        threads,
+        launcher,
+        progress,
+    } = *context;
     let run = &config.run;
     let name = task.name();
     let seed = RunSeeds::new(runtime.seed, task, run, demos)?;
@@ -422,7 +441,7 @@ fn run_task(
                 out,
                 translate_m,
             },
-            quiet,
+            progress,
         )
     };
 
@@ -441,7 +460,7 @@ fn run_task(
         serde_json::json!({"env": demo_env, "human": config.human, "episodes": demos, "seed": seed.demos}),
         |_| {
             fresh_dir(&demos_dir)?;
-            record(demo_env.clone(), demos, seed.demos, demos_dir.clone(), None)
+            said(record(demo_env.clone(), demos, seed.demos, demos_dir.clone(), None))
         },
     )?;
     let kp_data = dirs.join("keypoint-data");
@@ -458,7 +477,7 @@ fn run_task(
                 run.keypoint_images,
                 seed.keypoint_images,
                 &kp_data.join("images"),
-                quiet,
+                progress,
             )?;
             if run.keypoint_episodes > 0 {
                 record(
@@ -486,13 +505,13 @@ fn run_task(
                     "episodes": run.table1_demos, "seed": seed.table1}),
                 |_| {
                     fresh_dir(dir)?;
-                    record(
+                    said(record(
                         env.clone(),
                         run.table1_demos,
                         seed.table1,
                         dir.clone(),
                         Some([0.2, 0.2, 0.0]),
-                    )
+                    ))
                 },
             )?)
         }
@@ -513,7 +532,7 @@ fn run_task(
                 if run.keypoint_episodes > 0 {
                     data.push(kp_data.join("episodes"));
                 }
-                super::keypoints::train_command(
+                said(super::keypoints::train_command(
                     &config.keypoints,
                     &super::keypoints::TrainRequest {
                         data,
@@ -524,8 +543,8 @@ fn run_task(
                         refine: None,
                     },
                     runtime,
-                    quiet,
-                )
+                    progress,
+                ))
             })
         },
     )?;
@@ -543,7 +562,13 @@ fn run_task(
                 "seed": seed.keypoint_images}),
             |_| {
                 fresh_dir(&data)?;
-                super::sim::images(&env, refine.images, seed.keypoint_images, &data, quiet)
+                said(super::sim::images(
+                    &env,
+                    refine.images,
+                    seed.keypoint_images,
+                    &data,
+                    progress,
+                ))
             },
         )?;
         Some(cache.run(
@@ -557,7 +582,7 @@ fn run_task(
                         train: refine.train.clone(),
                         ..config.keypoints.clone()
                     };
-                    super::keypoints::train_command(
+                    said(super::keypoints::train_command(
                         &keypoints,
                         &super::keypoints::TrainRequest {
                             data: vec![data.clone()],
@@ -568,8 +593,8 @@ fn run_task(
                             refine: Some(refine.clone()),
                         },
                         runtime,
-                        quiet,
-                    )
+                        progress,
+                    ))
                 })
             },
         )?)
@@ -602,7 +627,7 @@ fn run_task(
                 &config.keypoints,
                 runtime,
             )?;
-            super::translate::write_json(&kp_dir.join("eval-demos.json"), &report)?;
+            crate::io::write_json(&kp_dir.join("eval-demos.json"), &report)?;
             if let Some(dir) = &table1 {
                 let report = super::keypoints::tracking_report(
                     dir,
@@ -612,7 +637,7 @@ fn run_task(
                     &config.keypoints,
                     runtime,
                 )?;
-                super::translate::write_json(&kp_dir.join("eval-table1.json"), &report)?;
+                crate::io::write_json(&kp_dir.join("eval-table1.json"), &report)?;
             }
             Ok(())
         },
@@ -657,7 +682,7 @@ fn run_task(
                 ("b", run.translate_states, seed.translate_b),
                 ("val", run.translate_val_states, seed.translate_validation),
             ] {
-                super::sim::pairs(&pairs_env, count, s, &pairs.join(set), quiet)?;
+                super::sim::pairs(&pairs_env, count, s, &pairs.join(set), progress)?;
             }
             Ok(())
         },
@@ -671,7 +696,7 @@ fn run_task(
             "init": run.translate_init.as_ref().map(|p| super::translate::module_key(p)).transpose()?}),
         |resume| {
             resumable(&tr_dir, "run.json", resume, |resume| {
-                super::translate::train_command(
+                said(super::translate::train_command(
                     &config.translate,
                     &super::translate::TrainRequest {
                         hand: pairs.join("a/hand"),
@@ -682,33 +707,36 @@ fn run_task(
                         init_model: run.translate_init.clone(),
                     },
                     runtime,
-                    quiet,
-                )
+                    progress,
+                ))
             })?;
-            super::translate::select_command(
+            said(super::translate::select_command(
                 &tr_dir,
                 &pairs.join("val/hand"),
                 Some(&pairs.join("val/robot")),
                 None,
                 0.5,
                 runtime,
-                false,
-            )?;
-            super::translate::grid_command(
+            ))?;
+            said(super::translate::grid_command(
                 &tr_dir,
                 &pairs.join("val/hand"),
                 None,
                 6,
                 &tr_dir.join("grid-selected.png"),
                 runtime,
-            )
+            ))
         },
     )?;
     let apply_key = cache.run(
         name,
         "translate-apply",
         serde_json::json!({"model": tr_key, "demos": demos_key}),
-        |_| super::translate::apply_command(&demos_dir, &tr_dir, None, runtime, quiet),
+        |_| {
+            said(super::translate::apply_command(
+                &demos_dir, &tr_dir, None, runtime, progress,
+            ))
+        },
     )?;
 
     // 4. Policies on (translated image, keypoint action).
@@ -744,26 +772,25 @@ fn run_task(
                     demos: vec![demos_dir.clone()],
                     out,
                     images: run.bc_images,
-                    actions: ActionSource::Keypoints,
+                    actions: ActionStream::Keypoints,
                     action_camera: camera.to_string(),
                     encoder_init: encoder_init.then(|| kp_dir.clone()),
                     resume,
                 },
             });
         }
-        match super::side_by_side::threads_each(jobs.len(), threads, runtime.device) {
-            Some(each) => {
-                let exe = std::env::current_exe()
-                    .context("cannot find this program to train BC seeds side by side")?;
-                super::side_by_side::train(&exe, &config.bc, &jobs, each, quiet)?;
+        let each = super::side_by_side::threads_each(jobs.len(), threads, runtime.device);
+        match (each, launcher) {
+            (Some(each), Some(launcher)) => {
+                super::side_by_side::train(launcher, &config.bc, &jobs, each, progress)?;
             }
-            None => {
+            _ => {
                 for job in &jobs {
                     super::policy::bc_train_command(
                         &config.bc,
                         &job.request,
                         &with_seed(job.seed),
-                        quiet,
+                        progress,
                     )
                     .with_context(|| format!("BC seed {}", job.seed))?;
                 }
@@ -792,7 +819,7 @@ fn run_task(
     online.steps = run.sqil_steps;
     let online_train = |method: Method, dir: &Path, resume: bool| {
         resumable(dir, super::online::ONLINE_JSON, resume, |resume| {
-            super::online::train_command(
+            said(super::online::train_command(
                 &robot_env,
                 &config.sac,
                 &online,
@@ -808,9 +835,9 @@ fn run_task(
                     images: if method == Method::Sqil {
                         run.sqil_images
                     } else {
-                        ImageSource::Translated
+                        ImageStream::Translated
                     },
-                    actions: ActionSource::Keypoints,
+                    actions: ActionStream::Keypoints,
                     action_camera: camera.to_string(),
                     size: Some(online_size),
                     positives: None,
@@ -820,8 +847,8 @@ fn run_task(
                     threads,
                 },
                 runtime,
-                quiet,
-            )
+                progress,
+            ))
         })
     };
     let sqil_dir = dirs.join("sqil");
@@ -862,7 +889,7 @@ fn run_task(
         cache,
         runtime,
         threads,
-        quiet,
+        progress,
     )?;
     let eval_dir = dirs.join("eval");
     let mut policies = vec![format!("blind:{}", bc_runs[0].1.display())];
@@ -879,7 +906,6 @@ fn run_task(
         offsets_cm: run.offsets_cm.clone(),
         trials: run.trials,
         batch: 25,
-        json: false,
         out: Some(eval_dir.join(file)),
         gifs: run.gifs,
         gif_camera: Some(camera.to_string()),
@@ -893,13 +919,13 @@ fn run_task(
             "trials": run.trials, "first_seed": seed.test, "gifs": run.gifs, "env": robot_env}),
         |_| {
             fresh_dir(&eval_dir)?;
-            super::policy::eval_command(
+            said(super::policy::eval_command(
                 &robot_env,
                 &eval_request(policies.clone(), "table"),
                 &eval_runtime,
                 threads,
-                quiet,
-            )
+                progress,
+            ))
         },
     )?;
     let compare = match (&sqil_key, &raq_key) {
@@ -926,7 +952,13 @@ fn run_task(
                 );
                 request.out = Some(compare_dir.join("table5"));
                 request.gifs = 0;
-                super::online::compare_command(&robot_env, &request, &eval_runtime, threads, quiet)
+                said(super::online::compare_command(
+                    &robot_env,
+                    &request,
+                    &eval_runtime,
+                    threads,
+                    progress,
+                ))
             },
         )?;
     }
@@ -990,7 +1022,7 @@ fn choose_bc(
     cache: &mut StageCache,
     runtime: &Runtime,
     threads: usize,
-    quiet: bool,
+    progress: &dyn Progress,
 ) -> anyhow::Result<BcChoice> {
     if runs.len() == 1 {
         return Ok(BcChoice {
@@ -1010,7 +1042,7 @@ fn choose_bc(
             "env": args.env}),
         |_| {
             fresh_dir(args.dir)?;
-            super::policy::eval_command(
+            said(super::policy::eval_command(
                 args.env,
                 &EvalRequest {
                     policies: bc_policies(runs),
@@ -1018,16 +1050,15 @@ fn choose_bc(
                     offsets_cm: args.offsets_cm.to_vec(),
                     trials: args.trials,
                     batch: 25,
-                    json: false,
-                    out: Some(table.clone()),
+                                out: Some(table.clone()),
                     gifs: 0,
                     gif_camera: None,
                     first_seed,
                 },
                 runtime,
                 threads,
-                quiet,
-            )
+                progress,
+            ))
         },
     )?;
     let path = table.with_extension("json");
