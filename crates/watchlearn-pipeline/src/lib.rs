@@ -22,6 +22,7 @@ pub mod plots;
 pub mod policy;
 pub mod progress;
 pub mod report;
+pub mod run_stages;
 pub mod side_by_side;
 pub mod sim;
 pub mod stages;

@@ -315,7 +315,9 @@ pub fn train_command(
             .into());
         }
         let task = match (request.method, request.task) {
-            (Method::Raq, None) => bail!("RAQ needs the task (it has no demonstrations to take it from)"),
+            (Method::Raq, None) => {
+                bail!("RAQ needs the task (it has no demonstrations to take it from)")
+            }
             (_, t) => t.unwrap_or(TaskKind::Place),
         };
         OnlineRun {

@@ -21,6 +21,7 @@ use super::online::{Method, OnlineRequest};
 use super::policy::{ActionStream, EvalRequest, ImageStream};
 use crate::config::Config;
 use crate::io::fresh_dir;
+use crate::run_stages as stage;
 use crate::stages::StageCache;
 
 /// The `[run]` section: what `watchlearn run` records, trains and evaluates. The other
@@ -326,7 +327,10 @@ pub fn run_command(
             TaskKind::Pour => run.pour_demos,
         });
         if demos == 0 {
-            anyhow::bail!("[run] {}_demos = 0: a task needs at least one demonstration", task.name());
+            anyhow::bail!(
+                "[run] {}_demos = 0: a task needs at least one demonstration",
+                task.name()
+            );
         }
         let dirs = TaskDirs {
             root: request.out.join(task.name()),
@@ -456,20 +460,34 @@ fn run_task(
     }
     let demos_key = cache.run(
         name,
-        "demos",
-        serde_json::json!({"env": demo_env, "human": config.human, "episodes": demos, "seed": seed.demos}),
+        &stage::Demos {
+            env: &demo_env,
+            human: config.human,
+            episodes: demos,
+            seed: seed.demos,
+        },
         |_| {
             fresh_dir(&demos_dir)?;
-            said(record(demo_env.clone(), demos, seed.demos, demos_dir.clone(), None))
+            said(record(
+                demo_env.clone(),
+                demos,
+                seed.demos,
+                demos_dir.clone(),
+                None,
+            ))
         },
     )?;
     let kp_data = dirs.join("keypoint-data");
     let kp_env = human_env(config, task, true);
     let kp_data_key = cache.run(
         name,
-        "keypoint-data",
-        serde_json::json!({"env": kp_env, "human": config.human, "images": run.keypoint_images,
-            "episodes": run.keypoint_episodes, "seeds": [seed.keypoint_images, seed.keypoint_episodes]}),
+        &stage::KeypointData {
+            env: &kp_env,
+            human: config.human,
+            images: run.keypoint_images,
+            episodes: run.keypoint_episodes,
+            seeds: [seed.keypoint_images, seed.keypoint_episodes],
+        },
         |_| {
             fresh_dir(&kp_data)?;
             super::sim::images(
@@ -500,9 +518,12 @@ fn run_task(
             }
             Some(cache.run(
                 name,
-                "table1-demos",
-                serde_json::json!({"env": env, "human": config.human,
-                    "episodes": run.table1_demos, "seed": seed.table1}),
+                &stage::Table1Demos {
+                    env: &env,
+                    human: config.human,
+                    episodes: run.table1_demos,
+                    seed: seed.table1,
+                },
                 |_| {
                     fresh_dir(dir)?;
                     said(record(
@@ -522,10 +543,17 @@ fn run_task(
     let kp_dir = dirs.join("keypoints");
     let kp_key = cache.run(
         name,
-        "keypoints-train",
-        serde_json::json!({"data": kp_data_key, "model": config.keypoints.model,
-            "train": config.keypoints.train, "seed": runtime.seed,
-            "init": run.keypoint_init.as_ref().map(|p| file_key(&p.join("checkpoint.safetensors"))).transpose()?}),
+        &stage::KeypointsTrain {
+            data: &kp_data_key,
+            model: &config.keypoints.model,
+            train: &config.keypoints.train,
+            seed: runtime.seed,
+            init: run
+                .keypoint_init
+                .as_ref()
+                .map(|p| file_key(&p.join("checkpoint.safetensors")))
+                .transpose()?,
+        },
         |resume| {
             resumable(&kp_dir, "state.json", resume, |resume| {
                 let mut data = vec![kp_data.join("images")];
@@ -557,9 +585,12 @@ fn run_task(
         env.cameras.size = refine.full_size;
         let data_key = cache.run(
             name,
-            "keypoint-refine-data",
-            serde_json::json!({"env": env, "human": config.human, "images": refine.images,
-                "seed": seed.keypoint_images}),
+            &stage::KeypointRefineData {
+                env: &env,
+                human: config.human,
+                images: refine.images,
+                seed: seed.keypoint_images,
+            },
             |_| {
                 fresh_dir(&data)?;
                 said(super::sim::images(
@@ -573,9 +604,12 @@ fn run_task(
         )?;
         Some(cache.run(
             name,
-            "keypoints-refine-train",
-            serde_json::json!({"data": data_key, "coarse": kp_key, "refine": refine,
-                "seed": runtime.seed}),
+            &stage::KeypointsRefineTrain {
+                data: &data_key,
+                coarse: &kp_key,
+                refine,
+                seed: runtime.seed,
+            },
             |resume| {
                 resumable(&refine_dir, "state.json", resume, |resume| {
                     let keypoints = watchlearn_keypoints::KeypointsConfig {
@@ -602,22 +636,18 @@ fn run_task(
         None
     };
     let refine_run = refine_key.as_ref().map(|_| refine_dir.as_path());
-    // Keys name the refine model only when there is one, so runs without it keep theirs.
-    let with_refine = |mut key: serde_json::Value| {
-        if let Some(k) = &refine_key {
-            key["refine"] = serde_json::json!(k);
-        }
-        key
-    };
     let camera = run.action_camera.get(task).as_str();
     cache.run(
         name,
-        "keypoints-eval",
-        with_refine(
-            serde_json::json!({"model": kp_key, "demos": demos_key, "table1": table1_key,
-            "camera": camera, "track": config.keypoints.track,
-            "actions": config.keypoints.actions}),
-        ),
+        &stage::KeypointsEval {
+            model: &kp_key,
+            demos: &demos_key,
+            table1: table1_key.as_deref(),
+            camera,
+            track: &config.keypoints.track,
+            actions: &config.keypoints.actions,
+            refine: refine_key.as_deref(),
+        },
         |_| {
             let report = super::keypoints::tracking_report(
                 &demos_dir,
@@ -644,12 +674,15 @@ fn run_task(
     )?;
     let track_key = cache.run(
         name,
-        "track",
-        with_refine(
-            serde_json::json!({"model": kp_key, "demos": demos_key, "camera": camera,
-            "mode": run.frame_mode, "track": config.keypoints.track,
-            "actions": config.keypoints.actions}),
-        ),
+        &stage::Track {
+            model: &kp_key,
+            demos: &demos_key,
+            camera,
+            mode: run.frame_mode,
+            track: &config.keypoints.track,
+            actions: &config.keypoints.actions,
+            refine: refine_key.as_deref(),
+        },
         |_| {
             let models =
                 super::keypoints::LoadedTrackModels::load(&kp_dir, refine_run, runtime.device)?;
@@ -672,9 +705,16 @@ fn run_task(
     let pairs_env = human_env(config, task, false);
     let pairs_key = cache.run(
         name,
-        "translate-data",
-        serde_json::json!({"env": pairs_env, "states": run.translate_states,
-            "val_states": run.translate_val_states, "seeds": [seed.translate_a, seed.translate_b, seed.translate_validation]}),
+        &stage::TranslateData {
+            env: &pairs_env,
+            states: run.translate_states,
+            val_states: run.translate_val_states,
+            seeds: [
+                seed.translate_a,
+                seed.translate_b,
+                seed.translate_validation,
+            ],
+        },
         |_| {
             fresh_dir(&pairs)?;
             for (set, count, s) in [
@@ -690,10 +730,17 @@ fn run_task(
     let tr_dir = dirs.join("translate");
     let tr_key = cache.run(
         name,
-        "translate-train",
-        serde_json::json!({"data": pairs_key, "translate": config.translate,
-            "size": run.image_size, "seed": runtime.seed,
-            "init": run.translate_init.as_ref().map(|p| super::translate::module_key(p)).transpose()?}),
+        &stage::TranslateTrain {
+            data: &pairs_key,
+            translate: &config.translate,
+            size: run.image_size,
+            seed: runtime.seed,
+            init: run
+                .translate_init
+                .as_ref()
+                .map(|p| super::translate::module_key(p))
+                .transpose()?,
+        },
         |resume| {
             resumable(&tr_dir, "run.json", resume, |resume| {
                 said(super::translate::train_command(
@@ -730,8 +777,10 @@ fn run_task(
     )?;
     let apply_key = cache.run(
         name,
-        "translate-apply",
-        serde_json::json!({"model": tr_key, "demos": demos_key}),
+        &stage::TranslateApply {
+            model: &tr_key,
+            demos: &demos_key,
+        },
         |_| {
             said(super::translate::apply_command(
                 &demos_dir, &tr_dir, None, runtime, progress,
@@ -740,21 +789,23 @@ fn run_task(
     )?;
 
     // 4. Policies on (translated image, keypoint action).
-    let policy_inputs = serde_json::json!({"images": apply_key, "actions": track_key,
-        "camera": camera, "seed": runtime.seed});
+    let policy_inputs = stage::PolicyInputs {
+        images: &apply_key,
+        actions: &track_key,
+        camera,
+        seed: runtime.seed,
+    };
     let encoder_init = run.bc_encoder_init == BcEncoderInit::Keypoints;
-    let bc_stages: Vec<(String, serde_json::Value)> = run
+    let bc_stages: Vec<stage::BcTrain> = run
         .bc_seeds
         .iter()
-        .map(|&bc_seed| {
-            let mut inputs = serde_json::json!({"demos": policy_inputs, "bc": config.bc,
-                "images": run.bc_images, "adapt_to": run.adapt_batch_norm.then_some(&pairs_key),
-                "bc_seed": bc_seed});
-            if encoder_init {
-                // Only when set, so that runs from before this option keep their keys.
-                inputs["encoder_init"] = serde_json::json!(kp_key);
-            }
-            (format!("bc-train-seed{bc_seed}"), inputs)
+        .map(|&bc_seed| stage::BcTrain {
+            demos: policy_inputs,
+            bc: &config.bc,
+            images: run.bc_images,
+            adapt_to: run.adapt_batch_norm.then_some(pairs_key.as_str()),
+            bc_seed,
+            encoder_init: encoder_init.then_some(kp_key.as_str()),
         })
         .collect();
     let bc_keys = cache.run_group(name, &bc_stages, |pending| {
@@ -855,9 +906,14 @@ fn run_task(
     let sqil_key = if run.sqil_steps > 0 {
         Some(cache.run(
             name,
-            "sqil-train",
-            serde_json::json!({"demos": policy_inputs, "sac": config.sac, "online": online,
-                "env": robot_env, "size": online_size, "images": run.sqil_images}),
+            &stage::SqilTrain {
+                demos: policy_inputs,
+                sac: &config.sac,
+                online: &online,
+                env: &robot_env,
+                size: online_size,
+                images: run.sqil_images,
+            },
             |resume| online_train(Method::Sqil, &sqil_dir, resume),
         )?)
     } else {
@@ -867,9 +923,14 @@ fn run_task(
     let raq_key = if run.raq {
         Some(cache.run(
             name,
-            "raq-train",
-            serde_json::json!({"sac": config.sac, "online": online, "raq": config.raq,
-                "env": robot_env, "seed": runtime.seed, "size": online_size}),
+            &stage::RaqTrain {
+                sac: &config.sac,
+                online: &online,
+                raq: &config.raq,
+                env: &robot_env,
+                seed: runtime.seed,
+                size: online_size,
+            },
             |resume| online_train(Method::Raq, &raq_dir, resume),
         )?)
     } else {
@@ -914,9 +975,16 @@ fn run_task(
     let eval_runtime = with_seed(0);
     cache.run(
         name,
-        "eval",
-        serde_json::json!({"bc": bc_runs.iter().map(|(_, _, k)| k).collect::<Vec<_>>(), "bc_ensemble": bc_runs.len() > 1, "sqil": sqil_evaluated.then_some(&sqil_key), "offsets": run.offsets_cm,
-            "trials": run.trials, "first_seed": seed.test, "gifs": run.gifs, "env": robot_env}),
+        &stage::Eval {
+            bc: bc_runs.iter().map(|(_, _, k)| k.as_str()).collect(),
+            bc_ensemble: bc_runs.len() > 1,
+            sqil: sqil_key.as_deref().filter(|_| sqil_evaluated),
+            offsets: &run.offsets_cm,
+            trials: run.trials,
+            first_seed: seed.test,
+            gifs: run.gifs,
+            env: &robot_env,
+        },
         |_| {
             fresh_dir(&eval_dir)?;
             said(super::policy::eval_command(
@@ -938,9 +1006,14 @@ fn run_task(
         let compare_dir = dirs.join("compare");
         cache.run(
             name,
-            "compare",
-            serde_json::json!({"sqil": sqil_key, "raq": raq_key, "offsets": run.offsets_cm,
-                "trials": run.trials, "first_seed": seed.test, "env": robot_env}),
+            &stage::Compare {
+                sqil: sqil_key,
+                raq: raq_key,
+                offsets: &run.offsets_cm,
+                trials: run.trials,
+                first_seed: seed.test,
+                env: &robot_env,
+            },
             |_| {
                 fresh_dir(&compare_dir)?;
                 let mut request = eval_request(
@@ -1036,10 +1109,14 @@ fn choose_bc(
     let table = args.dir.join("validation");
     cache.run(
         args.task,
-        "bc-select",
-        serde_json::json!({"bc": runs.iter().map(|(_, _, k)| k).collect::<Vec<_>>(),
-            "ensemble": true, "offsets": args.offsets_cm, "trials": args.trials, "first_seed": first_seed,
-            "env": args.env}),
+        &stage::BcSelect {
+            bc: runs.iter().map(|(_, _, k)| k.as_str()).collect(),
+            ensemble: true,
+            offsets: args.offsets_cm,
+            trials: args.trials,
+            first_seed,
+            env: args.env,
+        },
         |_| {
             fresh_dir(args.dir)?;
             said(super::policy::eval_command(
@@ -1050,7 +1127,7 @@ fn choose_bc(
                     offsets_cm: args.offsets_cm.to_vec(),
                     trials: args.trials,
                     batch: 25,
-                                out: Some(table.clone()),
+                    out: Some(table.clone()),
                     gifs: 0,
                     gif_camera: None,
                     first_seed,

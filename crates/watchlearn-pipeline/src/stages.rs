@@ -12,6 +12,8 @@ use anyhow::Context;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
+pub use crate::run_stages::StageRequest;
+
 /// What `stages/<name>.json` says about a stage.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct StageRecord {
@@ -104,11 +106,10 @@ impl StageCache {
     pub fn run(
         &mut self,
         task: &str,
-        stage: &str,
-        inputs: serde_json::Value,
+        request: &impl StageRequest,
         body: impl FnOnce(bool) -> anyhow::Result<()>,
     ) -> anyhow::Result<String> {
-        let keys = self.run_group(task, &[(stage.to_string(), inputs)], |pending| {
+        let keys = self.run_group(task, std::slice::from_ref(request), |pending| {
             body(pending[0].1)
         })?;
         Ok(keys.into_iter().next().expect("one stage, one key"))
@@ -119,12 +120,16 @@ impl StageCache {
     /// `(index into stages, resume)`, once. Only when it returns are their records marked
     /// done, each with an equal share of the body's wall time, so that the report's total stays
     /// the run's time. Returns every stage's key, in order.
-    pub fn run_group(
+    pub fn run_group<R: StageRequest>(
         &mut self,
         task: &str,
-        stages: &[(String, serde_json::Value)],
+        requests: &[R],
         body: impl FnOnce(&[(usize, bool)]) -> anyhow::Result<()>,
     ) -> anyhow::Result<Vec<String>> {
+        let stages: Vec<(String, serde_json::Value)> = requests
+            .iter()
+            .map(|r| Ok((r.stage(), serde_json::to_value(r)?)))
+            .collect::<anyhow::Result<_>>()?;
         let mut keys = Vec::with_capacity(stages.len());
         let mut pending: Vec<(usize, bool)> = Vec::new();
         let mut records: Vec<(PathBuf, StageRecord)> = Vec::new();
@@ -221,14 +226,35 @@ impl StageCache {
 mod tests {
     use super::*;
 
+    /// A stage whose only input is `n`.
+    #[derive(Serialize)]
+    struct Counted {
+        #[serde(skip)]
+        stage: String,
+        n: i64,
+    }
+
+    impl StageRequest for Counted {
+        fn stage(&self) -> String {
+            self.stage.clone()
+        }
+    }
+
+    fn counted(stage: &str, n: i64) -> Counted {
+        Counted {
+            stage: stage.into(),
+            n,
+        }
+    }
+
     #[test]
     fn a_finished_stage_is_skipped_an_interrupted_one_resumed_a_changed_one_redone() {
         let dir = tempfile::tempdir().unwrap();
         let mut cache = StageCache::new(dir.path()).unwrap();
-        let inputs = serde_json::json!({"n": 1});
+        let inputs = counted("demos", 1);
         // Interrupted: the body fails, the record stays incomplete.
         let err = cache
-            .run("place", "demos", inputs.clone(), |resume| {
+            .run("place", &inputs, |resume| {
                 assert!(!resume);
                 anyhow::bail!("killed")
             })
@@ -237,7 +263,7 @@ mod tests {
         // Same inputs again: resumed, then done.
         let mut resumed = None;
         let key = cache
-            .run("place", "demos", inputs.clone(), |resume| {
+            .run("place", &inputs, |resume| {
                 resumed = Some(resume);
                 Ok(())
             })
@@ -247,14 +273,14 @@ mod tests {
         assert_eq!(cache.summaries.last().unwrap().attempts, 2);
         // Done: skipped, same key.
         let again = cache
-            .run("place", "demos", inputs, |_| panic!("must not run"))
+            .run("place", &inputs, |_| panic!("must not run"))
             .unwrap();
         assert_eq!(again, key);
         assert_eq!(cache.summaries.last().unwrap().outcome, Outcome::Cached);
         // Changed inputs: a new key, run from scratch.
         let mut fresh = None;
         let changed = cache
-            .run("place", "demos", serde_json::json!({"n": 2}), |resume| {
+            .run("place", &counted("demos", 2), |resume| {
                 fresh = Some(!resume);
                 Ok(())
             })
@@ -267,17 +293,12 @@ mod tests {
     fn a_group_runs_only_its_unfinished_stages_and_shares_their_time() {
         let dir = tempfile::tempdir().unwrap();
         let mut cache = StageCache::new(dir.path()).unwrap();
-        let stages: Vec<(String, serde_json::Value)> = (0..3)
-            .map(|i| (format!("bc-train-seed{i}"), serde_json::json!({"seed": i})))
+        let stages: Vec<Counted> = (0..3)
+            .map(|i| counted(&format!("bc-train-seed{i}"), i))
             .collect();
         // Seed 1 finished alone earlier; the group then fails: 0 and 2 stay unfinished.
         let key1 = cache
-            .run(
-                "pour",
-                "bc-train-seed1",
-                serde_json::json!({"seed": 1}),
-                |_| Ok(()),
-            )
+            .run("pour", &counted("bc-train-seed1", 1), |_| Ok(()))
             .unwrap();
         let err = cache
             .run_group("pour", &stages, |pending| {

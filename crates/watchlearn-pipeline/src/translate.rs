@@ -212,8 +212,9 @@ pub fn train_command(
     let out = &request.out;
     let run_path = out.join(RUN);
     let (info, epochs_done) = if request.resume {
-        let mut info: RunInfo = read_json(&run_path)
-            .with_context(|| format!("cannot resume: {} holds no translation run", out.display()))?;
+        let mut info: RunInfo = read_json(&run_path).with_context(|| {
+            format!("cannot resume: {} holds no translation run", out.display())
+        })?;
         let done = match state_dir(out) {
             Some(dir) => read_json::<EpochsDone>(&dir.join(PROGRESS))?.epochs_done,
             None => 0,
