@@ -486,7 +486,10 @@ fn run_task(
             human: config.human,
             images: run.keypoint_images,
             episodes: run.keypoint_episodes,
-            seeds: [seed.keypoint_images, seed.keypoint_episodes],
+            seeds: stage::KeypointDataSeeds {
+                images: seed.keypoint_images,
+                episodes: seed.keypoint_episodes,
+            },
         },
         |_| {
             fresh_dir(&kp_data)?;
@@ -709,11 +712,11 @@ fn run_task(
             env: &pairs_env,
             states: run.translate_states,
             val_states: run.translate_val_states,
-            seeds: [
-                seed.translate_a,
-                seed.translate_b,
-                seed.translate_validation,
-            ],
+            seeds: stage::TranslateDataSeeds {
+                hand: seed.translate_a,
+                robot: seed.translate_b,
+                validation: seed.translate_validation,
+            },
         },
         |_| {
             fresh_dir(&pairs)?;

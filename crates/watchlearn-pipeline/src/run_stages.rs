@@ -3,7 +3,8 @@
 //! that a run moved elsewhere keeps its keys) — and its JSON *is* the stage's cache key
 //! ([`crate::stages::StageCache`]). A field added here changes the key, and so re-runs the
 //! stage: optional inputs that older runs did not have are left out of the JSON when unset,
-//! so those runs keep their keys.
+//! so those runs keep their keys. (Runs from before session 22 named the data sets' seeds by
+//! position; their data stages and everything after them re-run once.)
 
 use serde::Serialize;
 use watchlearn_keypoints::KeypointModelConfig;
@@ -76,7 +77,7 @@ pub struct KeypointData<'a> {
     pub human: HumanMotionConfig,
     pub images: usize,
     pub episodes: usize,
-    pub seeds: [u64; 2],
+    pub seeds: KeypointDataSeeds,
 }
 
 /// The paper's Table 1 demonstrations: the human moves the object 20 cm, 20 cm, 0.
@@ -161,7 +162,7 @@ pub struct TranslateData<'a> {
     pub env: &'a EnvConfig,
     pub states: usize,
     pub val_states: usize,
-    pub seeds: [u64; 3],
+    pub seeds: TranslateDataSeeds,
 }
 
 /// CycleGAN trained, its checkpoint selected on the validation pairs.
