@@ -16,6 +16,7 @@ pub mod images;
 pub mod import;
 pub mod io;
 pub mod keypoints;
+pub mod modules;
 pub mod online;
 pub mod pipeline;
 pub mod plots;

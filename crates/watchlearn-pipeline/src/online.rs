@@ -816,7 +816,11 @@ pub fn compare_command(
     progress: &dyn Progress,
 ) -> anyhow::Result<Comparison> {
     let mut budgets = Vec::new();
-    for dir in request.policies.iter().map(Path::new) {
+    for spec in &request.policies {
+        let dir = match spec {
+            super::policy::PolicySpec::Online(dir) => dir.as_path(),
+            other => bail!("{other}: Table 5 compares online runs (`sqil train`, `raq train`)"),
+        };
         if !is_online_run(dir) {
             bail!(
                 "{}: no {ONLINE_JSON} (expected a `sqil train` or `raq train` run)",

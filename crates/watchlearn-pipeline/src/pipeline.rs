@@ -18,7 +18,7 @@ use watchlearn_sim::task::TaskKind;
 
 use super::keypoints::FrameMode;
 use super::online::{Method, OnlineRequest};
-use super::policy::{ActionStream, EvalRequest, ImageStream};
+use super::policy::{ActionStream, EvalRequest, ImageStream, PolicySpec};
 use crate::config::Config;
 use crate::io::fresh_dir;
 use crate::run_stages as stage;
@@ -44,17 +44,15 @@ pub struct RunConfig {
     pub keypoint_images: usize,
     /// Labelled human episodes (scene variety on) added to the keypoint training data.
     pub keypoint_episodes: usize,
-    /// A pre-trained keypoint model (a `keypoints train` run folder) to fine-tune instead of
-    /// training from scratch; relative paths are from the working directory.
-    pub keypoint_init: Option<PathBuf>,
+    /// Task modules (`watchlearn module list`) whose pre-trained models the run fine-tunes
+    /// instead of training from scratch: a keypoint model, a translator, or both, from one
+    /// module or two; each is verified and must be made for the task and `image_size`.
+    pub modules: Vec<String>,
     /// Demonstrations of the paper's Table 1 (the hand moves the object by 20, 20, 0 cm),
     /// placement only; 0 skips Table 1.
     pub table1_demos: usize,
     /// States per unpaired CycleGAN training set (each seen by every camera).
     pub translate_states: usize,
-    /// A pre-trained CycleGAN (a `translate train` run folder) to fine-tune instead of
-    /// training from scratch; relative paths are from the working directory.
-    pub translate_init: Option<PathBuf>,
     /// Paired states for selecting the CycleGAN checkpoint.
     pub translate_val_states: usize,
     /// Camera whose tracked keypoints become the actions: one name for both tasks, or
@@ -121,11 +119,10 @@ impl Default for RunConfig {
             camera_jitter: true,
             keypoint_images: 300,
             keypoint_episodes: 5,
-            keypoint_init: None,
+            modules: Vec::new(),
             table1_demos: 5,
             translate_states: 100,
             translate_val_states: 30,
-            translate_init: None,
             action_camera: PerTask::Each {
                 place: "side".into(),
                 pour: "front".into(),
@@ -199,6 +196,50 @@ pub struct RunRequest {
     /// How to start a child process for each BC seed, to train them side by side on a CPU;
     /// `None` trains them one after the other in this process.
     pub child_launcher: Option<super::side_by_side::ChildLauncher>,
+    /// Folders searched for `[run] modules` ([`crate::modules::search_path`] by default).
+    pub module_path: Vec<PathBuf>,
+}
+
+/// The pre-trained models a task's run starts from, taken from `[run] modules`.
+#[derive(Debug, Clone, Default)]
+struct TaskModels {
+    keypoints: Option<PathBuf>,
+    translator: Option<PathBuf>,
+}
+
+/// Finds and verifies `[run] modules` for `task`: each model kind from at most one module.
+fn task_models(
+    names: &[String],
+    path: &[PathBuf],
+    task: TaskKind,
+    image_size: u32,
+) -> anyhow::Result<TaskModels> {
+    use crate::modules::{ComponentKind, Module};
+    let mut models = TaskModels::default();
+    let mut from: [Option<&str>; 2] = [None, None];
+    for name in names {
+        let module = Module::find(name, path)?;
+        for (i, kind) in [ComponentKind::Keypoints, ComponentKind::Translator]
+            .into_iter()
+            .enumerate()
+        {
+            let Some(dir) = module.component_for(kind, task, image_size)? else {
+                continue;
+            };
+            if let Some(other) = from[i] {
+                anyhow::bail!(
+                    "[run] modules: {other} and {name} both hold a {} model; name one",
+                    kind.name()
+                );
+            }
+            from[i] = Some(name);
+            match kind {
+                ComponentKind::Keypoints => models.keypoints = Some(dir),
+                ComponentKind::Translator => models.translator = Some(dir),
+            }
+        }
+    }
+    Ok(models)
 }
 
 /// First seeds of the run's random streams, from the evaluation protocol's blocks
@@ -241,14 +282,10 @@ impl RunSeeds {
     }
 }
 
-/// A stage key for a file read from outside the run (a pre-trained model): its SHA-256.
+/// A stage key for a file read from outside the run (a module's model): its SHA-256.
 fn file_key(path: &Path) -> anyhow::Result<String> {
-    let bytes = std::fs::read(path).with_context(|| {
-        format!(
-            "[run] pre-trained module: cannot read {} (relative paths are from the working directory)",
-            path.display()
-        )
-    })?;
+    let bytes = std::fs::read(path)
+        .with_context(|| format!("[run] modules: cannot read {}", path.display()))?;
     Ok(super::stages::sha256_hex(&bytes))
 }
 
@@ -316,12 +353,17 @@ pub fn run_command(
             );
         }
     }
+    let models: Vec<TaskModels> = request
+        .tasks
+        .iter()
+        .map(|&task| task_models(&run.modules, &request.module_path, task, run.image_size))
+        .collect::<anyhow::Result<_>>()?;
     std::fs::create_dir_all(&request.out)
         .with_context(|| format!("cannot create {}", request.out.display()))?;
     let started = std::time::Instant::now();
     let mut cache = StageCache::new(&request.out)?;
     let mut tasks = Vec::new();
-    for &task in &request.tasks {
+    for (&task, models) in request.tasks.iter().zip(&models) {
         let demos = request.demos.unwrap_or(match task {
             TaskKind::Place => run.place_demos,
             TaskKind::Pour => run.pour_demos,
@@ -339,6 +381,7 @@ pub fn run_command(
             runtime,
             threads,
             launcher: request.child_launcher.as_ref(),
+            models,
             progress,
         };
         let result = run_task(config, task, demos, &dirs, &mut cache, &context)?;
@@ -410,6 +453,7 @@ struct TaskContext<'a> {
     runtime: &'a Runtime,
     threads: usize,
     launcher: Option<&'a super::side_by_side::ChildLauncher>,
+    models: &'a TaskModels,
     progress: &'a dyn Progress,
 }
 
@@ -425,6 +469,7 @@ fn run_task(
         runtime,
         threads,
         launcher,
+        models,
         progress,
     } = *context;
     let run = &config.run;
@@ -551,8 +596,8 @@ fn run_task(
             model: &config.keypoints.model,
             train: &config.keypoints.train,
             seed: runtime.seed,
-            init: run
-                .keypoint_init
+            init: models
+                .keypoints
                 .as_ref()
                 .map(|p| file_key(&p.join("checkpoint.safetensors")))
                 .transpose()?,
@@ -570,7 +615,7 @@ fn run_task(
                         out: kp_dir.clone(),
                         resume,
                         init_weights: None,
-                        init_model: run.keypoint_init.clone(),
+                        init_model: models.keypoints.clone(),
                         refine: None,
                     },
                     runtime,
@@ -738,8 +783,8 @@ fn run_task(
             translate: &config.translate,
             size: run.image_size,
             seed: runtime.seed,
-            init: run
-                .translate_init
+            init: models
+                .translator
                 .as_ref()
                 .map(|p| super::translate::module_key(p))
                 .transpose()?,
@@ -754,7 +799,7 @@ fn run_task(
                         out: tr_dir.clone(),
                         resume,
                         size: Some(run.image_size),
-                        init_model: run.translate_init.clone(),
+                        init_model: models.translator.clone(),
                     },
                     runtime,
                     progress,
@@ -956,15 +1001,15 @@ fn run_task(
         progress,
     )?;
     let eval_dir = dirs.join("eval");
-    let mut policies = vec![format!("blind:{}", bc_runs[0].1.display())];
+    let mut policies = vec![PolicySpec::Blind(bc_runs[0].1.clone())];
     policies.extend(bc_policies(&bc_runs));
     // SQIL keeps its best agent once a full success window has been seen; a budget too small
     // for that leaves nothing to evaluate, which the report says.
     let sqil_evaluated = sqil_key.is_some() && sqil_dir.join("best").is_dir();
     if sqil_evaluated {
-        policies.push(sqil_dir.display().to_string());
+        policies.push(PolicySpec::Online(sqil_dir.clone()));
     }
-    let eval_request = |policies: Vec<String>, file: &str| EvalRequest {
+    let eval_request = |policies: Vec<PolicySpec>, file: &str| EvalRequest {
         policies,
         task: Some(task),
         offsets_cm: run.offsets_cm.clone(),
@@ -1021,8 +1066,8 @@ fn run_task(
                 fresh_dir(&compare_dir)?;
                 let mut request = eval_request(
                     vec![
-                        sqil_dir.display().to_string(),
-                        raq_dir.display().to_string(),
+                        PolicySpec::Online(sqil_dir.clone()),
+                        PolicySpec::Online(raq_dir.clone()),
                     ],
                     "table5",
                 );
@@ -1064,13 +1109,13 @@ pub struct BcChoice {
 }
 
 /// The `--policy` specs of each BC run and, for several, of their ensemble (last).
-fn bc_policies(runs: &[(u64, PathBuf, String)]) -> Vec<String> {
-    let mut policies: Vec<String> = runs
+fn bc_policies(runs: &[(u64, PathBuf, String)]) -> Vec<PolicySpec> {
+    let mut policies: Vec<PolicySpec> = runs
         .iter()
-        .map(|(_, d, _)| d.display().to_string())
+        .map(|(_, d, _)| PolicySpec::Bc(d.clone()))
         .collect();
     if runs.len() > 1 {
-        policies.push(format!("ensemble:{}", policies.join(",")));
+        policies.push(PolicySpec::Ensemble(policies.clone()));
     }
     policies
 }

@@ -531,24 +531,123 @@ type TrainedOn = (TaskKind, [i64; 2]);
 /// A controller from a `--policy` argument: `oracle`, `blind:RUN` (the mean demonstration of
 /// BC run RUN, replayed open loop), a BC run directory, an online run, `sampled:RUN`, or
 /// `ensemble:A,B,…` (the mean action of two or more of these, trained on one task and size).
+/// A policy to evaluate.
+#[derive(Debug, Clone, PartialEq)]
+pub enum PolicySpec {
+    /// The scripted robot demonstrator (IK waypoints): the ceiling.
+    Oracle,
+    /// The mean demonstration of a BC run's training data replayed open loop, no images: the
+    /// floor any closed-loop policy must beat.
+    Blind(PathBuf),
+    /// A `bc train` run.
+    Bc(PathBuf),
+    /// A `sqil train` / `raq train` run, acting with its mean action.
+    Online(PathBuf),
+    /// An online run acting with actions drawn from its policy, as in training.
+    Sampled(PathBuf),
+    /// The members' actions averaged (two or more policies, none an ensemble).
+    Ensemble(Vec<PolicySpec>),
+}
+
+impl PolicySpec {
+    /// A run folder as a policy: an online run if it has `online.json`, else a BC run.
+    pub fn trained(dir: &Path) -> Self {
+        if super::online::is_online_run(dir) {
+            Self::Online(dir.to_path_buf())
+        } else {
+            Self::Bc(dir.to_path_buf())
+        }
+    }
+}
+
+impl std::str::FromStr for PolicySpec {
+    type Err = anyhow::Error;
+    /// `oracle`, `blind:RUN`, `sampled:RUN`, `ensemble:A,B,…` or a run folder.
+    fn from_str(text: &str) -> anyhow::Result<Self> {
+        if text == "oracle" {
+            return Ok(Self::Oracle);
+        }
+        if let Some(list) = text.strip_prefix("ensemble:") {
+            let members = list
+                .split(',')
+                .map(|m| {
+                    if m.is_empty() || m.starts_with("ensemble:") {
+                        bail!(
+                            "policy {text}: members are comma-separated policies, not empty or ensembles"
+                        );
+                    }
+                    m.parse()
+                })
+                .collect::<anyhow::Result<Vec<_>>>()?;
+            if members.len() < 2 {
+                bail!("policy {text}: an ensemble needs two or more members");
+            }
+            return Ok(Self::Ensemble(members));
+        }
+        if let Some(dir) = text.strip_prefix("sampled:") {
+            if !super::online::is_online_run(Path::new(dir)) {
+                bail!("policy {text}: sampled: takes a `sqil train`/`raq train` run");
+            }
+            return Ok(Self::Sampled(dir.into()));
+        }
+        if let Some(dir) = text.strip_prefix("blind:") {
+            return Ok(Self::Blind(dir.into()));
+        }
+        Ok(Self::trained(Path::new(text)))
+    }
+}
+
+impl std::fmt::Display for PolicySpec {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Oracle => f.write_str("oracle"),
+            Self::Blind(d) => write!(f, "blind:{}", d.display()),
+            Self::Bc(d) | Self::Online(d) => write!(f, "{}", d.display()),
+            Self::Sampled(d) => write!(f, "sampled:{}", d.display()),
+            Self::Ensemble(members) => {
+                let names: Vec<String> = members.iter().map(ToString::to_string).collect();
+                write!(f, "ensemble:{}", names.join(","))
+            }
+        }
+    }
+}
+
 fn controller(
-    spec: &str,
+    spec: &PolicySpec,
     env_cameras: &[&str],
     runtime: &Runtime,
 ) -> anyhow::Result<(Box<dyn Controller>, Option<TrainedOn>)> {
-    if spec == "oracle" {
-        return Ok((Box::new(OracleController), None));
-    }
-    if let Some(list) = spec.strip_prefix("ensemble:") {
+    let dir = match spec {
+        PolicySpec::Oracle => return Ok((Box::new(OracleController), None)),
+        PolicySpec::Ensemble(list) => return ensemble(spec, list, env_cameras, runtime),
+        PolicySpec::Online(dir) | PolicySpec::Sampled(dir) => {
+            let (mut c, task, size) = super::online::controller(dir, env_cameras, runtime)?;
+            if matches!(spec, PolicySpec::Sampled(_)) {
+                c.sampled = Some(runtime.seed);
+                c.label = format!("{}, sampled actions", c.label);
+            }
+            return Ok((Box::new(c), Some((task, [i64::from(size); 2]))));
+        }
+        PolicySpec::Blind(dir) | PolicySpec::Bc(dir) => dir,
+    };
+    bc_controller(spec, dir, env_cameras, runtime)
+}
+
+/// The members of an ensemble, all trained on one task and image size.
+fn ensemble(
+    spec: &PolicySpec,
+    list: &[PolicySpec],
+    env_cameras: &[&str],
+    runtime: &Runtime,
+) -> anyhow::Result<(Box<dyn Controller>, Option<TrainedOn>)> {
+    {
         let mut members = Vec::new();
         let mut shape: Option<TrainedOn> = None;
         let mut all_bc = true;
-        for member in list.split(',') {
-            if member.is_empty() || member.starts_with("ensemble:") {
-                bail!(
-                    "policy {spec}: members are comma-separated policies, not empty or ensembles"
-                );
-            }
+        if list.len() < 2 || list.iter().any(|m| matches!(m, PolicySpec::Ensemble(_))) {
+            bail!("policy {spec}: an ensemble needs two or more members, none an ensemble");
+        }
+        for member in list {
             let (c, trained_on) = controller(member, env_cameras, runtime)?;
             all_bc &= c.name().starts_with("BC");
             match (shape, trained_on) {
@@ -566,34 +665,23 @@ fn controller(
             }
             members.push(c);
         }
-        if members.len() < 2 {
-            bail!("policy {spec}: an ensemble needs two or more members");
-        }
         let label = format!(
             "{} of {}",
             if all_bc { "BC ensemble" } else { "ensemble" },
             members.len()
         );
-        return Ok((Box::new(EnsembleController { members, label }), shape));
+        Ok((Box::new(EnsembleController { members, label }), shape))
     }
-    let sampled = spec.strip_prefix("sampled:");
-    let online = sampled.unwrap_or(spec);
-    if super::online::is_online_run(Path::new(online)) {
-        let (mut c, task, size) =
-            super::online::controller(Path::new(online), env_cameras, runtime)?;
-        if sampled.is_some() {
-            c.sampled = Some(runtime.seed);
-            c.label = format!("{}, sampled actions", c.label);
-        }
-        return Ok((Box::new(c), Some((task, [i64::from(size); 2]))));
-    }
-    if sampled.is_some() {
-        bail!("policy {spec}: sampled: takes a `sqil train`/`raq train` run");
-    }
-    let (blind, dir) = match spec.strip_prefix("blind:") {
-        Some(d) => (true, PathBuf::from(d)),
-        None => (false, PathBuf::from(spec)),
-    };
+}
+
+/// A BC run's policy, or (`Blind`) the replay of its demonstrations' mean.
+fn bc_controller(
+    spec: &PolicySpec,
+    dir: &Path,
+    env_cameras: &[&str],
+    runtime: &Runtime,
+) -> anyhow::Result<(Box<dyn Controller>, Option<TrainedOn>)> {
+    let blind = matches!(spec, PolicySpec::Blind(_));
     let path = dir.join(POLICY_JSON);
     let text = std::fs::read_to_string(&path).with_context(|| {
         format!(
@@ -647,7 +735,7 @@ fn controller(
 /// Options of `watchlearn eval`.
 #[derive(Debug, Clone)]
 pub struct EvalRequest {
-    pub policies: Vec<String>,
+    pub policies: Vec<PolicySpec>,
     pub task: Option<TaskKind>,
     pub offsets_cm: Vec<f64>,
     pub trials: usize,

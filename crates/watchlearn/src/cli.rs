@@ -84,6 +84,15 @@ pub enum Command {
         /// Run folder (default: runs/<task>-<profile>).
         #[arg(long, value_name = "DIR")]
         out: Option<PathBuf>,
+        /// Task module to start from (repeatable; replaces [run] modules): a keypoint model, a
+        /// translator or both (`watchlearn module list`).
+        #[arg(long = "module", value_name = "NAME")]
+        modules: Vec<String>,
+    },
+    /// Task modules: pre-trained keypoint models and translators, verified by SHA-256.
+    Module {
+        #[command(subcommand)]
+        action: ModuleAction,
     },
     /// The result tables of README and docs/results.md, regenerated from `summary.json` files
     /// of `watchlearn run` (scripts/tables runs both).
@@ -233,6 +242,32 @@ pub enum Command {
         #[arg(value_name = "REQUEST_JSON")]
         request: PathBuf,
     },
+}
+
+#[derive(Debug, Subcommand)]
+pub enum ModuleAction {
+    /// Every module in the search path (WATCHLEARN_MODULE_PATH, else ./models then the user's
+    /// data folder), first found first.
+    List,
+    /// A module's manifest: tasks, image size, cameras, how each model was made.
+    Show { name: String },
+    /// Check every file of a module against the SHA-256 in its module.toml.
+    Verify { name: String },
+    /// Write a verified module as one .tar.zst archive.
+    Pack {
+        name: String,
+        #[arg(long, value_name = "FILE")]
+        out: PathBuf,
+    },
+    /// Unpack a `module pack` archive into the user's module folder (or --into), verified.
+    Install {
+        file: PathBuf,
+        /// Module folder to install into (default: the user's data folder).
+        #[arg(long, value_name = "DIR")]
+        into: Option<PathBuf>,
+    },
+    /// For a module's author: rewrite [files] of DIR/module.toml from the files there now.
+    Seal { dir: PathBuf },
 }
 
 #[derive(Debug, Subcommand)]

@@ -19,7 +19,8 @@ use watchlearn_sim::task::TaskKind;
 
 use crate::cli::{
     BcAction, BenchAction, Cli, Command, ConfigAction, DataAction, DemosAction, ExportAction,
-    ImportAction, KeypointsAction, RaqAction, RobotAction, SimAction, SqilAction, TranslateAction,
+    ImportAction, KeypointsAction, ModuleAction, RaqAction, RobotAction, SimAction, SqilAction,
+    TranslateAction,
 };
 use crate::output::{println, show};
 use crate::progress::Bars;
@@ -42,6 +43,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             action: ConfigAction::Print,
         } => crate::output::print(&config.to_toml()),
         Command::StageChild { request } => side_by_side::run_child(&request),
+        Command::Module { action } => module_command(action),
         Command::Robot {
             action: RobotAction::Fk { joints },
         } => robot::fk(&joints),
@@ -50,10 +52,14 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             profile,
             demos,
             out,
+            modules,
         } => {
             let tasks = parse_tasks(&task)?;
             let (profile_name, text) = pipeline::profile_text(&profile)?;
-            let config = Config::layered(&profile_name, &text, &cli.global.overrides())?;
+            let mut config = Config::layered(&profile_name, &text, &cli.global.overrides())?;
+            if !modules.is_empty() {
+                config.run.modules = modules;
+            }
             let runtime = Runtime::init(&config.runtime)?;
             let short = std::path::Path::new(&profile)
                 .file_stem()
@@ -68,6 +74,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                         .map_err(|e| anyhow::anyhow!("cannot find this program: {e}"))?,
                     args: vec!["stage-child".into()],
                 }),
+                module_path: watchlearn_pipeline::modules::search_path(),
             };
             if request.demos == Some(0) {
                 bail!("--demos must be at least 1");
@@ -275,7 +282,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 bail!("--gifs needs --out (the GIFs go beside it)");
             }
             let request = policy::EvalRequest {
-                policies: runs.iter().map(|r| r.display().to_string()).collect(),
+                policies: runs.into_iter().map(policy::PolicySpec::Online).collect(),
                 task: None,
                 offsets_cm: offsets,
                 trials,
@@ -306,6 +313,10 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             if gifs > 0 && out.is_none() {
                 bail!("--gifs needs --out (the GIFs go beside it)");
             }
+            let policies = policies
+                .iter()
+                .map(|p| p.parse())
+                .collect::<anyhow::Result<_>>()?;
             let request = policy::EvalRequest {
                 policies,
                 task,
@@ -527,6 +538,77 @@ fn demos_command(action: DemosAction, config: &Config, progress: &Bars) -> anyho
             };
             let rows = demos::stats(config, &grid, config.threads(), progress)?;
             show(demos::stats_table(&rows).trim_end(), &rows, json)
+        }
+    }
+}
+
+fn module_command(action: ModuleAction) -> anyhow::Result<()> {
+    use watchlearn_pipeline::modules::{self, Module};
+    let path = modules::search_path();
+    match action {
+        ModuleAction::List => {
+            let found = modules::list(&path);
+            if found.is_empty() {
+                let dirs: Vec<String> = path.iter().map(|p| p.display().to_string()).collect();
+                return println(&format!("no modules in {}", dirs.join(", ")));
+            }
+            let mut text = String::from(
+                "| module | tasks | image | models | folder |\n|---|---|---|---|---|\n",
+            );
+            for m in found {
+                match m {
+                    Ok(m) => {
+                        let tasks: Vec<&str> = m.manifest.tasks.iter().map(|t| t.name()).collect();
+                        let parts: Vec<&str> =
+                            m.components().iter().map(|(k, _)| k.name()).collect();
+                        text += &format!(
+                            "| {} | {} | {}² | {} | {} |\n",
+                            m.manifest.name,
+                            tasks.join(", "),
+                            m.manifest.image_size,
+                            parts.join(" + "),
+                            m.dir.display()
+                        );
+                    }
+                    Err(e) => text += &format!("| (unreadable) | {e:#} | | | |\n"),
+                }
+            }
+            crate::output::print(&text)
+        }
+        ModuleAction::Show { name } => println(&Module::find(&name, &path)?.to_string()),
+        ModuleAction::Verify { name } => {
+            let module = Module::find(&name, &path)?;
+            module.verify()?;
+            println(&format!(
+                "{}: {} files match module.toml",
+                module.dir.display(),
+                module.manifest.files.len()
+            ))
+        }
+        ModuleAction::Pack { name, out } => {
+            let module = Module::find(&name, &path)?;
+            module.pack(&out)?;
+            println(&format!("{}: module {name}", out.display()))
+        }
+        ModuleAction::Install { file, into } => {
+            let into = match into.or_else(modules::user_dir) {
+                Some(dir) => dir,
+                None => bail!("no user data folder here: give --into DIR"),
+            };
+            let module = modules::install(&file, &into)?;
+            println(&format!(
+                "installed module {} into {}",
+                module.manifest.name,
+                module.dir.display()
+            ))
+        }
+        ModuleAction::Seal { dir } => {
+            let module = modules::seal(&dir)?;
+            println(&format!(
+                "{}: {} files hashed into module.toml",
+                dir.display(),
+                module.manifest.files.len()
+            ))
         }
     }
 }

@@ -1,0 +1,585 @@
+//! Task modules (the paper's Fig. 2): what a developer or manufacturer ships for a task — a
+//! pre-trained keypoint model, a translator, or both — as a folder with a `module.toml` that
+//! says what the module is for (tasks, image size, cameras), how each model was made (data,
+//! seeds, command), with which versions, and the SHA-256 of every file in it. A module whose
+//! files do not match, or that is not made for the run's task and image size, is refused with
+//! one line naming the file.
+//!
+//! Owns the manifest, the search path, verification, packing (`.tar.zst`) and installing. It
+//! does not train or load models: `run` takes the verified folders of a module's components.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use serde::{Deserialize, Serialize};
+use watchlearn_sim::task::TaskKind;
+
+use crate::stages::sha256_hex;
+
+/// The manifest's file name in a module folder.
+pub const MANIFEST: &str = "module.toml";
+/// The manifest format this version reads and writes.
+pub const FORMAT: u32 = 1;
+/// Environment variable: module folders to search, `:`-separated, instead of the defaults.
+pub const PATH_ENV: &str = "WATCHLEARN_MODULE_PATH";
+
+/// `module.toml`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Manifest {
+    pub format: u32,
+    /// The module's name: its folder's name, and what `--module` takes.
+    pub name: String,
+    pub description: String,
+    /// The tasks a run may use it for.
+    pub tasks: Vec<TaskKind>,
+    /// Side of the square images its models take.
+    pub image_size: u32,
+    /// The cameras its models have seen.
+    pub cameras: Vec<String>,
+    /// Versions it was made with ("watchlearn", "libtorch").
+    pub versions: BTreeMap<String, String>,
+    /// A pre-trained keypoint model (a `keypoints train` run folder).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub keypoints: Option<Component>,
+    /// A pre-trained translator (a `translate train` run folder).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub translator: Option<Component>,
+    /// SHA-256 (hex) of every file in the module but this manifest, by path inside it.
+    pub files: BTreeMap<String, String>,
+}
+
+/// One model of a module.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Component {
+    /// Its run folder inside the module ("." for the module folder itself).
+    pub path: String,
+    /// How it was made.
+    pub made: Provenance,
+}
+
+/// How a model was made, so that whoever receives it can make it again.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Provenance {
+    /// What it was trained on.
+    pub data: String,
+    /// The seeds of that data and of the training.
+    pub seeds: Vec<u64>,
+    /// The command that made it.
+    pub command: String,
+}
+
+/// A module found on disk (its manifest read, its files not yet checked).
+#[derive(Debug, Clone)]
+pub struct Module {
+    pub dir: PathBuf,
+    pub manifest: Manifest,
+}
+
+/// Which model a run takes from a module.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ComponentKind {
+    Keypoints,
+    Translator,
+}
+
+impl ComponentKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Keypoints => "keypoints",
+            Self::Translator => "translator",
+        }
+    }
+}
+
+/// The folders searched for modules, in order: `WATCHLEARN_MODULE_PATH` if set, else the
+/// working directory's `models/` (a clone of the repository) and then the user's data folder
+/// (`~/.local/share/watchlearn/modules` on Linux), where `module install` puts modules.
+pub fn search_path() -> Vec<PathBuf> {
+    if let Some(path) = std::env::var_os(PATH_ENV) {
+        return std::env::split_paths(&path).collect();
+    }
+    let mut dirs = vec![PathBuf::from("models")];
+    dirs.extend(user_dir());
+    dirs
+}
+
+/// Where `module install` puts modules by default.
+pub fn user_dir() -> Option<PathBuf> {
+    dirs::data_dir().map(|d| d.join("watchlearn").join("modules"))
+}
+
+impl Module {
+    /// Reads the manifest of the module folder `dir`.
+    pub fn open(dir: &Path) -> anyhow::Result<Self> {
+        let path = dir.join(MANIFEST);
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("cannot read {}", path.display()))?;
+        let manifest: Manifest = toml::from_str(&text)
+            .map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.message().trim()))?;
+        if manifest.format != FORMAT {
+            bail!(
+                "{}: module format {}, this watchlearn reads format {FORMAT}",
+                path.display(),
+                manifest.format
+            );
+        }
+        let folder = dir.file_name().map(|n| n.to_string_lossy().into_owned());
+        if folder.as_deref() != Some(manifest.name.as_str()) {
+            bail!(
+                "{}: names the module {:?} but its folder is {:?}",
+                path.display(),
+                manifest.name,
+                folder.unwrap_or_default()
+            );
+        }
+        for (kind, component) in [
+            (ComponentKind::Keypoints, &manifest.keypoints),
+            (ComponentKind::Translator, &manifest.translator),
+        ] {
+            if let Some(c) = component {
+                check_inside(&path, &c.path, kind.name())?;
+            }
+        }
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            manifest,
+        })
+    }
+
+    /// The module called `name` in the first folder of `path` that holds one.
+    pub fn find(name: &str, path: &[PathBuf]) -> anyhow::Result<Self> {
+        if name.is_empty() || name.contains(['/', '\\']) || name == "." || name == ".." {
+            bail!("module name {name:?}: a module is named by its folder's name");
+        }
+        for dir in path {
+            let candidate = dir.join(name);
+            if candidate.join(MANIFEST).is_file() {
+                return Self::open(&candidate);
+            }
+        }
+        let searched: Vec<String> = path.iter().map(|p| p.display().to_string()).collect();
+        bail!(
+            "no module {name:?} in {} (installed modules: `watchlearn module list`)",
+            searched.join(", ")
+        )
+    }
+
+    /// Every file's SHA-256 against the manifest: a changed, missing or unlisted file is an
+    /// error naming it.
+    pub fn verify(&self) -> anyhow::Result<()> {
+        let manifest_path = self.dir.join(MANIFEST);
+        let found = files_in(&self.dir)?;
+        for (name, expected) in &self.manifest.files {
+            let path = self.dir.join(name);
+            if !found.contains(name) {
+                bail!(
+                    "{}: listed in {} but missing",
+                    path.display(),
+                    manifest_path.display()
+                );
+            }
+            let actual = file_sha256(&path)?;
+            if &actual != expected {
+                bail!(
+                    "{}: SHA-256 {actual} does not match {} ({expected}): the file was changed",
+                    path.display(),
+                    manifest_path.display()
+                );
+            }
+        }
+        if let Some(extra) = found.iter().find(|f| !self.manifest.files.contains_key(*f)) {
+            bail!(
+                "{}: not listed in {} (a module holds only the files its manifest names)",
+                self.dir.join(extra).display(),
+                manifest_path.display()
+            );
+        }
+        for (kind, component) in self.components() {
+            let dir = self.dir.join(&component.path);
+            if !dir.is_dir() {
+                bail!(
+                    "{}: the {} folder it names is missing",
+                    manifest_path.display(),
+                    kind.name()
+                );
+            }
+        }
+        Ok(())
+    }
+
+    /// The models the module holds.
+    pub fn components(&self) -> Vec<(ComponentKind, &Component)> {
+        [
+            (ComponentKind::Keypoints, &self.manifest.keypoints),
+            (ComponentKind::Translator, &self.manifest.translator),
+        ]
+        .into_iter()
+        .filter_map(|(k, c)| c.as_ref().map(|c| (k, c)))
+        .collect()
+    }
+
+    /// The run folder of the module's `kind` model, after checking that the module is whole
+    /// and made for `task` at `image_size`.
+    pub fn component_for(
+        &self,
+        kind: ComponentKind,
+        task: TaskKind,
+        image_size: u32,
+    ) -> anyhow::Result<Option<PathBuf>> {
+        let Some((_, component)) = self.components().into_iter().find(|(k, _)| *k == kind) else {
+            return Ok(None);
+        };
+        let manifest = self.dir.join(MANIFEST);
+        if !self.manifest.tasks.contains(&task) {
+            let tasks: Vec<&str> = self.manifest.tasks.iter().map(|t| t.name()).collect();
+            bail!(
+                "{}: module {} is for {}, not {}",
+                manifest.display(),
+                self.manifest.name,
+                tasks.join(" and "),
+                task.name()
+            );
+        }
+        if self.manifest.image_size != image_size {
+            bail!(
+                "{}: module {} takes {}² images, the run makes {image_size}²",
+                manifest.display(),
+                self.manifest.name,
+                self.manifest.image_size
+            );
+        }
+        self.verify()?;
+        Ok(Some(self.dir.join(&component.path)))
+    }
+
+    /// Writes the module as a `.tar.zst` archive at `out` (atomically), its files under
+    /// `<name>/`; the module is verified first, so that only whole modules travel.
+    pub fn pack(&self, out: &Path) -> anyhow::Result<()> {
+        self.verify()?;
+        crate::io::write_atomically(out, |temp| {
+            let file = std::fs::File::create(temp)
+                .with_context(|| format!("cannot create {}", temp.display()))?;
+            let encoder = zstd::Encoder::new(file, 19)
+                .with_context(|| format!("cannot compress into {}", temp.display()))?;
+            let mut archive = tar::Builder::new(encoder);
+            archive.mode(tar::HeaderMode::Deterministic);
+            let mut names: Vec<String> = self.manifest.files.keys().cloned().collect();
+            names.push(MANIFEST.into());
+            names.sort();
+            for name in names {
+                archive
+                    .append_path_with_name(
+                        self.dir.join(&name),
+                        Path::new(&self.manifest.name).join(&name),
+                    )
+                    .with_context(|| format!("cannot pack {}", self.dir.join(&name).display()))?;
+            }
+            let encoder = archive
+                .into_inner()
+                .with_context(|| format!("cannot write {}", temp.display()))?;
+            encoder
+                .finish()
+                .with_context(|| format!("cannot write {}", temp.display()))?;
+            Ok(())
+        })
+    }
+}
+
+/// Unpacks a `module pack` archive into `modules_dir/<name>`; the module is verified before
+/// it appears there, and an existing module of that name is left alone (an error).
+pub fn install(archive: &Path, modules_dir: &Path) -> anyhow::Result<Module> {
+    std::fs::create_dir_all(modules_dir)
+        .with_context(|| format!("cannot create {}", modules_dir.display()))?;
+    let staging = tempdir_in(modules_dir)?;
+    let result = (|| {
+        let file = std::fs::File::open(archive)
+            .with_context(|| format!("cannot read {}", archive.display()))?;
+        let decoder = zstd::Decoder::new(file)
+            .with_context(|| format!("{}: not a zstd archive", archive.display()))?;
+        // `unpack` refuses entries that would land outside the folder (absolute or `..`).
+        tar::Archive::new(decoder)
+            .unpack(&staging)
+            .with_context(|| format!("{}: not a module archive", archive.display()))?;
+        let mut roots = std::fs::read_dir(&staging)
+            .with_context(|| format!("cannot read {}", staging.display()))?
+            .collect::<Result<Vec<_>, _>>()?;
+        if roots.len() != 1 || !roots[0].path().is_dir() {
+            bail!(
+                "{}: a module archive holds one folder, the module",
+                archive.display()
+            );
+        }
+        let unpacked = roots.remove(0).path();
+        let module = Module::open(&unpacked)
+            .with_context(|| format!("{}: not a module archive", archive.display()))?;
+        module
+            .verify()
+            .with_context(|| format!("{}: damaged", archive.display()))?;
+        let target = modules_dir.join(&module.manifest.name);
+        if target.exists() {
+            bail!(
+                "{}: a module of that name is installed already (remove it first)",
+                target.display()
+            );
+        }
+        std::fs::rename(&unpacked, &target)
+            .with_context(|| format!("cannot install into {}", target.display()))?;
+        Module::open(&target)
+    })();
+    let _ = std::fs::remove_dir_all(&staging);
+    result
+}
+
+/// Recomputes `[files]` of the module in `dir` from what is there now and rewrites its
+/// manifest: what a module's author runs after changing it, before packing.
+pub fn seal(dir: &Path) -> anyhow::Result<Module> {
+    let mut module = Module::open(dir)?;
+    let mut files = BTreeMap::new();
+    for name in files_in(dir)? {
+        files.insert(name.clone(), file_sha256(&dir.join(&name))?);
+    }
+    module.manifest.files = files;
+    let text = toml::to_string_pretty(&module.manifest).context("module.toml as TOML")?;
+    crate::io::write_text(
+        &dir.join(MANIFEST),
+        &format!(
+            "# A watchlearn task module (docs/modules.md). [files] is written by `watchlearn \
+             module seal`.\n{text}"
+        ),
+    )?;
+    Ok(module)
+}
+
+/// The modules in every folder of `path`, first ones first (a name found twice: the first
+/// wins, as for `find`); folders without a readable manifest are skipped.
+pub fn list(path: &[PathBuf]) -> Vec<anyhow::Result<Module>> {
+    let mut seen = std::collections::BTreeSet::new();
+    let mut modules = Vec::new();
+    for dir in path {
+        let Ok(entries) = std::fs::read_dir(dir) else {
+            continue;
+        };
+        let mut dirs: Vec<PathBuf> = entries
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.join(MANIFEST).is_file())
+            .collect();
+        dirs.sort();
+        for d in dirs {
+            let name = d.file_name().map(|n| n.to_string_lossy().into_owned());
+            if name.is_some_and(|n| seen.insert(n)) {
+                modules.push(Module::open(&d));
+            }
+        }
+    }
+    modules
+}
+
+impl std::fmt::Display for Module {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let m = &self.manifest;
+        let tasks: Vec<&str> = m.tasks.iter().map(|t| t.name()).collect();
+        writeln!(f, "{} ({})", m.name, self.dir.display())?;
+        writeln!(f, "  {}", m.description)?;
+        writeln!(
+            f,
+            "  tasks {}; {}² images; cameras {}",
+            tasks.join(", "),
+            m.image_size,
+            m.cameras.join(", ")
+        )?;
+        let versions: Vec<String> = m.versions.iter().map(|(k, v)| format!("{k} {v}")).collect();
+        writeln!(f, "  made with {}", versions.join(", "))?;
+        for (kind, c) in self.components() {
+            writeln!(f, "  {} in {}:", kind.name(), c.path)?;
+            writeln!(f, "    data: {}", c.made.data)?;
+            writeln!(f, "    seeds: {:?}", c.made.seeds)?;
+            writeln!(f, "    command: {}", c.made.command)?;
+        }
+        write!(f, "  {} files", m.files.len())
+    }
+}
+
+fn check_inside(manifest: &Path, relative: &str, what: &str) -> anyhow::Result<()> {
+    let p = Path::new(relative);
+    if p.is_absolute()
+        || p.components()
+            .any(|c| matches!(c, std::path::Component::ParentDir))
+    {
+        bail!(
+            "{}: {what} path {relative:?} must be inside the module",
+            manifest.display()
+        );
+    }
+    Ok(())
+}
+
+/// Every regular file under `dir` but the manifest, as `/`-separated relative paths.
+fn files_in(dir: &Path) -> anyhow::Result<std::collections::BTreeSet<String>> {
+    fn walk(
+        root: &Path,
+        dir: &Path,
+        out: &mut std::collections::BTreeSet<String>,
+    ) -> anyhow::Result<()> {
+        let entries =
+            std::fs::read_dir(dir).with_context(|| format!("cannot read {}", dir.display()))?;
+        for entry in entries {
+            let path = entry?.path();
+            if path.is_dir() {
+                walk(root, &path, out)?;
+            } else {
+                let relative = path.strip_prefix(root).expect("under root");
+                let name = relative
+                    .components()
+                    .map(|c| c.as_os_str().to_string_lossy())
+                    .collect::<Vec<_>>()
+                    .join("/");
+                if name != MANIFEST {
+                    out.insert(name);
+                }
+            }
+        }
+        Ok(())
+    }
+    let mut out = std::collections::BTreeSet::new();
+    walk(dir, dir, &mut out)?;
+    Ok(out)
+}
+
+fn file_sha256(path: &Path) -> anyhow::Result<String> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    Ok(sha256_hex(&bytes))
+}
+
+/// A fresh hidden folder inside `parent` (on its file system, so the final rename is atomic).
+fn tempdir_in(parent: &Path) -> anyhow::Result<PathBuf> {
+    for attempt in 0..100u32 {
+        let dir = parent.join(format!(".installing-{}-{attempt}", std::process::id()));
+        match std::fs::create_dir(&dir) {
+            Ok(()) => return Ok(dir),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+            Err(e) => {
+                return Err(e)
+                    .with_context(|| format!("cannot create a folder in {}", parent.display()));
+            }
+        }
+    }
+    bail!("cannot create a staging folder in {}", parent.display())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn module(root: &Path, name: &str) -> PathBuf {
+        let dir = root.join(name);
+        std::fs::create_dir_all(dir.join("checkpoints")).unwrap();
+        std::fs::write(dir.join("checkpoint.safetensors"), b"weights").unwrap();
+        std::fs::write(dir.join("checkpoints/epoch_0001.safetensors"), b"g").unwrap();
+        let manifest = Manifest {
+            format: FORMAT,
+            name: name.into(),
+            description: "a test module".into(),
+            tasks: vec![TaskKind::Place],
+            image_size: 64,
+            cameras: vec!["front".into()],
+            versions: BTreeMap::from([("watchlearn".into(), "0.1.0".into())]),
+            keypoints: Some(Component {
+                path: ".".into(),
+                made: Provenance {
+                    data: "none".into(),
+                    seeds: vec![1],
+                    command: "none".into(),
+                },
+            }),
+            translator: None,
+            files: BTreeMap::new(),
+        };
+        std::fs::write(dir.join(MANIFEST), toml::to_string(&manifest).unwrap()).unwrap();
+        seal(&dir).unwrap();
+        dir
+    }
+
+    #[test]
+    fn a_sealed_module_verifies_and_one_changed_byte_names_the_file() {
+        let root = tempfile::tempdir().unwrap();
+        let dir = module(root.path(), "kp");
+        let m = Module::find("kp", &[root.path().to_path_buf()]).unwrap();
+        m.verify().unwrap();
+        let mut bytes = std::fs::read(dir.join("checkpoints/epoch_0001.safetensors")).unwrap();
+        bytes[0] ^= 1;
+        std::fs::write(dir.join("checkpoints/epoch_0001.safetensors"), bytes).unwrap();
+        let err = m.verify().unwrap_err().to_string();
+        assert!(err.contains("checkpoints/epoch_0001.safetensors"), "{err}");
+        assert!(err.contains("does not match"), "{err}");
+        assert!(!err.contains('\n'), "{err}");
+        std::fs::write(dir.join("extra.txt"), b"x").unwrap();
+        seal(&dir).unwrap();
+        Module::open(&dir).unwrap().verify().unwrap();
+        std::fs::write(dir.join("stray.txt"), b"x").unwrap();
+        let err = Module::open(&dir)
+            .unwrap()
+            .verify()
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("stray.txt: not listed"), "{err}");
+    }
+
+    #[test]
+    fn pack_and_install_round_trip_and_refuse_a_second_install() {
+        let root = tempfile::tempdir().unwrap();
+        let dir = module(root.path(), "kp");
+        let archive = root.path().join("kp.tar.zst");
+        Module::open(&dir).unwrap().pack(&archive).unwrap();
+        let into = root.path().join("installed");
+        let installed = install(&archive, &into).unwrap();
+        installed.verify().unwrap();
+        assert_eq!(installed.dir, into.join("kp"));
+        assert_eq!(
+            std::fs::read(into.join("kp/checkpoint.safetensors")).unwrap(),
+            b"weights"
+        );
+        assert_eq!(installed.manifest, Module::open(&dir).unwrap().manifest);
+        let err = format!("{:#}", install(&archive, &into).unwrap_err());
+        assert!(err.contains("installed already"), "{err}");
+        // Nothing half-unpacked is left beside the modules.
+        let left: Vec<_> = std::fs::read_dir(&into).unwrap().collect();
+        assert_eq!(left.len(), 1);
+    }
+
+    #[test]
+    fn a_module_for_another_task_or_size_is_refused_naming_its_manifest() {
+        let root = tempfile::tempdir().unwrap();
+        module(root.path(), "kp");
+        let m = Module::find("kp", &[root.path().to_path_buf()]).unwrap();
+        let err = m
+            .component_for(ComponentKind::Keypoints, TaskKind::Pour, 64)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("module.toml: module kp is for place, not pour"),
+            "{err}"
+        );
+        let err = m
+            .component_for(ComponentKind::Keypoints, TaskKind::Place, 128)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("takes 64² images"), "{err}");
+        assert!(
+            m.component_for(ComponentKind::Translator, TaskKind::Place, 64)
+                .unwrap()
+                .is_none()
+        );
+        let kp = m
+            .component_for(ComponentKind::Keypoints, TaskKind::Place, 64)
+            .unwrap();
+        assert_eq!(kp, Some(root.path().join("kp").join(".")));
+        let err = Module::find("nope", &[root.path().to_path_buf()])
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("no module \"nope\""), "{err}");
+    }
+}
