@@ -29,6 +29,16 @@ pub enum SmootherMethod {
     None,
 }
 
+impl SmootherMethod {
+    /// The name in config files: `rts` or `none`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Rts => "rts",
+            Self::None => "none",
+        }
+    }
+}
+
 /// The `[keypoints.actions.smoother]` config. Only the ratio of acceleration to measurement
 /// noise sets how much is smoothed; the defaults were chosen on pouring's validation
 /// demonstrations (docs/evaluation.md; `docs/architecture.md` has the sweep).

@@ -1,7 +1,6 @@
 //! `watchlearn demos record|stats`: demonstrations from the simulator into episodes, and the
 //! success rates of the demonstrators.
 
-use crate::progress::Progress;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
@@ -21,6 +20,7 @@ use watchlearn_sim::scene::labels;
 use watchlearn_sim::task::{Task, TaskKind, TasksConfig};
 
 use crate::config::Config;
+use crate::progress::Progress;
 
 /// Everything `demos record` needs.
 #[derive(Debug, Clone)]

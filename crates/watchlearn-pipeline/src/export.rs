@@ -1,9 +1,10 @@
 //! `watchlearn export …`: data in the field's standard formats.
 
-use crate::progress::Progress;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
+
+use crate::progress::Progress;
 
 /// `watchlearn export coco`: the labelled images of `data` as one COCO keypoint file.
 pub fn coco(data: &[PathBuf], out: &Path) -> anyhow::Result<String> {

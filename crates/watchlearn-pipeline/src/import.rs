@@ -1,12 +1,13 @@
 //! Real recordings in as episodes: RealSense bags and image folders.
 
-use crate::progress::Progress;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use watchlearn_data::PoseRecord;
 use watchlearn_interop::bag::{BagImportOptions, import_bag};
 use watchlearn_interop::folder::{FolderImportOptions, import_folder};
+
+use crate::progress::Progress;
 
 fn camera_pose(path: Option<&Path>) -> anyhow::Result<PoseRecord> {
     let Some(path) = path else {

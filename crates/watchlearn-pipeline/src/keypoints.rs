@@ -1,7 +1,6 @@
 //! `watchlearn keypoints train`: labelled images in, a keypoint model out, with per-epoch
 //! metrics (CSV) and resumable checkpoints.
 
-use crate::progress::Progress;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -16,6 +15,8 @@ use watchlearn_keypoints::train::{EpochMetrics, LabelledSet, TrainConfig, split_
 use watchlearn_keypoints::{KeypointModel, KeypointModelConfig, KeypointsConfig};
 use watchlearn_nn::Runtime;
 use watchlearn_nn::efficientnet::load_torchvision_weights;
+
+use crate::progress::Progress;
 
 /// What a run directory records about itself, so `--resume` continues the same run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -423,6 +424,7 @@ pub fn train_command(
                 m.seconds
             );
             bar.inc(1);
+            crate::progress::stop_point(progress)?;
             Ok(())
         },
     )?;
@@ -1085,75 +1087,87 @@ pub fn eval_command(
     camera: &str,
     config: &KeypointsConfig,
     runtime: &Runtime,
-) -> anyhow::Result<serde_json::Value> {
+) -> anyhow::Result<crate::tracking::TrackingReport> {
     tracking_report(episodes_dir, run, refine, camera, config, runtime)
 }
 
 /// A [`tracking_report`] as Markdown tables.
-pub fn tracking_text(report: &serde_json::Value, camera: &str) -> String {
+pub fn tracking_text(report: &crate::tracking::TrackingReport) -> String {
+    let n = |v: &[f64], count: usize, separator: &str| {
+        (0..count)
+            .map(|i| format!("{:.2}", v.get(i).copied().unwrap_or(f64::NAN)))
+            .collect::<Vec<_>>()
+            .join(separator)
+    };
     let mut text = format!(
-        "{} episodes, camera {camera}\n| keypoint | 2D error px (mean / p95) | 3D error cm (mean / p95) | frames | hidden from depth | 3D error cm where seen |\n|---|---|---|---|---|---|\n",
-        report["episodes"]
+        "{} episodes, camera {}\n| keypoint | 2D error px (mean / p95) | 3D error cm (mean / p95) | frames | hidden from depth | 3D error cm where seen |\n|---|---|---|---|---|---|\n",
+        report.episodes, report.camera
     );
-    let f = |v: &serde_json::Value| v.as_f64().unwrap_or(f64::NAN);
-    for k in report["keypoints"].as_array().into_iter().flatten() {
+    for k in &report.keypoints {
         text += &format!(
             "| {} | {:.2} / {:.2} | {:.2} / {:.2} | {} | {:.0} % | {:.2} ({} frames) |\n",
-            k["name"].as_str().unwrap_or("?"),
-            f(&k["error_2d_px_mean"]),
-            f(&k["error_2d_px_p95"]),
-            f(&k["error_3d_cm_mean"]),
-            f(&k["error_3d_cm_p95"]),
-            k["frames_3d"],
-            f(&k["hidden_in_depth_fraction"]) * 100.0,
-            f(&k["error_3d_cm_mean_seen"]),
-            k["frames_3d_seen"]
+            k.name,
+            k.error_2d_px_mean,
+            k.error_2d_px_p95,
+            k.error_3d_cm_mean,
+            k.error_3d_cm_p95,
+            k.frames_3d,
+            k.hidden_in_depth_fraction.unwrap_or(f64::NAN) * 100.0,
+            k.error_3d_cm_mean_seen.unwrap_or(f64::NAN),
+            k.frames_3d_seen
         );
     }
-    let n = crate::report::numbers;
     text += "\nmotion gain, tracked on true (1 = no shrinkage): image u / v, camera x / y / z\n";
-    for k in report["keypoints"].as_array().into_iter().flatten() {
-        let g = &k["motion_gain"];
+    for k in &report.keypoints {
+        let (uv, xyz) = k
+            .motion_gain
+            .as_ref()
+            .map_or((&[][..], &[][..]), |g| (&g.image_uv[..], &g.camera_xyz[..]));
         text += &format!(
             "| {} | {} | {} |\n",
-            k["name"].as_str().unwrap_or("?"),
-            n(&g["image_uv"], 2, " / "),
-            n(&g["camera_xyz"], 3, " / ")
+            k.name,
+            n(uv, 2, " / "),
+            n(xyz, 3, " / ")
         );
     }
-    let g = &report["grasp_motion_cm"];
-    text += &format!(
-        "\nmean total grasp motion (cm, naive frame): true TCP {}, tracked {} (largest per-episode error {}); wrist→grasp {:.2} cm\n",
-        n(&g["true_tcp"], 3, " / "),
-        n(&g["tracked"], 3, " / "),
-        n(&g["max_abs_error"], 3, " / "),
-        f(&g["wrist_to_grasp_cm_mean"]),
-    );
-    let st = &report["action_step"];
-    text += &format!(
-        "per-step action error, RMS (mm, mm, mm, deg): {} against true steps of {} ({} steps)\n",
-        n(&st["rms_error_mm_deg"], 4, " / "),
-        n(&st["rms_true_mm_deg"], 4, " / "),
-        st["steps"],
-    );
-    let r = &report["total_roll_deg"];
-    if r["episodes"].as_u64().unwrap_or(0) > 0 {
+    if let Some(g) = &report.grasp_motion_cm {
+        text += &format!(
+            "\nmean total grasp motion (cm, naive frame): true TCP {}, tracked {} (largest per-episode error {}); wrist→grasp {:.2} cm\n",
+            n(&g.true_tcp, 3, " / "),
+            n(&g.tracked, 3, " / "),
+            n(&g.max_abs_error, 3, " / "),
+            g.wrist_to_grasp_cm_mean,
+        );
+    }
+    if let Some(st) = &report.action_step {
+        text += &format!(
+            "per-step action error, RMS (mm, mm, mm, deg): {} against true steps of {} ({} steps)\n",
+            n(&st.rms_error_mm_deg, 4, " / "),
+            n(&st.rms_true_mm_deg, 4, " / "),
+            st.steps,
+        );
+    }
+    if let Some(r) = report.total_roll_deg.as_ref().filter(|r| r.episodes > 0) {
         text += &format!(
             "mean total roll about the task axis (deg): true {:.1}, tracked {:.1}\n",
-            f(&r["truth"]),
-            f(&r["tracked"])
+            r.truth, r.tracked
         );
     }
     text += "\nmean total hand motion per axis (cm; the actions' method, no rotation): x / y / z\n";
-    for label in ["truth", "naive", "calibrated", "levelled"] {
-        let v = &report["total_motion_cm"][label];
+    let m = &report.total_motion_cm;
+    for (label, v) in [
+        ("truth", &m.truth),
+        ("naive", &m.naive),
+        ("calibrated", &m.calibrated),
+        ("levelled", &m.levelled),
+    ] {
         text += &format!("| {label} | {} |\n", n(v, 3, " | "));
     }
     text
 }
 
-/// Tracking of every episode under `episodes_dir` against the simulator's ground truth, as
-/// JSON: 2D/3D error per keypoint and the mean total wrist motion per axis in each frame mode.
+/// Tracking of every episode under `episodes_dir` against the simulator's ground truth: 2D/3D
+/// error per keypoint and the mean total wrist motion per axis in each frame mode.
 pub fn tracking_report(
     episodes_dir: &Path,
     run: &Path,
@@ -1161,7 +1175,7 @@ pub fn tracking_report(
     camera: &str,
     config: &KeypointsConfig,
     runtime: &Runtime,
-) -> anyhow::Result<serde_json::Value> {
+) -> anyhow::Result<crate::tracking::TrackingReport> {
     let dirs = watchlearn_data::list_episodes(episodes_dir)?;
     if dirs.is_empty() {
         bail!("{}: no episodes", episodes_dir.display());
@@ -1320,40 +1334,85 @@ pub fn tracking_report(
     let naive = axis_mean(&|m| m.1);
     let calibrated = axis_mean(&|m| m.2);
     let levelled = axis_mean(&|m| m.3);
-    Ok(serde_json::json!({
-        "episodes": dirs.len(),
-        "camera": camera,
-        "keypoints": names.iter().enumerate().map(|(k, n)| serde_json::json!({
-            "name": n, "error_2d_px_mean": mean(&err2d[k]), "error_2d_px_p95": p95(&err2d[k]),
-            "error_3d_cm_mean": mean(&err3d[k]), "error_3d_cm_p95": p95(&err3d[k]),
-            "frames_2d": err2d[k].len(), "frames_3d": err3d[k].len(),
-            "hidden_in_depth_fraction": mean(&hidden[k].iter().map(|&h| f64::from(u8::from(h))).collect::<Vec<_>>()),
-            "error_3d_cm_mean_seen": (!err3d_seen[k].is_empty()).then(|| mean(&err3d_seen[k])), "frames_3d_seen": err3d_seen[k].len(),
-            "motion_gain": {
-                "image_uv": [gain(&gain_pairs[k][0]), gain(&gain_pairs[k][1])],
-                "camera_xyz": [gain(&gain_pairs[k][2]), gain(&gain_pairs[k][3]), gain(&gain_pairs[k][4])],
-            },
-        })).collect::<Vec<_>>(),
-        "total_motion_cm": {"truth": truth, "naive": naive, "calibrated": calibrated, "levelled": levelled},
-        "grasp_motion_cm": {
-            "method": config.actions.method,
-            "true_tcp": std::array::from_fn::<f64, 3, _>(|i| mean(&grasp_motion.iter().map(|m| m.0[i]).collect::<Vec<_>>())),
-            "tracked": std::array::from_fn::<f64, 3, _>(|i| mean(&grasp_motion.iter().map(|m| m.1[i]).collect::<Vec<_>>())),
-            "max_abs_error": std::array::from_fn::<f64, 3, _>(|i| grasp_motion.iter().map(|m| (m.1[i] - m.0[i]).abs()).fold(0.0, f64::max)),
-            "wrist_to_grasp_cm_mean": mean(&wrist_to_grasp),
+    use crate::tracking::{
+        ActionStepErrors, GraspMotion, KeypointErrors, MotionGain, TotalMotion, TotalRoll,
+        TrackingReport,
+    };
+    // Each step's (true, error) in mm, mm, mm, degrees.
+    type StepError = ([f64; 4], [f64; 4]);
+    let column = |pick: fn(&StepError) -> [f64; 4]| {
+        (0..4)
+            .map(|i| rms(&step_errors.iter().map(|e| pick(e)[i]).collect::<Vec<_>>()))
+            .collect::<Vec<_>>()
+    };
+    Ok(TrackingReport {
+        episodes: dirs.len(),
+        camera: camera.to_string(),
+        keypoints: names
+            .iter()
+            .enumerate()
+            .map(|(k, n)| KeypointErrors {
+                name: n.to_string(),
+                error_2d_px_mean: mean(&err2d[k]),
+                error_2d_px_p95: p95(&err2d[k]),
+                error_3d_cm_mean: mean(&err3d[k]),
+                error_3d_cm_p95: p95(&err3d[k]),
+                frames_2d: err2d[k].len(),
+                frames_3d: err3d[k].len(),
+                hidden_in_depth_fraction: Some(mean(
+                    &hidden[k]
+                        .iter()
+                        .map(|&h| f64::from(u8::from(h)))
+                        .collect::<Vec<_>>(),
+                )),
+                error_3d_cm_mean_seen: (!err3d_seen[k].is_empty()).then(|| mean(&err3d_seen[k])),
+                frames_3d_seen: err3d_seen[k].len(),
+                motion_gain: Some(MotionGain {
+                    image_uv: vec![gain(&gain_pairs[k][0]), gain(&gain_pairs[k][1])],
+                    camera_xyz: vec![
+                        gain(&gain_pairs[k][2]),
+                        gain(&gain_pairs[k][3]),
+                        gain(&gain_pairs[k][4]),
+                    ],
+                }),
+            })
+            .collect(),
+        total_motion_cm: TotalMotion {
+            truth: truth.to_vec(),
+            naive: naive.to_vec(),
+            calibrated: calibrated.to_vec(),
+            levelled: levelled.to_vec(),
         },
-        "action_step": {
-            "rms_true_mm_deg": std::array::from_fn::<f64, 4, _>(|i| rms(&step_errors.iter().map(|e| e.0[i]).collect::<Vec<_>>())),
-            "rms_error_mm_deg": std::array::from_fn::<f64, 4, _>(|i| rms(&step_errors.iter().map(|e| e.1[i]).collect::<Vec<_>>())),
-            "steps": step_errors.len(),
-            "smoother": config.actions.smoother,
-        },
-        "total_roll_deg": {
-            "truth": mean(&roll_deg.iter().map(|r| r.0).collect::<Vec<_>>()),
-            "tracked": mean(&roll_deg.iter().map(|r| r.1).collect::<Vec<_>>()),
-            "episodes": roll_deg.len(),
-        },
-    }))
+        grasp_motion_cm: Some(GraspMotion {
+            method: config.actions.method,
+            true_tcp: (0..3)
+                .map(|i| mean(&grasp_motion.iter().map(|m| m.0[i]).collect::<Vec<_>>()))
+                .collect(),
+            tracked: (0..3)
+                .map(|i| mean(&grasp_motion.iter().map(|m| m.1[i]).collect::<Vec<_>>()))
+                .collect(),
+            max_abs_error: (0..3)
+                .map(|i| {
+                    grasp_motion
+                        .iter()
+                        .map(|m| (m.1[i] - m.0[i]).abs())
+                        .fold(0.0, f64::max)
+                })
+                .collect(),
+            wrist_to_grasp_cm_mean: mean(&wrist_to_grasp),
+        }),
+        action_step: Some(ActionStepErrors {
+            rms_true_mm_deg: column(|e| e.0),
+            rms_error_mm_deg: column(|e| e.1),
+            steps: step_errors.len(),
+            smoother: config.actions.smoother,
+        }),
+        total_roll_deg: Some(TotalRoll {
+            truth: mean(&roll_deg.iter().map(|r| r.0).collect::<Vec<_>>()),
+            tracked: mean(&roll_deg.iter().map(|r| r.1).collect::<Vec<_>>()),
+            episodes: roll_deg.len(),
+        }),
+    })
 }
 
 #[cfg(test)]

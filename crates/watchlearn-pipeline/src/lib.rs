@@ -28,6 +28,7 @@ pub mod side_by_side;
 pub mod sim;
 pub mod stages;
 pub mod tables;
+pub mod tracking;
 pub mod translate;
 
 pub use config::Config;

@@ -9,7 +9,6 @@
 //! the one that did best in evaluation episodes, logged in `evaluations.csv`) and `state/`
 //! (everything to resume, replaced atomically at episode ends every `checkpoint_every` steps).
 
-use crate::progress::Progress;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -34,8 +33,8 @@ use watchlearn_sim::task::TaskKind;
 
 use super::policy::{ActionStream, ImageStream, episode_actions, episode_dirs, frame_path};
 use crate::images::load_image_rgb;
-use crate::io::write_atomically;
-use crate::io::{replace_dir, write_json};
+use crate::io::{replace_dir, write_atomically, write_json};
+use crate::progress::Progress;
 
 pub(crate) const ONLINE_JSON: &str = "online.json";
 const EPISODES_CSV: &str = "episodes.csv";

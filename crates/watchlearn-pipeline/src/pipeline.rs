@@ -5,7 +5,6 @@
 //! report. Every stage goes through [`StageCache`], keyed by its config and its inputs' keys,
 //! so a re-run skips finished stages and a killed run resumes where it stopped.
 
-use crate::progress::Progress;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
@@ -21,6 +20,7 @@ use super::online::{Method, OnlineRequest};
 use super::policy::{ActionStream, EvalRequest, ImageStream, PolicySpec};
 use crate::config::Config;
 use crate::io::fresh_dir;
+use crate::progress::Progress;
 use crate::run_stages as stage;
 use crate::stages::StageCache;
 
@@ -705,7 +705,7 @@ fn run_task(
                 &config.keypoints,
                 runtime,
             )?;
-            crate::io::write_json(&kp_dir.join("eval-demos.json"), &report)?;
+            crate::io::write_json(&kp_dir.join("eval-demos.json"), &report.to_value())?;
             if let Some(dir) = &table1 {
                 let report = super::keypoints::tracking_report(
                     dir,
@@ -715,7 +715,7 @@ fn run_task(
                     &config.keypoints,
                     runtime,
                 )?;
-                crate::io::write_json(&kp_dir.join("eval-table1.json"), &report)?;
+                crate::io::write_json(&kp_dir.join("eval-table1.json"), &report.to_value())?;
             }
             Ok(())
         },

@@ -2,7 +2,6 @@
 //! frames or translated ones; true or keypoint-tracked actions), and success rates in the
 //! simulator per start offset.
 
-use crate::progress::Progress;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -21,6 +20,7 @@ use watchlearn_sim::task::TaskKind;
 
 use crate::images::{load_image_rgb, rgb_tensor};
 use crate::io::write_json;
+use crate::progress::Progress;
 
 const POLICY_JSON: &str = "policy.json";
 const WEIGHTS: &str = "policy.safetensors";
@@ -401,6 +401,7 @@ pub fn bc_train_command(
         write_json(&run_path, &state)?;
         tracing::info!("epoch {epoch}: loss {loss:.5}");
         bar.inc(1);
+        crate::progress::stop_point(progress)?;
         anyhow::Ok(())
     })?;
     bar.finish();

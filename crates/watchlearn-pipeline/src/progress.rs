@@ -7,6 +7,34 @@
 pub trait Progress: Sync {
     /// Starts a unit of work of `len` steps (0 when not known), named `what` ("epochs").
     fn bar(&self, len: u64, what: &str) -> Box<dyn ProgressBar>;
+
+    /// Whether the caller wants the work to stop. Training stages ask after each checkpoint
+    /// (keypoint, CycleGAN and BC epochs) and then end with [`Stopped`]; their run folders are
+    /// whole, so running again resumes them. A service cancels a job this way; tests stop a
+    /// run mid-stage to check that it resumes.
+    fn stop_requested(&self) -> bool {
+        false
+    }
+}
+
+/// The error of work stopped because [`Progress::stop_requested`] said so.
+#[derive(Debug, Clone, Copy)]
+pub struct Stopped;
+
+impl std::fmt::Display for Stopped {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("stopped on request after a checkpoint; running again resumes")
+    }
+}
+
+impl std::error::Error for Stopped {}
+
+/// At a checkpoint: an error ([`Stopped`]) if the caller asked to stop.
+pub fn stop_point(progress: &dyn Progress) -> anyhow::Result<()> {
+    if progress.stop_requested() {
+        return Err(Stopped.into());
+    }
+    Ok(())
 }
 
 /// One unit of work under way.

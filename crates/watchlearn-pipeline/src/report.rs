@@ -6,7 +6,6 @@ use std::fmt::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-
 use base64::Engine;
 use watchlearn_eval::CellResult;
 use watchlearn_nn::{LibtorchInfo, Runtime};
@@ -14,6 +13,7 @@ use watchlearn_sim::task::TaskKind;
 
 use super::pipeline::TaskOutputs;
 use super::stages::StageSummary;
+use crate::tracking::TrackingReport;
 
 /// Everything the report is made from.
 #[derive(Debug)]
@@ -71,13 +71,14 @@ pub fn numbers(v: &serde_json::Value, n: usize, separator: &str) -> String {
 /// The paper's Table 1: mean total wrist motion recovered from 20 demonstrations, cm.
 const PAPER_TABLE1: [f64; 3] = [21.385, 20.455, -1.114];
 
-/// Table rows "label | a | b | …" from `v[key]`, each a JSON array of `columns` numbers.
-fn number_rows(v: &serde_json::Value, rows: &[(&str, &str)], columns: usize) -> Vec<Vec<String>> {
+/// Table rows "label | a | b | …": each label and the first `columns` numbers of its vector,
+/// two decimals (NaN where one is missing).
+fn vector_rows(rows: &[(&str, &Vec<f64>)], columns: usize) -> Vec<Vec<String>> {
     rows.iter()
-        .map(|(label, key)| {
+        .map(|(label, v)| {
             let mut row = vec![label.to_string()];
             row.extend(
-                (0..columns).map(|i| format!("{:.2}", v[key][i].as_f64().unwrap_or(f64::NAN))),
+                (0..columns).map(|i| format!("{:.2}", v.get(i).copied().unwrap_or(f64::NAN))),
             );
             row
         })
@@ -274,45 +275,31 @@ impl Report {
 
         // Keypoints (and the paper's Table 1).
         let kp = dir.join("keypoints");
-        let tracking = read_value(&kp.join("eval-demos.json"))?;
+        let tracking: TrackingReport = crate::io::read_json(&kp.join("eval-demos.json"))?;
         blocks.push(Block::Heading(3, "Keypoint tracking".into()));
         blocks.push(Block::Text(format!(
             "Tracked on the {} demonstrations (camera {}) against the simulator's truth:",
-            tracking["episodes"],
-            tracking["camera"].as_str().unwrap_or("?")
+            tracking.episodes, tracking.camera
         )));
         let mut rows = Vec::new();
-        let keypoints: Vec<&serde_json::Value> = tracking["keypoints"]
-            .as_array()
-            .into_iter()
-            .flatten()
-            .collect();
         // Tracking reports written before the hidden-from-depth measurement lack its columns.
-        let with_hidden = keypoints
+        let with_hidden = tracking
+            .keypoints
             .iter()
-            .all(|k| k["hidden_in_depth_fraction"].is_number());
-        for k in &keypoints {
+            .all(|k| k.hidden_in_depth_fraction.is_some_and(|h| !h.is_nan()));
+        for k in &tracking.keypoints {
             let mut row = vec![
-                k["name"].as_str().unwrap_or("?").to_string(),
-                format!(
-                    "{:.2} / {:.2}",
-                    k["error_2d_px_mean"].as_f64().unwrap_or(f64::NAN),
-                    k["error_2d_px_p95"].as_f64().unwrap_or(f64::NAN)
-                ),
-                format!(
-                    "{:.2} / {:.2}",
-                    k["error_3d_cm_mean"].as_f64().unwrap_or(f64::NAN),
-                    k["error_3d_cm_p95"].as_f64().unwrap_or(f64::NAN)
-                ),
+                k.name.clone(),
+                format!("{:.2} / {:.2}", k.error_2d_px_mean, k.error_2d_px_p95),
+                format!("{:.2} / {:.2}", k.error_3d_cm_mean, k.error_3d_cm_p95),
             ];
             if with_hidden {
                 row.push(format!(
                     "{:.0} %",
-                    k["hidden_in_depth_fraction"].as_f64().unwrap_or(f64::NAN) * 100.0
+                    k.hidden_in_depth_fraction.unwrap_or(f64::NAN) * 100.0
                 ));
                 row.push(
-                    k["error_3d_cm_mean_seen"]
-                        .as_f64()
+                    k.error_3d_cm_mean_seen
                         .map_or_else(|| "no frame".to_string(), |e| format!("{e:.2}")),
                 );
             }
@@ -339,69 +326,63 @@ impl Report {
                     .to_string(),
             ));
         }
-        let g = &tracking["grasp_motion_cm"];
-        if g.is_object() {
-            let rows = number_rows(
-                g,
+        if let Some(g) = &tracking.grasp_motion_cm {
+            let rows = vector_rows(
                 &[
-                    ("true TCP", "true_tcp"),
-                    ("tracked grasp (naive frame)", "tracked"),
-                    ("largest error of one demonstration", "max_abs_error"),
+                    ("true TCP", &g.true_tcp),
+                    ("tracked grasp (naive frame)", &g.tracked),
+                    ("largest error of one demonstration", &g.max_abs_error),
                 ],
                 3,
             );
+            let roll = |f: fn(&crate::tracking::TotalRoll) -> f64| {
+                tracking.total_roll_deg.as_ref().map_or(f64::NAN, f)
+            };
             blocks.push(Block::Text(format!(
                 "The actions' point: the grasp (wrist plus the wrist→grasp offset, {:.1} cm, \
                  turned by the hand's roll about the task's axis), total motion per \
                  demonstration, mean, cm. Total roll: true {:.1}°, tracked {:.1}°.",
-                g["wrist_to_grasp_cm_mean"].as_f64().unwrap_or(f64::NAN),
-                tracking["total_roll_deg"]["truth"]
-                    .as_f64()
-                    .unwrap_or(f64::NAN),
-                tracking["total_roll_deg"]["tracked"]
-                    .as_f64()
-                    .unwrap_or(f64::NAN),
+                g.wrist_to_grasp_cm_mean,
+                roll(|r| r.truth),
+                roll(|r| r.tracked),
             )));
             blocks.push(Block::Table(
                 ["", "x", "y", "z"].map(String::from).to_vec(),
                 rows,
             ));
         }
-        let step = &tracking["action_step"];
-        if step.is_object() {
+        if let Some(step) = &tracking.action_step {
             blocks.push(Block::Text(format!(
                 "What BC learns from, per step ({} steps): the tracked action's error against \
                  the true TCP step, RMS, with the track smoothed by `{}` \
                  ([keypoints.actions.smoother], docs/architecture.md).",
-                step["steps"],
-                step["smoother"]["method"].as_str().unwrap_or("?"),
+                step.steps,
+                step.smoother.method.name(),
             )));
             blocks.push(Block::Table(
                 ["", "x mm", "y mm", "z mm", "roll °"]
                     .map(String::from)
                     .to_vec(),
-                number_rows(
-                    step,
+                vector_rows(
                     &[
-                        ("true TCP step, RMS", "rms_true_mm_deg"),
-                        ("tracked − true, RMS", "rms_error_mm_deg"),
+                        ("true TCP step, RMS", &step.rms_true_mm_deg),
+                        ("tracked − true, RMS", &step.rms_error_mm_deg),
                     ],
                     4,
                 ),
             ));
         }
-        json.insert("keypoints".into(), tracking);
+        json.insert("keypoints".into(), tracking.to_value());
         let table1_path = kp.join("eval-table1.json");
         if table1_path.is_file() {
-            let table1 = read_value(&table1_path)?;
-            let m = &table1["total_motion_cm"];
-            let mut rows = number_rows(
-                m,
+            let table1: TrackingReport = crate::io::read_json(&table1_path)?;
+            let m = &table1.total_motion_cm;
+            let mut rows = vector_rows(
                 &[
-                    ("true", "truth"),
-                    ("recovered, naive frame", "naive"),
-                    ("recovered, calibrated frame", "calibrated"),
-                    ("recovered, levelled frame", "levelled"),
+                    ("true", &m.truth),
+                    ("recovered, naive frame", &m.naive),
+                    ("recovered, calibrated frame", &m.calibrated),
+                    ("recovered, levelled frame", &m.levelled),
                 ],
                 3,
             );
@@ -413,13 +394,13 @@ impl Report {
                 "The human moves the held object by (20, 20, 0) cm, camera set up by eye; {} \
                  demonstrations; mean total motion of the hand (the grasp the actions track) from the \
                  tracked keypoints, cm:",
-                table1["episodes"]
+                table1.episodes
             )));
             blocks.push(Block::Table(
                 ["", "x", "y", "z"].map(String::from).to_vec(),
                 rows,
             ));
-            json.insert("table1".into(), table1);
+            json.insert("table1".into(), table1.to_value());
         }
         blocks.push(Block::Figure(
             self.rel(&kp.join("curves.png")),

@@ -60,13 +60,14 @@ pub struct ChildRequest {
 pub fn run_child(request_file: &Path) -> anyhow::Result<()> {
     let child: ChildRequest = crate::io::read_json(request_file)?;
     let runtime = Runtime::init(&child.runtime)?;
-    super::policy::bc_train_command(
+    let summary = super::policy::bc_train_command(
         &child.bc,
         &child.request,
         &runtime,
         &crate::progress::NoProgress,
-    )
-    .map(drop)
+    )?;
+    tracing::info!("{summary}");
+    Ok(())
 }
 
 /// Set in a child's environment to its parent's process id: the child exits once that

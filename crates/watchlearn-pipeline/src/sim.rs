@@ -1,7 +1,6 @@
 //! `watchlearn sim render|gif|images|pairs`: looking at the simulator, labelled images for
 //! training perception, and hand/robot image pairs for translation.
 
-use crate::progress::Progress;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -19,6 +18,7 @@ use watchlearn_sim::pour::pour_orientation;
 use watchlearn_sim::task::TaskKind;
 
 use super::demos::default_demonstrator;
+use crate::progress::Progress;
 
 fn rgb_of(view: &CameraView) -> RgbImage {
     RgbImage::from_raw(view.width as u32, view.height as u32, view.rgb.clone())

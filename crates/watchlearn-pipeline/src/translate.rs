@@ -1,7 +1,6 @@
 //! `watchlearn translate train|select|apply|grid`: CycleGAN from hand images to robot images,
 //! with resumable training, score-based checkpoint selection, and translation of episodes.
 
-use crate::progress::Progress;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -16,6 +15,7 @@ use watchlearn_translate::{CycleGan, CycleGanConfig, StepLosses, scores};
 
 use crate::images::{load_image_rgb, rgb_tensor};
 use crate::io::{read_json, replace_dir, write_json};
+use crate::progress::Progress;
 
 const RUN: &str = "run.json";
 const STATE: &str = "state";
@@ -411,6 +411,7 @@ pub fn train_command(
             mean.cycle_a,
             mean.cycle_b
         );
+        crate::progress::stop_point(progress)?;
     }
     bar.finish();
     Ok(format!(

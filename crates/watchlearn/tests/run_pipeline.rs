@@ -1,65 +1,16 @@
 //! `watchlearn run` end to end on a tiny profile (3 demonstrations, 32² images, a few steps per
-//! stage): killed during CycleGAN training, re-run to completion from the last checkpoint, then
-//! re-run once more with every stage cached. Checks that every artefact exists and parses.
+//! stage): run, then re-run with every stage cached, then BC's seeds again side by side in
+//! child processes. Checks that every artefact exists and parses. (Stopping mid-stage and
+//! resuming is tested through the library: watchlearn-pipeline/tests/run_resume.rs.)
 
 mod common;
 
 use std::path::Path;
-use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::process::Command;
 
 use common::s;
 
-const TINY_PROFILE: &str = "\
-[run]
-image_size = 32
-place_demos = 3
-demo_offset_cm = 5.0
-camera_jitter = true
-keypoint_images = 8
-keypoint_episodes = 1
-table1_demos = 1
-translate_states = 24
-translate_val_states = 4
-sqil_steps = 450
-sqil_images = \"translated+rgb\"
-trials = 2
-bc_seeds = [0, 1]
-validation_trials = 2
-gifs = 1
-[keypoints.model]
-backbone = \"small\"
-[keypoints.train]
-epochs = 3
-batch_size = 8
-# A model this small and short finds the keypoints with low confidence: keep every detection.
-[keypoints.track]
-min_confidence = 0.0
-[translate]
-epochs = 4
-decay_epochs = 4
-checkpoint_every = 1
-[translate.network]
-generator_filters = 4
-discriminator_filters = 4
-residual_blocks = 1
-[bc]
-epochs = 2
-batch_size = 16
-hidden = [16, 16]
-[sac]
-hidden = 16
-batch_size = 8
-[sac.encoder]
-filters = 8
-feature_dim = 8
-[online]
-random_steps = 20
-updates_after = 20
-frame_stack = 2
-replay_capacity = 500
-success_window = 2
-";
+const TINY_PROFILE: &str = include_str!("../../watchlearn-pipeline/tests/tiny-profile.toml");
 
 fn command(profile: &Path, out: &Path) -> Command {
     command_with_threads(profile, out, "1")
@@ -104,63 +55,20 @@ fn outcomes(summary: &serde_json::Value) -> Vec<(String, String)> {
 }
 
 #[test]
-fn the_pipeline_survives_a_kill_during_cyclegan_and_caches_finished_stages() {
+fn the_pipeline_runs_caches_finished_stages_and_trains_bc_seeds_side_by_side() {
     let root = tempfile::tempdir().unwrap();
     let profile = root.path().join("tiny.toml");
     std::fs::write(&profile, TINY_PROFILE).unwrap();
     let out = root.path().join("run");
 
-    // 1. Killed once CycleGAN has written its first checkpoint (of 8 epochs).
-    let mut child = command(&profile, &out)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let first_checkpoint = out.join("place/translate/checkpoints/epoch_0001.safetensors");
-    let started = Instant::now();
-    while !first_checkpoint.exists() {
-        if let Some(status) = child.try_wait().unwrap() {
-            let rerun = command(&profile, &out).output().unwrap();
-            panic!(
-                "the run ended ({status}) before CycleGAN wrote a checkpoint; again:\n{}",
-                String::from_utf8_lossy(&rerun.stderr)
-            );
-        }
-        assert!(
-            started.elapsed() < Duration::from_secs(150),
-            "no checkpoint"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    child.kill().unwrap();
-    child.wait().unwrap();
-    assert!(!out.join("report.md").exists());
-    let record = json(&out.join("stages/place-translate-train.json"));
-    assert_eq!(record["complete"], false, "{record}");
-    assert_eq!(json(&out.join("stages/place-demos.json"))["complete"], true);
-
-    // 2. Re-run: finished stages cached, CycleGAN resumed from its checkpoint, report written.
-    let second = command(&profile, &out).output().unwrap();
-    let stderr = String::from_utf8_lossy(&second.stderr);
-    assert!(second.status.success(), "{stderr}");
-    assert!(
-        stderr.contains("translate-train: resuming an interrupted attempt"),
-        "{stderr}"
-    );
-    assert!(
-        stderr.contains("resuming") && stderr.contains("after epoch"),
-        "{stderr}"
-    );
+    // 1. A fresh run: every stage runs, the report is written.
+    let first = command(&profile, &out).output().unwrap();
+    let stderr = String::from_utf8_lossy(&first.stderr);
+    assert!(first.status.success(), "{stderr}");
     let summary = json(&out.join("summary.json"));
     let stages = outcomes(&summary);
     for (stage, outcome) in &stages {
-        let expected = match stage.as_str() {
-            "demos" | "keypoint-data" | "table1-demos" | "keypoints-train" | "keypoints-eval"
-            | "track" | "translate-data" => "cached",
-            "translate-train" => "resumed",
-            _ => "ran",
-        };
-        assert_eq!(outcome, expected, "stage {stage}: {stages:?}");
+        assert_eq!(outcome, "ran", "stage {stage}: {stages:?}");
     }
     assert!(stages.iter().any(|(s, _)| s == "sqil-train"), "{stages:?}");
     // SQIL learnt from every demonstration in both appearances (`sqil_images`).
@@ -284,14 +192,14 @@ fn the_pipeline_survives_a_kill_during_cyclegan_and_caches_finished_stages() {
     assert_eq!(html.matches("<img src=\"data:image/").count(), figures);
     assert!(!html.contains("src=\"place/"), "report.html links a file");
 
-    // 3. Once more: nothing runs, the same numbers come out.
+    // 2. Once more: nothing runs, the same numbers come out.
     let third = command(&profile, &out).output().unwrap();
     assert!(third.status.success());
     let again = json(&out.join("summary.json"));
     assert!(outcomes(&again).iter().all(|(_, o)| o == "cached"));
     assert_eq!(again["tasks"]["place"]["evaluation"], place["evaluation"]);
 
-    // 4. BC's seeds again, now with 2 threads: they train side by side in child processes of
+    // 3. BC's seeds again, now with 2 threads: they train side by side in child processes of
     // one thread each, and each trains exactly as it did alone in this process with one
     // thread (same losses, same Adam moments to the byte); every other stage stays cached.
     let copy = root.path().join("run-side-by-side");

@@ -172,8 +172,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 &runtime()?,
             )?;
             show(
-                keypoints::tracking_text(&report, &camera).trim_end(),
-                &report,
+                keypoints::tracking_text(&report).trim_end(),
+                &report.to_value(),
                 json,
             )
         }
