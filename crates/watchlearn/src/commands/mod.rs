@@ -459,7 +459,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     }
 }
 
-/// The environment a command asks for: the config's sections, overridden by its flags.
+/// `sqil train` / `raq train`: `[online]` with the flags laid over it, on the simulated robot.
 fn online_train(
     config: &Config,
     common: &crate::cli::OnlineArgs,
