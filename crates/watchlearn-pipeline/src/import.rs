@@ -55,6 +55,20 @@ fn recording_fields(r: &Recording) -> anyhow::Result<(String, String, String, Po
     ))
 }
 
+/// Runs an importer with a progress bar fed by its `(done, total)` reports.
+fn with_bar<T>(
+    progress: &dyn Progress,
+    import: impl FnOnce(&mut dyn FnMut(usize, usize)) -> anyhow::Result<T>,
+) -> anyhow::Result<T> {
+    let bar = progress.bar(0, "import");
+    let imported = import(&mut |done, total| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    });
+    bar.finish();
+    imported
+}
+
 /// A RealSense `.bag` as an episode; returns a one-line account of what was imported.
 pub fn bag(file: &Path, recording: &Recording, progress: &dyn Progress) -> anyhow::Result<String> {
     let (camera, task, embodiment, camera_to_world) = recording_fields(recording)?;
@@ -64,13 +78,9 @@ pub fn bag(file: &Path, recording: &Recording, progress: &dyn Progress) -> anyho
         embodiment,
         camera_to_world,
     };
-    let bar = progress.bar(0, "import");
-    let imported = import_bag(file, &recording.out, &options, &mut |done, total| {
-        bar.set_length(total as u64);
-        bar.set_position(done as u64);
-    });
-    bar.finish();
-    let (dir, report) = imported?;
+    let (dir, report) = with_bar(progress, |report| {
+        import_bag(file, &recording.out, &options, report).map_err(Into::into)
+    })?;
     Ok(format!(
         "{}: {} frames at {} fps from {} colour / {} depth messages (chunks: {}); \
                  left out {} colour frames without depth within half a period; camera dropped \
@@ -111,13 +121,9 @@ pub fn folder(
         fps,
         camera_to_world,
     };
-    let bar = progress.bar(0, "import");
-    let imported = import_folder(dir, &recording.out, &options, &mut |done, total| {
-        bar.set_length(total as u64);
-        bar.set_position(done as u64);
-    });
-    bar.finish();
-    let out = imported?;
+    let out = with_bar(progress, |report| {
+        import_folder(dir, &recording.out, &options, report).map_err(Into::into)
+    })?;
     let episode = watchlearn_data::Episode::open(&out)?;
     Ok(format!(
         "{}: {} frames at {} fps",

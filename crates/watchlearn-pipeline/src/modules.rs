@@ -222,8 +222,8 @@ impl Module {
         .collect()
     }
 
-    /// The run folder of the module's `kind` model, after checking that the module is whole
-    /// and made for `task` at `image_size`.
+    /// The run folder of the module's `kind` model, after checking that the module is made
+    /// for `task` at `image_size` (whether it is whole is [`Module::verify`]'s).
     pub fn component_for(
         &self,
         kind: ComponentKind,
@@ -252,7 +252,6 @@ impl Module {
                 self.manifest.image_size
             );
         }
-        self.verify()?;
         Ok(Some(self.dir.join(&component.path)))
     }
 

@@ -207,18 +207,18 @@ struct TaskModels {
     translator: Option<PathBuf>,
 }
 
-/// Finds and verifies `[run] modules` for `task`: each model kind from at most one module.
+/// The models of the (found and verified) `[run] modules` for `task`: each model kind from at most
+/// one module.
 fn task_models(
-    names: &[String],
-    path: &[PathBuf],
+    modules: &[crate::modules::Module],
     task: TaskKind,
     image_size: u32,
 ) -> anyhow::Result<TaskModels> {
-    use crate::modules::{ComponentKind, Module};
+    use crate::modules::ComponentKind;
     let mut models = TaskModels::default();
     let mut from: [Option<&str>; 2] = [None, None];
-    for name in names {
-        let module = Module::find(name, path)?;
+    for module in modules {
+        let name = module.manifest.name.as_str();
         for (i, kind) in [ComponentKind::Keypoints, ComponentKind::Translator]
             .into_iter()
             .enumerate()
@@ -353,10 +353,20 @@ pub fn run_command(
             );
         }
     }
+    // Each module is found and its files hashed once, then checked against every task.
+    let modules = run
+        .modules
+        .iter()
+        .map(|name| {
+            let module = crate::modules::Module::find(name, &request.module_path)?;
+            module.verify()?;
+            Ok(module)
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
     let models: Vec<TaskModels> = request
         .tasks
         .iter()
-        .map(|&task| task_models(&run.modules, &request.module_path, task, run.image_size))
+        .map(|&task| task_models(&modules, task, run.image_size))
         .collect::<anyhow::Result<_>>()?;
     std::fs::create_dir_all(&request.out)
         .with_context(|| format!("cannot create {}", request.out.display()))?;
@@ -566,12 +576,12 @@ fn run_task(
             }
             Some(cache.run(
                 name,
-                &stage::Table1Demos {
+                &stage::Table1Demos(stage::Demos {
                     env: &env,
                     human: config.human,
                     episodes: run.table1_demos,
                     seed: seed.table1,
-                },
+                }),
                 |_| {
                     fresh_dir(dir)?;
                     said(record(

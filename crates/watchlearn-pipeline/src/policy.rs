@@ -569,20 +569,16 @@ impl std::str::FromStr for PolicySpec {
             return Ok(Self::Oracle);
         }
         if let Some(list) = text.strip_prefix("ensemble:") {
+            // How many members, and none an ensemble, is `ensemble`'s check at evaluation.
             let members = list
                 .split(',')
                 .map(|m| {
-                    if m.is_empty() || m.starts_with("ensemble:") {
-                        bail!(
-                            "policy {text}: members are comma-separated policies, not empty or ensembles"
-                        );
+                    if m.is_empty() {
+                        bail!("policy {text}: members are comma-separated policies, not empty");
                     }
                     m.parse()
                 })
                 .collect::<anyhow::Result<Vec<_>>>()?;
-            if members.len() < 2 {
-                bail!("policy {text}: an ensemble needs two or more members");
-            }
             return Ok(Self::Ensemble(members));
         }
         if let Some(dir) = text.strip_prefix("sampled:") {
@@ -641,38 +637,36 @@ fn ensemble(
     env_cameras: &[&str],
     runtime: &Runtime,
 ) -> anyhow::Result<(Box<dyn Controller>, Option<TrainedOn>)> {
-    {
-        let mut members = Vec::new();
-        let mut shape: Option<TrainedOn> = None;
-        let mut all_bc = true;
-        if list.len() < 2 || list.iter().any(|m| matches!(m, PolicySpec::Ensemble(_))) {
-            bail!("policy {spec}: an ensemble needs two or more members, none an ensemble");
-        }
-        for member in list {
-            let (c, trained_on) = controller(member, env_cameras, runtime)?;
-            all_bc &= c.name().starts_with("BC");
-            match (shape, trained_on) {
-                (Some(a), Some(b)) if a != b => bail!(
-                    "policy {spec}: {member} was trained on {} at {}×{}, the first member on {} at {}×{}",
-                    b.0.name(),
-                    b.1[0],
-                    b.1[1],
-                    a.0.name(),
-                    a.1[0],
-                    a.1[1]
-                ),
-                (None, Some(b)) => shape = Some(b),
-                _ => {}
-            }
-            members.push(c);
-        }
-        let label = format!(
-            "{} of {}",
-            if all_bc { "BC ensemble" } else { "ensemble" },
-            members.len()
-        );
-        Ok((Box::new(EnsembleController { members, label }), shape))
+    let mut members = Vec::new();
+    let mut shape: Option<TrainedOn> = None;
+    let mut all_bc = true;
+    if list.len() < 2 || list.iter().any(|m| matches!(m, PolicySpec::Ensemble(_))) {
+        bail!("policy {spec}: an ensemble needs two or more members, none an ensemble");
     }
+    for member in list {
+        let (c, trained_on) = controller(member, env_cameras, runtime)?;
+        all_bc &= c.name().starts_with("BC");
+        match (shape, trained_on) {
+            (Some(a), Some(b)) if a != b => bail!(
+                "policy {spec}: {member} was trained on {} at {}×{}, the first member on {} at {}×{}",
+                b.0.name(),
+                b.1[0],
+                b.1[1],
+                a.0.name(),
+                a.1[0],
+                a.1[1]
+            ),
+            (None, Some(b)) => shape = Some(b),
+            _ => {}
+        }
+        members.push(c);
+    }
+    let label = format!(
+        "{} of {}",
+        if all_bc { "BC ensemble" } else { "ensemble" },
+        members.len()
+    );
+    Ok((Box::new(EnsembleController { members, label }), shape))
 }
 
 /// A BC run's policy, or (`Blind`) the replay of its demonstrations' mean.

@@ -80,14 +80,11 @@ pub struct KeypointData<'a> {
     pub seeds: KeypointDataSeeds,
 }
 
-/// The paper's Table 1 demonstrations: the human moves the object 20 cm, 20 cm, 0.
+/// The paper's Table 1 demonstrations (the human moves the object 20 cm, 20 cm, 0): the same
+/// inputs as [`Demos`], under their own stage name.
 #[derive(Debug, Serialize)]
-pub struct Table1Demos<'a> {
-    pub env: &'a EnvConfig,
-    pub human: HumanMotionConfig,
-    pub episodes: usize,
-    pub seed: u64,
-}
+#[serde(transparent)]
+pub struct Table1Demos<'a>(pub Demos<'a>);
 
 /// The heat-map keypoint model.
 #[derive(Debug, Serialize)]

@@ -8,7 +8,7 @@ mod common;
 use std::path::Path;
 use std::process::Command;
 
-use common::s;
+use common::{copy_dir, s};
 
 const TINY_PROFILE: &str = include_str!("../../watchlearn-pipeline/tests/tiny-profile.toml");
 
@@ -234,19 +234,6 @@ fn the_pipeline_runs_caches_finished_stages_and_trains_bc_seeds_side_by_side() {
                 std::fs::read(&alone).unwrap() == std::fs::read(&beside).unwrap(),
                 "seed {seed}: {file} differs when trained side by side"
             );
-        }
-    }
-}
-
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for entry in std::fs::read_dir(from).unwrap() {
-        let entry = entry.unwrap();
-        let target = to.join(entry.file_name());
-        if entry.file_type().unwrap().is_dir() {
-            copy_dir(&entry.path(), &target);
-        } else {
-            std::fs::copy(entry.path(), &target).unwrap();
         }
     }
 }

@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::{ok, record_demos, s, stderr_line, watchlearn};
+use common::{copy_dir, ok, record_demos, s, stderr_line, watchlearn};
 use watchlearn_data::Episode;
 
 const TINY: &str = "[translate]\nepochs = 2\ndecay_epochs = 1\ncheckpoint_every = 1\n\
@@ -238,19 +238,6 @@ fn cyclegan_trains_resumes_selects_and_translates_an_episode() {
     std::fs::write(module.join("selection.json"), chosen.to_string()).unwrap();
     let (log, _) = fine_tune("tuned2");
     assert!(log.contains("(epoch 2); discriminators fresh"), "{log}");
-}
-
-fn copy_dir(from: &std::path::Path, to: &std::path::Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for entry in std::fs::read_dir(from).unwrap() {
-        let path = entry.unwrap().path();
-        let target = to.join(path.file_name().unwrap());
-        if path.is_dir() {
-            copy_dir(&path, &target);
-        } else {
-            std::fs::copy(&path, &target).unwrap();
-        }
-    }
 }
 
 #[test]
