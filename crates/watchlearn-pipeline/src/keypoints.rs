@@ -1,7 +1,6 @@
 //! `watchlearn keypoints train`: labelled images in, a keypoint model out, with per-epoch
 //! metrics (CSV) and resumable checkpoints.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
@@ -17,6 +16,7 @@ use watchlearn_nn::Runtime;
 use watchlearn_nn::efficientnet::load_torchvision_weights;
 
 use crate::progress::Progress;
+use crate::run_folder::{KEYPOINT_RUN, KeepRow, RunFolder, first_rows};
 
 /// What a run directory records about itself, so `--resume` continues the same run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -33,7 +33,6 @@ struct RunState {
 
 const CHECKPOINT: &str = "checkpoint.safetensors";
 const OPTIMIZER: &str = "optimizer.safetensors";
-const STATE: &str = "state.json";
 const METRICS: &str = "metrics.csv";
 
 /// Labelled images of a path: a COCO keypoint `.json` file, a folder with `labels.jsonl` (from
@@ -227,16 +226,8 @@ fn load_initial_model(
     run: &Path,
     model: &watchlearn_keypoints::KeypointModelConfig,
 ) -> anyhow::Result<()> {
-    let state_path = run.join(STATE);
-    let text = std::fs::read_to_string(&state_path).with_context(|| {
-        format!(
-            "initial model {}: cannot read {} (expected a `keypoints train` run folder)",
-            run.display(),
-            state_path.display()
-        )
-    })?;
-    let state: RunState = serde_json::from_str(&text)
-        .with_context(|| format!("{}: not a keypoint run state", state_path.display()))?;
+    let state: RunState = RunFolder::read(run, &KEYPOINT_RUN)
+        .with_context(|| format!("initial model {}", run.display()))?;
     if &state.model != model {
         bail!(
             "initial model {}: trained with another model config ({:?} backbone) than the one \
@@ -261,49 +252,34 @@ pub fn train_command(
     progress: &dyn Progress,
 ) -> anyhow::Result<String> {
     let out = &request.out;
-    let state_path = out.join(STATE);
-    let mut state = if request.resume {
-        let text = std::fs::read_to_string(&state_path).with_context(|| {
-            format!(
-                "cannot resume: cannot read {} (no run there)",
-                state_path.display()
-            )
-        })?;
-        let state: RunState = serde_json::from_str(&text)
-            .with_context(|| format!("{}: not a keypoint run state", state_path.display()))?;
-        if state.data != request.data {
-            tracing::warn!(
-                "resuming on the run's own data ({} folders), not the data given now",
-                state.data.len()
-            );
-        }
-        if state.model != config.model {
-            tracing::info!(
-                "resuming with the run's own model config ({:?} backbone)",
-                state.model.backbone
-            );
-        }
-        state
-    } else {
-        if out.join(CHECKPOINT).exists() {
-            return Err(crate::io::OccupiedRunFolder {
-                dir: out.to_path_buf(),
-                holds: "a trained model",
+    let (folder, resumed) = RunFolder::open::<RunState>(out, &KEYPOINT_RUN, request.resume)?;
+    let mut state = match resumed {
+        Some(state) => {
+            if state.data != request.data {
+                tracing::warn!(
+                    "resuming on the run's own data ({} folders), not the data given now",
+                    state.data.len()
+                );
             }
-            .into());
+            if state.model != config.model {
+                tracing::info!(
+                    "resuming with the run's own model config ({:?} backbone)",
+                    state.model.backbone
+                );
+            }
+            state
         }
-        RunState {
+        None => RunState {
             model: config.model.clone(),
             train: config.train.clone(),
             image_size: [0, 0],
             epochs_done: 0,
             data: request.data.clone(),
             refine: None,
-        }
+        },
     };
     // The epoch count may be raised on resume; everything else comes from the run.
     state.train.epochs = config.train.epochs;
-    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let (mut data, mut groups) = load_sets(&state.data, state.model.keypoints)?;
     if let Some(refine) = &request.refine {
         refine.validate()?;
@@ -370,11 +346,13 @@ pub fn train_command(
     } else if let Some(w) = &request.init_weights {
         load_torchvision_weights(&mut vs, w)?;
     }
-    let metrics_path = out.join(METRICS);
-    if !request.resume || !metrics_path.exists() {
-        std::fs::write(&metrics_path, format!("{}\n", EpochMetrics::CSV_HEADER))
-            .with_context(|| format!("cannot write {}", metrics_path.display()))?;
-    }
+    let metrics = folder.log(
+        METRICS,
+        EpochMetrics::CSV_HEADER,
+        request
+            .resume
+            .then_some(&first_rows(state.epochs_done) as KeepRow),
+    )?;
     let remaining = state.train.epochs.saturating_sub(state.epochs_done);
     let bar = progress.bar(remaining as u64, "epochs");
     let first = state.epochs_done;
@@ -388,32 +366,14 @@ pub fn train_command(
         &train_config,
         first,
         |m, optimizer| -> anyhow::Result<()> {
-            // Both written to temporary files first and renamed together, so that a killed run
-            // leaves weights and moments of the same epoch (state.json, renamed last, says which).
-            let (weights, moments) = (out.join(CHECKPOINT), out.join(OPTIMIZER));
-            let (weights_temp, moments_temp) = (
-                out.join(format!(".partial-{CHECKPOINT}")),
-                out.join(format!(".partial-{OPTIMIZER}")),
-            );
-            vs.save(&weights_temp)
-                .with_context(|| format!("cannot write {}", weights_temp.display()))?;
-            optimizer
-                .save(&moments_temp)
-                .with_context(|| format!("cannot write {}", moments_temp.display()))?;
-            for (temp, path) in [(&weights_temp, &weights), (&moments_temp, &moments)] {
-                std::fs::rename(temp, path)
-                    .with_context(|| format!("cannot write {}", path.display()))?;
-            }
-            let mut csv = std::fs::OpenOptions::new()
-                .append(true)
-                .open(&metrics_path)
-                .with_context(|| format!("cannot write {}", metrics_path.display()))?;
-            writeln!(csv, "{}", m.csv_row())?;
-            drop(csv);
-            plot_curves(&metrics_path, &out.join("curves.png"))?;
+            folder.save_files(&[
+                (CHECKPOINT, &|p: &Path| Ok(vs.save(p)?)),
+                (OPTIMIZER, &|p: &Path| Ok(optimizer.save(p)?)),
+            ])?;
+            metrics.append(&m.csv_row())?;
+            plot_curves(metrics.path(), &out.join("curves.png"))?;
             state.epochs_done = m.epoch;
-            let text = serde_json::to_string_pretty(&state)?;
-            crate::io::write_atomically(&state_path, |p| Ok(std::fs::write(p, &text)?))?;
+            folder.save_record(&state)?;
             tracing::info!(
                 "epoch {}: test PCK {:.3}, coordinate RMSE {:.2} px (train {:.3}, {:.2} px), {:.1} s",
                 m.epoch,
@@ -429,7 +389,7 @@ pub fn train_command(
         },
     )?;
     bar.finish();
-    plot_curves(&metrics_path, &out.join("curves.png"))?;
+    plot_curves(metrics.path(), &out.join("curves.png"))?;
     let Some(last) = history.last() else {
         return Ok(format!(
             "{}: already trained for {} epochs",
@@ -536,7 +496,7 @@ pub fn load_refine_model(run: &Path, device: tch::Device) -> anyhow::Result<Refi
     let Some(spec) = spec else {
         bail!(
             "{}: a coarse keypoint model, not a refine model (train one with `keypoints train --refine`)",
-            run.join(STATE).display()
+            run.join(KEYPOINT_RUN.record).display()
         );
     };
     Ok(RefineModel {
@@ -558,15 +518,7 @@ fn load_run(
     run: &Path,
     device: tch::Device,
 ) -> anyhow::Result<(nn::VarStore, KeypointModel, Option<RefineSpec>)> {
-    let state_path = run.join(STATE);
-    let text = std::fs::read_to_string(&state_path).with_context(|| {
-        format!(
-            "cannot read {} (is it a `keypoints train` run?)",
-            state_path.display()
-        )
-    })?;
-    let state: RunState = serde_json::from_str(&text)
-        .with_context(|| format!("{}: not a keypoint run state", state_path.display()))?;
+    let state: RunState = RunFolder::read(run, &KEYPOINT_RUN)?;
     let mut vs = nn::VarStore::new(device);
     let refine = state.refine;
     let model = KeypointModel::new(&vs.root(), state.model);

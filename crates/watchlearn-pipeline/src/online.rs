@@ -9,7 +9,6 @@
 //! the one that did best in evaluation episodes, logged in `evaluations.csv`) and `state/`
 //! (everything to resume, replaced atomically at episode ends every `checkpoint_every` steps).
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -33,10 +32,10 @@ use watchlearn_sim::task::TaskKind;
 
 use super::policy::{ActionStream, ImageStream, episode_actions, episode_dirs, frame_path};
 use crate::images::load_image_rgb;
-use crate::io::{replace_dir, write_atomically, write_json};
+use crate::io::write_atomically;
 use crate::progress::Progress;
+use crate::run_folder::{KeepRow, ONLINE_RUN, RunFolder, first_rows};
 
-pub(crate) const ONLINE_JSON: &str = "online.json";
 const EPISODES_CSV: &str = "episodes.csv";
 const QUERIES_CSV: &str = "queries.csv";
 const EVALUATIONS_CSV: &str = "evaluations.csv";
@@ -46,6 +45,8 @@ const EVALUATIONS_CSV: &str = "evaluations.csv";
 const EVALUATION_SEED: u64 = watchlearn_eval::SeedBlock::Validation.start();
 const BEST: &str = "best";
 const STATE: &str = "state";
+/// The last file `Sac::save` writes: a saved agent folder has it.
+const AGENT_SAVED: &str = "updates.safetensors";
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -289,12 +290,8 @@ pub fn train_command(
     progress: &dyn Progress,
 ) -> anyhow::Result<String> {
     let out = &request.out;
-    let run_path = out.join(ONLINE_JSON);
-    let mut run: OnlineRun = if request.resume {
-        let text = std::fs::read_to_string(&run_path)
-            .with_context(|| format!("cannot resume: cannot read {}", run_path.display()))?;
-        let mut r: OnlineRun = serde_json::from_str(&text)
-            .with_context(|| format!("{}: not an online run", run_path.display()))?;
+    let (folder, resumed) = RunFolder::open::<OnlineRun>(out, &ONLINE_RUN, request.resume)?;
+    let mut run: OnlineRun = if let Some(mut r) = resumed {
         if r.method != request.method {
             bail!(
                 "{}: a {} run, not {}",
@@ -306,13 +303,6 @@ pub fn train_command(
         r.online.steps = online.steps;
         r
     } else {
-        if run_path.exists() {
-            return Err(crate::io::OccupiedRunFolder {
-                dir: out.to_path_buf(),
-                holds: "a run",
-            }
-            .into());
-        }
         let task = match (request.method, request.task) {
             (Method::Raq, None) => {
                 bail!("RAQ needs the task (it has no demonstrations to take it from)")
@@ -452,28 +442,28 @@ pub fn train_command(
             bail!("[online] eval_offset_cm = {offset}: must be in [0, 10] cm");
         }
     }
-    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    let episodes_csv = out.join(EPISODES_CSV);
-    if request.resume && run.progress.steps > 0 {
-        let state = out.join(STATE);
+    let resumed = request.resume && run.progress.steps > 0;
+    let episodes_csv = folder.log(
+        EPISODES_CSV,
+        "episode,steps,length,success,recent_success_rate,critic_loss,alpha",
+        // Episodes after the checkpoint are run again.
+        resumed.then_some(&first_rows(run.progress.episodes) as KeepRow),
+    )?;
+    if resumed {
+        let state = folder
+            .saved_dir(STATE, AGENT_SAVED)
+            .with_context(|| format!("cannot resume: {} has no {STATE}/", out.display()))?;
         agent
             .load(&state)
             .and_then(|()| scheme.load(&state))
             .with_context(|| format!("cannot resume from {}", state.display()))?;
-        // Episodes after the checkpoint are run again.
-        truncate_csv(&episodes_csv, run.progress.episodes)?;
         tracing::info!(
             "resumed at step {}, episode {}",
             run.progress.steps,
             run.progress.episodes
         );
     } else {
-        std::fs::write(
-            &episodes_csv,
-            "episode,steps,length,success,recent_success_rate,critic_loss,alpha\n",
-        )
-        .with_context(|| format!("cannot write {}", episodes_csv.display()))?;
-        write_json(&run_path, &run)?;
+        folder.save_record(&run)?;
     }
     let bar = progress.bar(run.online.steps, "steps");
     bar.set_position(run.progress.steps);
@@ -481,18 +471,21 @@ pub fn train_command(
     let wall_before = run.wall_s;
     let mut last_checkpoint = run.progress.steps;
     let every = request.checkpoint_every.max(1);
-    let evaluations_csv = out.join(EVALUATIONS_CSV);
-    if run.online.eval_every > 0 {
-        if request.resume && run.progress.steps > 0 {
-            truncate_evaluations(&evaluations_csv, run.progress.evaluated_at)?;
-        } else {
-            std::fs::write(
-                &evaluations_csv,
-                "steps,episodes,successes,trials,success_rate\n",
+    let evaluated_until = run.progress.evaluated_at;
+    let evaluations_csv = (run.online.eval_every > 0)
+        .then(|| {
+            // Evaluations up to the checkpoint's last one.
+            let before_checkpoint = |_: usize, line: &str| {
+                let steps = line.split(',').next().and_then(|s| s.parse::<u64>().ok());
+                matches!((steps, evaluated_until), (Some(s), Some(u)) if s <= u)
+            };
+            folder.log(
+                EVALUATIONS_CSV,
+                "steps,episodes,successes,trials,success_rate",
+                resumed.then_some(&before_checkpoint as KeepRow),
             )
-            .with_context(|| format!("cannot write {}", evaluations_csv.display()))?;
-        }
-    }
+        })
+        .transpose()?;
     let mut evaluation_config = env_config.clone();
     evaluation_config.tasks = evaluation_config
         .tasks
@@ -502,6 +495,7 @@ pub fn train_command(
         .for_run(run.seed, run.task, 0)?
         .start;
     let (online, start) = (run.online.clone(), run.progress.clone());
+    let reporter = progress;
     // Both hooks record into the run, one at a time.
     let shared = std::cell::RefCell::new(run);
     let progress = train_online(
@@ -527,19 +521,19 @@ pub fn train_command(
                 || {},
             )?;
             let (successes, rate) = (cells[0].successes, cells[0].success_rate);
-            append_line(
-                &evaluations_csv,
-                &format!(
+            evaluations_csv
+                .as_ref()
+                .context("evaluation episodes without [online] eval_every")?
+                .append(&format!(
                     "{},{},{successes},{episodes},{rate:.3}",
                     progress.steps, progress.episodes
-                ),
-            )?;
+                ))?;
             let better = run
                 .best
                 .as_ref()
                 .is_none_or(|b| b.evaluation_success_rate.is_none_or(|e| rate > e));
             if better {
-                replace_dir(&out.join(BEST), |dir| Ok(agent.save(dir)?))?;
+                folder.save_dir(BEST, |dir| Ok(agent.save(dir)?))?;
                 run.best = Some(Best {
                     recent_success_rate: progress.recent_success_rate(),
                     steps: progress.steps,
@@ -547,7 +541,7 @@ pub fn train_command(
                     evaluation_success_rate: Some(rate),
                 });
                 // The run's progress stays at its last checkpoint; only `best` moves.
-                write_json(&run_path, &*run)?;
+                folder.save_record(&*run)?;
             }
             tracing::info!(
                 "evaluation at step {}: {successes} / {episodes} episodes succeeded from ±{} cm{}",
@@ -561,19 +555,16 @@ pub fn train_command(
             let mut run = shared.borrow_mut();
             let r = end.record;
             let opt = |v: Option<f64>| v.map_or(String::new(), |x| format!("{x:.6}"));
-            append_line(
-                &episodes_csv,
-                &format!(
-                    "{},{},{},{},{:.3},{},{}",
-                    r.episode,
-                    r.steps,
-                    r.length,
-                    u8::from(r.success),
-                    r.recent_success_rate,
-                    opt(r.critic_loss),
-                    opt(r.alpha)
-                ),
-            )?;
+            episodes_csv.append(&format!(
+                "{},{},{},{},{:.3},{},{}",
+                r.episode,
+                r.steps,
+                r.length,
+                u8::from(r.success),
+                r.recent_success_rate,
+                opt(r.critic_loss),
+                opt(r.alpha)
+            ))?;
             let better = run
                 .best
                 .as_ref()
@@ -583,7 +574,7 @@ pub fn train_command(
                 && better
                 && end.progress.recent.len() == run.online.success_window
             {
-                replace_dir(&out.join(BEST), |dir| Ok(end.agent.save(dir)?))?;
+                folder.save_dir(BEST, |dir| Ok(end.agent.save(dir)?))?;
                 run.best = Some(Best {
                     recent_success_rate: r.recent_success_rate,
                     steps: r.steps,
@@ -593,15 +584,17 @@ pub fn train_command(
             }
             let finished = end.progress.reached_stop_rate_at.is_some()
                 || end.progress.steps >= run.online.steps;
-            if end.progress.steps - last_checkpoint >= every || finished {
-                replace_dir(&out.join(STATE), |dir| {
+            // Asked to stop: a checkpoint at this episode's end, then stop there.
+            let stop = reporter.stop_requested() && !finished;
+            if end.progress.steps - last_checkpoint >= every || finished || stop {
+                folder.save_dir(STATE, |dir| {
                     end.agent.save(dir)?;
                     Ok(end.scheme.save(dir)?)
                 })?;
                 last_checkpoint = end.progress.steps;
                 run.progress = end.progress.clone();
                 run.wall_s = wall_before + started.elapsed().as_secs_f64();
-                write_json(&run_path, &*run)?;
+                folder.save_record(&*run)?;
             }
             bar.set_position(r.steps);
             tracing::info!(
@@ -613,6 +606,9 @@ pub fn train_command(
                 end.progress.recent.len(),
                 100.0 * r.recent_success_rate
             );
+            if stop {
+                return Err(crate::progress::Stopped.into());
+            }
             anyhow::Ok(())
         },
     );
@@ -624,20 +620,20 @@ pub fn train_command(
     run.wall_s = wall_before + started.elapsed().as_secs_f64();
     if progress.steps >= run.online.steps || progress.reached_stop_rate_at.is_some() {
         if run.progress.episodes != progress.episodes {
-            replace_dir(&out.join(STATE), |dir| {
+            folder.save_dir(STATE, |dir| {
                 agent.save(dir)?;
                 Ok(scheme.save(dir)?)
             })?;
         }
         run.progress = progress.clone();
     }
-    write_json(&run_path, &run)?;
+    folder.save_record(&run)?;
     if run.method == Method::Raq {
         write_queries(&out.join(QUERIES_CSV), scheme.queries())?;
     }
     plot_curve(
-        &episodes_csv,
-        (run.online.eval_every > 0).then_some(evaluations_csv.as_path()),
+        episodes_csv.path(),
+        evaluations_csv.as_ref().map(|log| log.path()),
         &out.join("curve.png"),
         run.method.label(),
     )?;
@@ -679,34 +675,6 @@ fn write_queries(path: &Path, queries: &[Query]) -> anyhow::Result<()> {
         text += &format!("{},{:.4},{}\n", q.step, q.probability, u8::from(q.success));
     }
     write_atomically(path, |p| Ok(std::fs::write(p, &text)?))
-}
-
-fn append_line(path: &Path, line: &str) -> anyhow::Result<()> {
-    let mut file = std::fs::OpenOptions::new()
-        .append(true)
-        .open(path)
-        .with_context(|| format!("cannot write {}", path.display()))?;
-    writeln!(file, "{line}").with_context(|| format!("cannot write {}", path.display()))
-}
-
-/// Keeps the header and the rows of evaluations up to step `until` (none: only the header).
-fn truncate_evaluations(path: &Path, until: Option<u64>) -> anyhow::Result<()> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let mut kept: Vec<&str> = text.lines().take(1).collect();
-    kept.extend(text.lines().skip(1).filter(|line| {
-        let steps = line.split(',').next().and_then(|s| s.parse::<u64>().ok());
-        matches!((steps, until), (Some(s), Some(u)) if s <= u)
-    }));
-    write_atomically(path, |p| Ok(std::fs::write(p, kept.join("\n") + "\n")?))
-}
-
-/// Keeps the header and the first `episodes` rows.
-fn truncate_csv(path: &Path, episodes: usize) -> anyhow::Result<()> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let kept: Vec<&str> = text.lines().take(episodes + 1).collect();
-    write_atomically(path, |p| Ok(std::fs::write(p, kept.join("\n") + "\n")?))
 }
 
 /// Success of the last training episodes against steps, and of the evaluation episodes where
@@ -759,13 +727,15 @@ pub(crate) fn controller(
     let spec = FrameStack::spec(run.online.frame_stack, frame);
     let action_dim = run.task.action_dim() as i64;
     let mut agent = Sac::new(run.sac.clone(), spec, action_dim, runtime.device);
-    let best = dir.join(BEST);
-    agent.load_weights(&best).with_context(|| {
+    let best = crate::run_folder::saved_dir(dir, BEST, AGENT_SAVED).with_context(|| {
         format!(
-            "cannot load {} (no success window recorded yet?)",
-            best.display()
+            "{}: no agent kept yet ({BEST}/ is missing: no success window recorded yet?)",
+            dir.display()
         )
     })?;
+    agent
+        .load_weights(&best)
+        .with_context(|| format!("cannot load {}", best.display()))?;
     let steps = run.best.as_ref().map_or(0, |b| b.steps);
     let chosen_by = match run.best.as_ref().and_then(|b| b.evaluation_success_rate) {
         Some(_) => "kept by evaluation",
@@ -785,7 +755,7 @@ pub(crate) fn controller(
 
 /// Whether `dir` is an online run (rather than a BC run).
 pub(crate) fn is_online_run(dir: &Path) -> bool {
-    dir.join(ONLINE_JSON).is_file()
+    RunFolder::holds_run(dir, &ONLINE_RUN)
 }
 
 /// Steps an online run has trained for (its budget so far).
@@ -794,14 +764,10 @@ pub(crate) fn trained_steps(dir: &Path) -> anyhow::Result<(Method, u64)> {
     Ok((run.method, run.progress.steps))
 }
 
-/// An online run's `online.json` (its path, for messages, and its contents).
+/// An online run's record (its path, for messages, and its contents).
 fn read_run(dir: &Path) -> anyhow::Result<(PathBuf, OnlineRun)> {
-    let path = dir.join(ONLINE_JSON);
-    let text = std::fs::read_to_string(&path)
-        .with_context(|| format!("cannot read {}", path.display()))?;
-    let run: OnlineRun = serde_json::from_str(&text)
-        .with_context(|| format!("{}: not an online run", path.display()))?;
-    Ok((path, run))
+    let run = RunFolder::read(dir, &ONLINE_RUN)?;
+    Ok((dir.join(ONLINE_RUN.record), run))
 }
 
 /// `watchlearn compare`: the paper's Table 5 — online runs evaluated on the same seeds (each
@@ -822,8 +788,9 @@ pub fn compare_command(
         };
         if !is_online_run(dir) {
             bail!(
-                "{}: no {ONLINE_JSON} (expected a `sqil train` or `raq train` run)",
-                dir.display()
+                "{}: no {} (expected a `sqil train` or `raq train` run)",
+                dir.display(),
+                ONLINE_RUN.record
             );
         }
         let (method, steps) = trained_steps(dir)?;

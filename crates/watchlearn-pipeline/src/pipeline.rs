@@ -21,6 +21,7 @@ use super::policy::{ActionStream, EvalRequest, ImageStream, PolicySpec};
 use crate::config::Config;
 use crate::io::fresh_dir;
 use crate::progress::Progress;
+use crate::run_folder::{BC_RUN, KEYPOINT_RUN, ONLINE_RUN, RunFolder, RunKind, TRANSLATION_RUN};
 use crate::run_stages as stage;
 use crate::stages::StageCache;
 
@@ -245,7 +246,7 @@ fn task_models(
 /// First seeds of the run's random streams, from the evaluation protocol's blocks
 /// (`docs/evaluation.md`, `watchlearn_eval::seeds`): every data set its own block, so that no
 /// two sets share scenes, and none near the test or validation trials.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct RunSeeds {
     pub demos: u64,
     pub keypoint_images: u64,
@@ -443,19 +444,25 @@ fn human_env(config: &Config, task: TaskKind, variety: bool) -> EnvConfig {
     env
 }
 
-/// Runs `body` on a fresh `dir` unless a resumable attempt left state behind (`state_file`
-/// in `dir`), in which case it continues it.
+/// Runs `body` on a fresh `dir` unless a resumable attempt left a run of `kind` behind, in
+/// which case it continues it.
 fn resumable(
     dir: &Path,
-    state_file: &str,
+    kind: &'static RunKind,
     resume: bool,
     body: impl FnOnce(bool) -> anyhow::Result<()>,
 ) -> anyhow::Result<()> {
-    let continue_it = resume && dir.join(state_file).is_file();
+    body(continue_or_empty(dir, kind, resume)?)
+}
+
+/// Whether the stage continues the run of `kind` in `dir` (when resuming and one is there);
+/// if not, `dir` is emptied for a fresh one.
+fn continue_or_empty(dir: &Path, kind: &'static RunKind, resume: bool) -> anyhow::Result<bool> {
+    let continue_it = resume && RunFolder::holds_run(dir, kind);
     if !continue_it {
         fresh_dir(dir)?;
     }
-    body(continue_it)
+    Ok(continue_it)
 }
 
 /// What every stage of a task runs with.
@@ -613,7 +620,7 @@ fn run_task(
                 .transpose()?,
         },
         |resume| {
-            resumable(&kp_dir, "state.json", resume, |resume| {
+            resumable(&kp_dir, &KEYPOINT_RUN, resume, |resume| {
                 let mut data = vec![kp_data.join("images")];
                 if run.keypoint_episodes > 0 {
                     data.push(kp_data.join("episodes"));
@@ -669,7 +676,7 @@ fn run_task(
                 seed: runtime.seed,
             },
             |resume| {
-                resumable(&refine_dir, "state.json", resume, |resume| {
+                resumable(&refine_dir, &KEYPOINT_RUN, resume, |resume| {
                     let keypoints = watchlearn_keypoints::KeypointsConfig {
                         train: refine.train.clone(),
                         ..config.keypoints.clone()
@@ -800,7 +807,7 @@ fn run_task(
                 .transpose()?,
         },
         |resume| {
-            resumable(&tr_dir, "run.json", resume, |resume| {
+            resumable(&tr_dir, &TRANSLATION_RUN, resume, |resume| {
                 said(super::translate::train_command(
                     &config.translate,
                     &super::translate::TrainRequest {
@@ -871,10 +878,7 @@ fn run_task(
         for &(i, resume) in pending {
             let seed = run.bc_seeds[i];
             let out = dirs.join(&bc_dir_name(seed));
-            let resume = resume && out.join("policy.json").is_file();
-            if !resume {
-                fresh_dir(&out)?;
-            }
+            let resume = continue_or_empty(&out, &BC_RUN, resume)?;
             jobs.push(super::side_by_side::SeedJob {
                 seed,
                 request: super::policy::BcRequest {
@@ -927,7 +931,7 @@ fn run_task(
     let mut online = config.online.clone();
     online.steps = run.sqil_steps;
     let online_train = |method: Method, dir: &Path, resume: bool| {
-        resumable(dir, super::online::ONLINE_JSON, resume, |resume| {
+        resumable(dir, &ONLINE_RUN, resume, |resume| {
             said(super::online::train_command(
                 &robot_env,
                 &config.sac,

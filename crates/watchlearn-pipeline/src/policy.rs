@@ -2,7 +2,6 @@
 //! frames or translated ones; true or keypoint-tracked actions), and success rates in the
 //! simulator per start offset.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
@@ -21,8 +20,8 @@ use watchlearn_sim::task::TaskKind;
 use crate::images::{load_image_rgb, rgb_tensor};
 use crate::io::write_json;
 use crate::progress::Progress;
+use crate::run_folder::{BC_RUN, RunFolder, first_rows};
 
-const POLICY_JSON: &str = "policy.json";
 const WEIGHTS: &str = "policy.safetensors";
 const OPTIMIZER: &str = "optimizer.safetensors";
 const LOSSES: &str = "losses.csv";
@@ -249,24 +248,7 @@ pub fn bc_train_command(
         bail!("[bc] action_range_fraction = {fraction}: must be in (0, 1]");
     }
     let out = &request.out;
-    let run_path = out.join(POLICY_JSON);
-    let mut run: Option<PolicyRun> = if request.resume {
-        let text = std::fs::read_to_string(&run_path)
-            .with_context(|| format!("cannot resume: cannot read {}", run_path.display()))?;
-        Some(
-            serde_json::from_str(&text)
-                .with_context(|| format!("{}: not a BC run", run_path.display()))?,
-        )
-    } else {
-        if run_path.exists() {
-            return Err(crate::io::OccupiedRunFolder {
-                dir: out.to_path_buf(),
-                holds: "a policy",
-            }
-            .into());
-        }
-        None
-    };
+    let (folder, mut run) = RunFolder::open::<PolicyRun>(out, &BC_RUN, request.resume)?;
     let (demos, images, actions, action_camera) = match &run {
         Some(r) => (
             r.demos.clone(),
@@ -336,7 +318,7 @@ pub fn bc_train_command(
     if state.config.odometry != state.odometry.is_some() {
         bail!(
             "{}: [bc] odometry = {} but the run has {} odometry scaling",
-            run_path.display(),
+            folder.record_path().display(),
             state.config.odometry,
             if state.odometry.is_some() { "an" } else { "no" }
         );
@@ -353,7 +335,6 @@ pub fn bc_train_command(
     {
         init_encoders_from_keypoints(&vs, run, &state.config)?;
     }
-    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let mut adam = Adam::new(&vs, state.config.learning_rate);
     if request.resume && state.epochs_done > 0 {
         vs.load(out.join(WEIGHTS))
@@ -361,11 +342,7 @@ pub fn bc_train_command(
         adam.load(&out.join(OPTIMIZER))
             .with_context(|| format!("cannot load {}", out.join(OPTIMIZER).display()))?;
     }
-    let losses_path = out.join(LOSSES);
-    if state.epochs_done == 0 {
-        std::fs::write(&losses_path, "epoch,loss\n")
-            .with_context(|| format!("cannot write {}", losses_path.display()))?;
-    }
+    let losses = folder.log(LOSSES, "epoch,loss", Some(&first_rows(state.epochs_done)))?;
     tracing::info!(
         "{} samples from {} episodes ({} image stream(s)), {} views of {}×{}, {} actions, device {}",
         data.len(),
@@ -380,25 +357,13 @@ pub fn bc_train_command(
     let first = state.epochs_done;
     let bar = progress.bar(state.config.epochs.saturating_sub(first) as u64, "epochs");
     let history = train(&policy, &mut adam, &data, first, |epoch, loss, adam| {
-        let (weights_temp, moments_temp) = (
-            out.join(format!(".partial-{WEIGHTS}")),
-            out.join(format!(".partial-{OPTIMIZER}")),
-        );
-        vs.save(&weights_temp)
-            .with_context(|| format!("cannot write {}", weights_temp.display()))?;
-        adam.save(&moments_temp)
-            .with_context(|| format!("cannot write {}", moments_temp.display()))?;
-        for (temp, name) in [(&weights_temp, WEIGHTS), (&moments_temp, OPTIMIZER)] {
-            std::fs::rename(temp, out.join(name))
-                .with_context(|| format!("cannot write {}", out.join(name).display()))?;
-        }
-        let mut csv = std::fs::OpenOptions::new()
-            .append(true)
-            .open(&losses_path)
-            .with_context(|| format!("cannot write {}", losses_path.display()))?;
-        writeln!(csv, "{epoch},{loss:.6}")?;
+        folder.save_files(&[
+            (WEIGHTS, &|p: &Path| Ok(vs.save(p)?)),
+            (OPTIMIZER, &|p: &Path| Ok(adam.save(p)?)),
+        ])?;
+        losses.append(&format!("{epoch},{loss:.6}"))?;
         state.epochs_done = epoch;
-        write_json(&run_path, &state)?;
+        folder.save_record(&state)?;
         tracing::info!("epoch {epoch}: loss {loss:.5}");
         bar.inc(1);
         crate::progress::stop_point(progress)?;
@@ -440,6 +405,11 @@ fn init_encoders_from_keypoints(
     Ok(())
 }
 
+/// The frames a BC run learnt from.
+pub(crate) fn trained_on_images(dir: &Path) -> anyhow::Result<ImageStream> {
+    Ok(RunFolder::read::<PolicyRun>(dir, &BC_RUN)?.images)
+}
+
 /// `watchlearn bc adapt RUN --images DIR`: AdaBN (Li et al., "Revisiting batch normalization
 /// for practical domain adaptation", 2017). A policy trained on CycleGAN's translations acts on
 /// the robot's own images, whose statistics differ (the translations are noisier and blurrier);
@@ -447,15 +417,7 @@ fn init_encoders_from_keypoints(
 /// needed, the translator's robot training set will do — moves the features back to where the
 /// trained layers expect them. Weights other than the running statistics are unchanged.
 pub fn adapt_command(dir: &Path, images: &Path, runtime: &Runtime) -> anyhow::Result<String> {
-    let run_path = dir.join(POLICY_JSON);
-    let text = std::fs::read_to_string(&run_path).with_context(|| {
-        format!(
-            "cannot read {} (expected a `bc train` run)",
-            run_path.display()
-        )
-    })?;
-    let mut run: PolicyRun = serde_json::from_str(&text)
-        .with_context(|| format!("{}: not a BC run", run_path.display()))?;
+    let (folder, mut run) = RunFolder::existing::<PolicyRun>(dir, &BC_RUN)?;
     tch::manual_seed(runtime.seed as i64);
     let mut vs = nn::VarStore::new(runtime.device);
     let dim = run.normaliser.dim() as i64;
@@ -512,13 +474,9 @@ pub fn adapt_command(dir: &Path, images: &Path, runtime: &Runtime) -> anyhow::Re
         &data,
         watchlearn_policy::bc::recalibration_passes(n, run.config.batch_size),
     );
-    let temp = dir.join(format!(".partial-{WEIGHTS}"));
-    vs.save(&temp)
-        .with_context(|| format!("cannot write {}", temp.display()))?;
-    std::fs::rename(&temp, dir.join(WEIGHTS))
-        .with_context(|| format!("cannot write {}", dir.join(WEIGHTS).display()))?;
+    folder.save_files(&[(WEIGHTS, &|p: &Path| Ok(vs.save(p)?))])?;
     run.adapted_to = Some(images.to_path_buf());
-    write_json(&run_path, &run)?;
+    folder.save_record(&run)?;
     Ok(format!(
         "re-estimated batch-norm statistics of {} on {n} images per camera from {}",
         dir.display(),
@@ -677,15 +635,14 @@ fn bc_controller(
     runtime: &Runtime,
 ) -> anyhow::Result<(Box<dyn Controller>, Option<TrainedOn>)> {
     let blind = matches!(spec, PolicySpec::Blind(_));
-    let path = dir.join(POLICY_JSON);
-    let text = std::fs::read_to_string(&path).with_context(|| {
-        format!(
-            "policy {spec}: cannot read {} (expected oracle, blind:RUN, a `bc train` run, a `sqil train`/`raq train` run or sampled:RUN)",
-            path.display()
-        )
-    })?;
-    let run: PolicyRun =
-        serde_json::from_str(&text).with_context(|| format!("{}: not a BC run", path.display()))?;
+    if !RunFolder::holds_run(dir, &BC_RUN) {
+        bail!(
+            "policy {spec}: {} holds no {} (expected oracle, blind:RUN, a `bc train` run, a `sqil train`/`raq train` run or sampled:RUN)",
+            dir.display(),
+            BC_RUN.record
+        );
+    }
+    let run: PolicyRun = RunFolder::read(dir, &BC_RUN)?;
     let shape = Some((run.task, run.image_size));
     if blind {
         let loaded_actions: Vec<Vec<Vec<f64>>> = episode_dirs(&run.demos)?
@@ -709,7 +666,10 @@ fn bc_controller(
         .iter()
         .map(|c| {
             env_cameras.iter().position(|e| e == c).with_context(|| {
-                format!("{}: camera {c} is not a simulator camera", path.display())
+                format!(
+                    "{}: camera {c} is not a simulator camera",
+                    dir.join(BC_RUN.record).display()
+                )
             })
         })
         .collect::<anyhow::Result<_>>()?;

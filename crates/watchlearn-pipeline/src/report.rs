@@ -2,6 +2,7 @@
 //! self-contained: figures embedded as data URIs) and `summary.json` (every number). It only
 //! reads what the stages wrote; nothing here trains or evaluates.
 
+use std::collections::BTreeMap;
 use std::fmt::Write;
 use std::path::{Path, PathBuf};
 
@@ -13,7 +14,10 @@ use watchlearn_sim::task::TaskKind;
 
 use super::pipeline::TaskOutputs;
 use super::stages::StageSummary;
+use crate::policy::ImageStream;
+use crate::summary::{Machine, Summary, TaskSummary, Versions};
 use crate::tracking::TrackingReport;
+use crate::translate::Selection;
 
 /// Everything the report is made from.
 #[derive(Debug)]
@@ -52,20 +56,6 @@ fn paper_table5(task: TaskKind) -> (f64, f64) {
         TaskKind::Place => (100.0, 70.0),
         TaskKind::Pour => (100.0, 0.0),
     }
-}
-
-/// A JSON file as a value; the error names the file.
-pub(crate) fn read_value(path: &Path) -> anyhow::Result<serde_json::Value> {
-    crate::io::read_json(path)
-}
-
-/// The first `n` numbers of a JSON array, two decimals, joined by `separator` (NaN where a
-/// value is missing): how reports print a vector such as x / y / z.
-pub fn numbers(v: &serde_json::Value, n: usize, separator: &str) -> String {
-    (0..n)
-        .map(|i| format!("{:.2}", v[i].as_f64().unwrap_or(f64::NAN)))
-        .collect::<Vec<_>>()
-        .join(separator)
 }
 
 /// The paper's Table 1: mean total wrist motion recovered from 20 demonstrations, cm.
@@ -111,32 +101,6 @@ fn cell_text(c: &CellResult) -> String {
     )
 }
 
-fn machine() -> serde_json::Value {
-    let cpu = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|t| {
-            t.lines()
-                .find(|l| l.starts_with("model name"))
-                .and_then(|l| l.split(':').nth(1))
-                .map(|s| s.trim().to_string())
-        })
-        .unwrap_or_else(|| "unknown".into());
-    let memory_gib = std::fs::read_to_string("/proc/meminfo").ok().and_then(|t| {
-        t.lines()
-            .find(|l| l.starts_with("MemTotal:"))
-            .and_then(|l| l.split_whitespace().nth(1))
-            .and_then(|kb| kb.parse::<f64>().ok())
-            .map(|kb| (kb / 1024.0 / 1024.0 * 10.0).round() / 10.0)
-    });
-    serde_json::json!({
-        "cpu": cpu,
-        "cores": std::thread::available_parallelism().map_or(0, |n| n.get()),
-        "memory_gib": memory_gib,
-        "os": std::env::consts::OS,
-        "arch": std::env::consts::ARCH,
-    })
-}
-
 impl Report {
     fn rel(&self, path: &Path) -> String {
         path.strip_prefix(&self.out)
@@ -148,12 +112,12 @@ impl Report {
     /// Writes the three files; returns the text to print (the tables and where they are).
     pub fn write(&self) -> anyhow::Result<String> {
         let libtorch = LibtorchInfo::collect();
-        let machine = machine();
+        let machine = Machine::this();
         let mut blocks = vec![
             Block::Heading(1, "watchlearn run".into()),
             Block::Text(format!(
                 "Tasks: {}. {}, seed {}, device {}, {} threads; watchlearn {}, libtorch {}; \
-                 machine: {} ({} cores, {} GiB). Wall time of this invocation: {:.0} s.",
+                 machine: {}. Wall time of this invocation: {:.0} s.",
                 self.tasks
                     .iter()
                     .map(|t| t.task.name())
@@ -165,18 +129,16 @@ impl Report {
                 self.threads,
                 env!("CARGO_PKG_VERSION"),
                 libtorch.version,
-                machine["cpu"].as_str().unwrap_or("?"),
-                machine["cores"],
-                machine["memory_gib"],
+                machine.describe(),
                 self.wall_s
             )),
         ];
-        let mut tasks_json = serde_json::Map::new();
+        let mut tasks = BTreeMap::new();
         let mut printed = String::new();
         for t in &self.tasks {
-            let (task_blocks, json, text) = self.task_section(t)?;
+            let (task_blocks, task_summary, text) = self.task_section(t)?;
             blocks.extend(task_blocks);
-            tasks_json.insert(t.task.name().into(), json);
+            tasks.insert(t.task.name().into(), task_summary);
             printed += &text;
         }
         blocks.push(Block::Heading(2, "Stages".into()));
@@ -213,20 +175,23 @@ impl Report {
         blocks.push(Block::Heading(2, "Config".into()));
         blocks.push(Block::Code(self.config_text.clone()));
 
-        let summary = serde_json::json!({
-            "profile": self.profile,
-            "seed": self.runtime.seed,
-            "device": self.runtime.device_label(),
-            "threads": self.threads,
-            "versions": {"watchlearn": env!("CARGO_PKG_VERSION"), "libtorch": libtorch.version},
-            "machine": machine,
-            "wall_s": self.wall_s,
-            "stages": self.stages,
-            "tasks": tasks_json,
-        });
+        let summary = Summary {
+            profile: self.profile.clone(),
+            seed: self.runtime.seed,
+            device: self.runtime.device_label(),
+            threads: self.threads,
+            versions: Versions {
+                watchlearn: env!("CARGO_PKG_VERSION").into(),
+                libtorch: libtorch.version.clone(),
+            },
+            machine,
+            wall_s: self.wall_s,
+            stages: self.stages.clone(),
+            tasks,
+        };
         let md = self.markdown(&blocks);
         let html = self.html(&blocks)?;
-        let json = serde_json::to_string_pretty(&summary)?;
+        let json = summary.to_json()?;
         for (name, text) in [
             ("summary.json", &json),
             ("report.md", &md),
@@ -245,23 +210,16 @@ impl Report {
         ))
     }
 
-    /// One task's blocks, its summary JSON and the text printed at the end.
-    fn task_section(
-        &self,
-        t: &TaskOutputs,
-    ) -> anyhow::Result<(Vec<Block>, serde_json::Value, String)> {
+    /// One task's blocks, its summary and the text printed at the end.
+    fn task_section(&self, t: &TaskOutputs) -> anyhow::Result<(Vec<Block>, TaskSummary, String)> {
         let task = t.task;
         let dir = &t.dir;
         let mut blocks = vec![Block::Heading(2, format!("Task: {}", task.name()))];
-        let mut json = serde_json::Map::new();
         let mut printed = String::new();
         // BC may also learn from the recorded frames (`[run] bc_images`); its run says which.
         let kept_bc = dir.join(super::pipeline::bc_dir_name(t.bc_choice.best_seed));
-        let bc_images = read_value(&kept_bc.join("policy.json"))?["images"]
-            .as_str()
-            .unwrap_or("translated")
-            .to_string();
-        let images = if bc_images == "translated+rgb" {
+        let bc_images = crate::policy::trained_on_images(&kept_bc)?;
+        let images = if bc_images == ImageStream::TranslatedAndRgb {
             "CycleGAN-translated images (BC: each frame also as recorded)"
         } else {
             "CycleGAN-translated images"
@@ -271,7 +229,6 @@ impl Report {
              keypoint-tracked actions, and are evaluated on the simulated robot.",
             t.demos
         )));
-        json.insert("bc_images".into(), bc_images.into());
 
         // Keypoints (and the paper's Table 1).
         let kp = dir.join("keypoints");
@@ -372,10 +329,12 @@ impl Report {
                 ),
             ));
         }
-        json.insert("keypoints".into(), tracking.to_value());
         let table1_path = kp.join("eval-table1.json");
-        if table1_path.is_file() {
-            let table1: TrackingReport = crate::io::read_json(&table1_path)?;
+        let table1: Option<TrackingReport> = table1_path
+            .is_file()
+            .then(|| crate::io::read_json(&table1_path))
+            .transpose()?;
+        if let Some(table1) = &table1 {
             let m = &table1.total_motion_cm;
             let mut rows = vector_rows(
                 &[
@@ -400,7 +359,6 @@ impl Report {
                 ["", "x", "y", "z"].map(String::from).to_vec(),
                 rows,
             ));
-            json.insert("table1".into(), table1.to_value());
         }
         blocks.push(Block::Figure(
             self.rel(&kp.join("curves.png")),
@@ -418,25 +376,25 @@ impl Report {
 
         // Translation.
         let tr = dir.join("translate");
-        let selection = read_value(&tr.join("selection.json"))?;
+        let selection: Selection = crate::io::read_json(&tr.join("selection.json"))?;
         blocks.push(Block::Heading(3, "Image translation (CycleGAN)".into()));
         blocks.push(Block::Text(format!(
             "Selected epoch {}: {}. Scores on paired validation images (the same states \
              rendered with the robot):",
-            selection["selected_epoch"],
-            selection["reason"].as_str().unwrap_or("")
+            selection.selected_epoch, selection.reason
         )));
         let mut rows = Vec::new();
-        for s in selection["scores"].as_array().into_iter().flatten() {
-            let f = |k: &str, unit: &str| {
-                s[k].as_f64()
+        for s in &selection.scores {
+            // A NaN score is `null` in the file: shown as missing, as before it was typed.
+            let f = |v: Option<f64>, unit: &str| {
+                v.filter(|v| !v.is_nan())
                     .map_or("–".into(), |v| format!("{v:.3}{unit}"))
             };
             rows.push(vec![
-                s["epoch"].to_string(),
-                f("variation_ratio", ""),
-                f("psnr_db", " dB"),
-                f("ssim", ""),
+                s.epoch.to_string(),
+                f(Some(s.variation_ratio), ""),
+                f(s.psnr_db, " dB"),
+                f(s.ssim, ""),
             ]);
         }
         blocks.push(Block::Table(
@@ -450,7 +408,6 @@ impl Report {
             .to_vec(),
             rows,
         ));
-        json.insert("translation".into(), selection);
         for (file, caption) in [
             (
                 "grid-selected.png",
@@ -464,9 +421,7 @@ impl Report {
         }
 
         // Policies: Tables 3/4.
-        let cells: Vec<CellResult> =
-            serde_json::from_value(read_value(&dir.join("eval/table.json"))?)
-                .context("eval/table.json: not evaluation cells")?;
+        let cells: Vec<CellResult> = crate::io::read_json(&dir.join("eval/table.json"))?;
         let offsets: Vec<f64> = {
             let mut o: Vec<f64> = Vec::new();
             for c in &cells {
@@ -519,18 +474,17 @@ impl Report {
             seeds.translate_b,
             seeds.translate_validation,
         )));
-        json.insert("seeds".into(), serde_json::to_value(seeds)?);
         let mut header = vec!["policy".to_string()];
         header.extend(offsets.iter().map(|o| format!("±{o} cm")));
         let mut rows = Vec::new();
-        let mut policies_json = serde_json::Map::new();
+        let mut evaluation = BTreeMap::new();
         for (p, label) in labels.iter().enumerate() {
             let row_cells = &cells
                 [(p * offsets.len()).min(cells.len())..((p + 1) * offsets.len()).min(cells.len())];
             let mut row = vec![label.to_string()];
             row.extend(row_cells.iter().map(cell_text));
             rows.push(row);
-            policies_json.insert(label.to_string(), serde_json::to_value(row_cells)?);
+            evaluation.insert(label.to_string(), row_cells.to_vec());
         }
         if several {
             // Each seed's cells and, pooled, their mean: every seed ran the same trials.
@@ -565,7 +519,7 @@ impl Report {
                 }
             }));
             rows.insert(1 + t.bc_seeds.len(), row);
-            policies_json.insert(label, serde_json::to_value(&mean)?);
+            evaluation.insert(label, mean);
             blocks.push(Block::Text(format!(
                 "BC from {} initialisations (seeds {:?}), and their ensemble (each step's \
                  action the mean of the seeds' actions); the policy handed on is {}, the one \
@@ -577,12 +531,6 @@ impl Report {
                 t.validation_trials
             )));
         }
-        json.insert("bc_seeds".into(), serde_json::to_value(&t.bc_seeds)?);
-        json.insert("bc_kept_seed".into(), t.bc_choice.best_seed.into());
-        json.insert(
-            "bc_handed_on".into(),
-            handed_on_label(t, &ensemble_label).into(),
-        );
         if offsets == [0.0, 3.0, 5.0] {
             for (name, v) in paper_rows(task) {
                 if name == "SQIL" && !t.sqil {
@@ -599,10 +547,6 @@ impl Report {
             printed += &format!("| {} |\n", r.join(" | "));
         }
         blocks.push(Block::Table(header.clone(), rows));
-        json.insert(
-            "evaluation".into(),
-            serde_json::Value::Object(policies_json),
-        );
         for path in [kept_bc.join("losses.png"), dir.join("sqil/curve.png")] {
             if path.is_file() {
                 let caption = if path.ends_with("curve.png") {
@@ -628,10 +572,9 @@ impl Report {
                 blocks.push(Block::Figure(self.rel(&f), format!("rollout {name}")));
             }
         }
+        let mut table5 = None;
         if t.raq {
-            let table5: Vec<CellResult> =
-                serde_json::from_value(read_value(&dir.join("compare/table5.json"))?)
-                    .context("compare/table5.json: not evaluation cells")?;
+            let cells: Vec<CellResult> = crate::io::read_json(&dir.join("compare/table5.json"))?;
             let (sqil_paper, raq_paper) = paper_table5(task);
             blocks.push(Block::Heading(
                 3,
@@ -642,8 +585,8 @@ impl Report {
                 .into_iter()
                 .enumerate()
             {
-                let c = &table5[(p * offsets.len()).min(table5.len())
-                    ..((p + 1) * offsets.len()).min(table5.len())];
+                let c = &cells[(p * offsets.len()).min(cells.len())
+                    ..((p + 1) * offsets.len()).min(cells.len())];
                 let mut row = vec![label.to_string()];
                 row.extend(c.iter().map(cell_text));
                 row.push(format!("{paper:.0} %"));
@@ -652,9 +595,21 @@ impl Report {
             let mut header = header.clone();
             header.push("paper".into());
             blocks.push(Block::Table(header, rows));
-            json.insert("table5".into(), serde_json::to_value(&table5)?);
+            table5 = Some(cells);
         }
-        Ok((blocks, serde_json::Value::Object(json), printed))
+        let summary = TaskSummary {
+            bc_images: bc_images.name().into(),
+            keypoints: tracking,
+            table1,
+            translation: selection,
+            seeds: Some(*seeds),
+            evaluation,
+            bc_seeds: t.bc_seeds.clone(),
+            bc_kept_seed: Some(t.bc_choice.best_seed),
+            bc_handed_on: Some(handed_on_label(t, &ensemble_label)),
+            table5,
+        };
+        Ok((blocks, summary, printed))
     }
 
     fn markdown(&self, blocks: &[Block]) -> String {

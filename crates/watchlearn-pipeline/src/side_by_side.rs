@@ -123,13 +123,14 @@ fn child_command(
     Ok(c)
 }
 
-/// Epochs a run folder's `policy.json` says are done (0 while there is none yet).
+/// Epochs a BC run folder's record says are done (0 while there is none yet).
 fn epochs_done(out: &Path) -> u64 {
-    std::fs::read_to_string(out.join("policy.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-        .and_then(|v| v["epochs_done"].as_u64())
-        .unwrap_or(0)
+    #[derive(serde::Deserialize)]
+    struct Done {
+        epochs_done: u64,
+    }
+    crate::run_folder::RunFolder::read::<Done>(out, &crate::run_folder::BC_RUN)
+        .map_or(0, |d| d.epochs_done)
 }
 
 /// The last non-empty line of a child's log: its one-line error.

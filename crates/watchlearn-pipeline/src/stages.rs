@@ -30,7 +30,7 @@ pub struct StageRecord {
 }
 
 /// How a stage went in this invocation.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Outcome {
     /// Done by an earlier invocation with the same key.
@@ -42,7 +42,7 @@ pub enum Outcome {
 }
 
 /// One stage as the report shows it.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct StageSummary {
     pub task: String,
     pub stage: String,

@@ -9,8 +9,8 @@ use anyhow::{Context, bail};
 use watchlearn_eval::CellResult;
 use watchlearn_sim::task::TaskKind;
 
-use super::report::{paper_rows, read_value as read_json};
-use crate::report::numbers;
+use super::report::paper_rows;
+use crate::summary::{Summary, TaskSummary};
 
 /// Markdown for every task of every summary, in the order given.
 pub fn tables_markdown(summaries: &[PathBuf]) -> anyhow::Result<String> {
@@ -22,26 +22,22 @@ pub fn tables_markdown(summaries: &[PathBuf]) -> anyhow::Result<String> {
          do not edit by hand. -->\n",
     );
     for path in summaries {
-        let summary = read_json(path)?;
-        let tasks = summary["tasks"].as_object().with_context(|| {
-            format!("{}: no \"tasks\" object: not a run summary", path.display())
-        })?;
-        let machine = &summary["machine"];
+        let summary = Summary::read(path)?;
         writeln!(
             text,
             "\nFrom `{}`: {}, root seed {}, device {}, {} threads on {} ({} cores); watchlearn {}, \
              libtorch {}.",
             path.display(),
-            summary["profile"].as_str().unwrap_or("?"),
-            summary["seed"],
-            summary["device"].as_str().unwrap_or("?"),
-            summary["threads"],
-            machine["cpu"].as_str().unwrap_or("?"),
-            machine["cores"],
-            summary["versions"]["watchlearn"].as_str().unwrap_or("?"),
-            summary["versions"]["libtorch"].as_str().unwrap_or("?"),
+            summary.profile,
+            summary.seed,
+            summary.device,
+            summary.threads,
+            summary.machine.cpu,
+            summary.machine.cores,
+            summary.versions.watchlearn,
+            summary.versions.libtorch,
         )?;
-        for (name, task) in tasks {
+        for (name, task) in &summary.tasks {
             task_tables(&mut text, name, task)
                 .with_context(|| format!("{}: task {name}", path.display()))?;
         }
@@ -49,23 +45,24 @@ pub fn tables_markdown(summaries: &[PathBuf]) -> anyhow::Result<String> {
     Ok(text)
 }
 
-fn task_tables(text: &mut String, name: &str, task: &serde_json::Value) -> anyhow::Result<()> {
+fn task_tables(text: &mut String, name: &str, task: &TaskSummary) -> anyhow::Result<()> {
     writeln!(text, "\n### Task: {name}\n")?;
-    let seeds = &task["seeds"];
-    if let Some(seeds) = seeds.as_object() {
-        let list: Vec<String> = seeds.iter().map(|(k, v)| format!("{k} {v}")).collect();
+    if let Some(seeds) = &task.seeds {
+        // Every seed by its field name, in the summary's (alphabetical) order.
+        let list: Vec<String> = match serde_json::to_value(seeds)? {
+            serde_json::Value::Object(map) => map.iter().map(|(k, v)| format!("{k} {v}")).collect(),
+            _ => Vec::new(),
+        };
         writeln!(text, "Seeds (first of each stream): {}.\n", list.join(", "))?;
     }
-    let evaluation = task["evaluation"]
-        .as_object()
-        .context("no \"evaluation\" rows")?;
+    if task.evaluation.is_empty() {
+        bail!("no evaluation rows");
+    }
     let mut cells: Vec<CellResult> = Vec::new();
-    for (row, list) in evaluation {
-        let row_cells: Vec<CellResult> = serde_json::from_value(list.clone())
-            .with_context(|| format!("evaluation row {row:?} is not a list of cells"))?;
-        cells.extend(row_cells.into_iter().map(|c| CellResult {
+    for (row, list) in &task.evaluation {
+        cells.extend(list.iter().map(|c| CellResult {
             controller: row.clone(),
-            ..c
+            ..c.clone()
         }));
     }
     // Rows as the report orders them: the floor first, then BC seeds, their mean, their
@@ -84,7 +81,7 @@ fn task_tables(text: &mut String, name: &str, task: &serde_json::Value) -> anyho
         "Success rate per start offset, {trials} test trials per cell (% [95 % Wilson interval]; \
          n = 1: every trial the same episode){}:\n",
         // Summaries before the BC ensemble name only the seed kept.
-        match (task["bc_handed_on"].as_str(), task["bc_kept_seed"].as_i64()) {
+        match (&task.bc_handed_on, task.bc_kept_seed) {
             (Some(row), _) => format!("; {row} is the one handed on (chosen on validation trials)"),
             (None, Some(s)) => {
                 format!("; BC seed {s} is the one handed on (chosen on validation trials)")
@@ -107,67 +104,68 @@ fn task_tables(text: &mut String, name: &str, task: &serde_json::Value) -> anyho
         }
     }
     text.push_str(&table);
-    let kp = &task["keypoints"];
-    if let Some(list) = kp["keypoints"].as_array() {
-        writeln!(
-            text,
-            "\nKeypoint tracking on the {} demonstrations (camera {}), 3D error cm mean / p95: {}.",
-            kp["episodes"],
-            kp["camera"].as_str().unwrap_or("?"),
-            list.iter()
-                .map(|k| {
-                    let hidden = k["hidden_in_depth_fraction"]
-                        .as_f64()
-                        .map_or_else(String::new, |h| {
-                            format!(" (hidden from depth in {:.0} % of frames)", h * 100.0)
-                        });
-                    format!(
-                        "{} {:.2} / {:.2}{hidden}",
-                        k["name"].as_str().unwrap_or("?"),
-                        f(&k["error_3d_cm_mean"]),
-                        f(&k["error_3d_cm_p95"])
-                    )
-                })
-                .collect::<Vec<_>>()
-                .join(", ")
-        )?;
-    }
-    let g = &kp["grasp_motion_cm"];
-    if g.is_object() {
+    let kp = &task.keypoints;
+    writeln!(
+        text,
+        "\nKeypoint tracking on the {} demonstrations (camera {}), 3D error cm mean / p95: {}.",
+        kp.episodes,
+        kp.camera,
+        kp.keypoints
+            .iter()
+            .map(|k| {
+                let hidden = k
+                    .hidden_in_depth_fraction
+                    .filter(|h| !h.is_nan())
+                    .map_or_else(String::new, |h| {
+                        format!(" (hidden from depth in {:.0} % of frames)", h * 100.0)
+                    });
+                format!(
+                    "{} {:.2} / {:.2}{hidden}",
+                    k.name, k.error_3d_cm_mean, k.error_3d_cm_p95
+                )
+            })
+            .collect::<Vec<_>>()
+            .join(", ")
+    )?;
+    if let Some(g) = &kp.grasp_motion_cm {
         writeln!(
             text,
             "Total motion per demonstration, mean, cm (x, y, z): true TCP ({}), tracked grasp ({}); \
              largest error of one demonstration ({}).",
-            numbers(&g["true_tcp"], 3, ", "),
-            numbers(&g["tracked"], 3, ", "),
-            numbers(&g["max_abs_error"], 3, ", "),
+            numbers(&g.true_tcp, 3, ", "),
+            numbers(&g.tracked, 3, ", "),
+            numbers(&g.max_abs_error, 3, ", "),
         )?;
     }
-    let step = &kp["action_step"];
-    if step.is_object() {
+    if let Some(step) = &kp.action_step {
         writeln!(
             text,
             "Per-step action error, RMS (x, y, z mm; roll °): {} against true steps of {}.",
-            numbers(&step["rms_error_mm_deg"], 4, " / "),
-            numbers(&step["rms_true_mm_deg"], 4, " / "),
+            numbers(&step.rms_error_mm_deg, 4, " / "),
+            numbers(&step.rms_true_mm_deg, 4, " / "),
         )?;
     }
-    let table1 = &task["table1"]["total_motion_cm"];
-    if table1.is_object() {
+    if let Some(table1) = &task.table1 {
+        let m = &table1.total_motion_cm;
         writeln!(
             text,
             "Table 1 (true move ({}) cm): recovered naive ({}), calibrated ({}), levelled ({}).",
-            numbers(&table1["truth"], 3, ", "),
-            numbers(&table1["naive"], 3, ", "),
-            numbers(&table1["calibrated"], 3, ", "),
-            numbers(&table1["levelled"], 3, ", "),
+            numbers(&m.truth, 3, ", "),
+            numbers(&m.naive, 3, ", "),
+            numbers(&m.calibrated, 3, ", "),
+            numbers(&m.levelled, 3, ", "),
         )?;
     }
     Ok(())
 }
 
-fn f(v: &serde_json::Value) -> f64 {
-    v.as_f64().unwrap_or(f64::NAN)
+/// The first `n` numbers of a vector, two decimals, joined by `separator` (NaN where one is
+/// missing): how the tables print x / y / z.
+fn numbers(v: &[f64], n: usize, separator: &str) -> String {
+    (0..n)
+        .map(|i| format!("{:.2}", v.get(i).copied().unwrap_or(f64::NAN)))
+        .collect::<Vec<_>>()
+        .join(separator)
 }
 
 #[cfg(test)]
@@ -190,15 +188,21 @@ mod tests {
             "machine": {"cpu": "test cpu", "cores": 2},
             "versions": {"watchlearn": "0.1.0", "libtorch": "2.11.0"},
             "tasks": {"pour": {
-                "seeds": {"test": 10000000},
+                "bc_images": "translated",
+                "translation": {"selected_epoch": 1, "checkpoint": "c", "reason": "r",
+                    "min_variation": 0.5, "scores": []},
                 "bc_kept_seed": 1,
                 "evaluation": {
                     "BC seed 0": [cell(0.7, 0.0, 10), cell(0.7, 3.0, 10), cell(0.7, 5.0, 10)],
                     "blind replay of the mean demo (floor)":
                         [cell(1.0, 0.0, 1), cell(1.0, 3.0, 10), cell(1.0, 5.0, 10)],
                 },
-                "keypoints": {"action_step": {"rms_error_mm_deg": [1.0, 2.0, 3.0, 0.5],
-                    "rms_true_mm_deg": [1.0, 4.0, 2.0, 2.7]}},
+                "keypoints": {"episodes": 2, "camera": "front", "keypoints": [],
+                    "total_motion_cm": {"truth": [], "naive": [], "calibrated": [],
+                        "levelled": []},
+                    "action_step": {"rms_error_mm_deg": [1.0, 2.0, 3.0, 0.5],
+                    "rms_true_mm_deg": [1.0, 4.0, 2.0, 2.7], "steps": 10,
+                    "smoother": {}}},
             }},
         });
         std::fs::write(&path, summary.to_string()).unwrap();

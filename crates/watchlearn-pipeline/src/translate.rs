@@ -1,7 +1,6 @@
 //! `watchlearn translate train|select|apply|grid`: CycleGAN from hand images to robot images,
 //! with resumable training, score-based checkpoint selection, and translation of episodes.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
@@ -16,8 +15,8 @@ use watchlearn_translate::{CycleGan, CycleGanConfig, StepLosses, scores};
 use crate::images::{load_image_rgb, rgb_tensor};
 use crate::io::{read_json, replace_dir, write_json};
 use crate::progress::Progress;
+use crate::run_folder::{RunFolder, TRANSLATION_RUN, first_rows};
 
-const RUN: &str = "run.json";
 const STATE: &str = "state";
 const PROGRESS: &str = "progress.json";
 const LOSSES: &str = "losses.csv";
@@ -103,18 +102,9 @@ fn unit_to_rgb(image: &Tensor) -> RgbImage {
     RgbImage::from_raw(size[2] as u32, size[1] as u32, data).expect("buffer matches size")
 }
 
-/// A run's training state folder; if a kill came between the two renames of
-/// [`replace_dir`], the previous complete state is still in `state.old`.
+/// A run's training state folder, as last saved (see [`RunFolder::saved_dir`]).
 fn state_dir(run: &Path) -> Option<PathBuf> {
-    let state = run.join(STATE);
-    let old = run.join(format!("{STATE}.old"));
-    if state.join(PROGRESS).is_file() {
-        Some(state)
-    } else if old.join(PROGRESS).is_file() {
-        Some(old)
-    } else {
-        None
-    }
+    crate::run_folder::saved_dir(run, STATE, PROGRESS)
 }
 
 /// Options of `translate train` that are not in the config file.
@@ -210,11 +200,8 @@ pub fn train_command(
     progress: &dyn Progress,
 ) -> anyhow::Result<String> {
     let out = &request.out;
-    let run_path = out.join(RUN);
-    let (info, epochs_done) = if request.resume {
-        let mut info: RunInfo = read_json(&run_path).with_context(|| {
-            format!("cannot resume: {} holds no translation run", out.display())
-        })?;
+    let (folder, resumed) = RunFolder::open::<RunInfo>(out, &TRANSLATION_RUN, request.resume)?;
+    let (info, epochs_done) = if let Some(mut info) = resumed {
         let done = match state_dir(out) {
             Some(dir) => read_json::<EpochsDone>(&dir.join(PROGRESS))?.epochs_done,
             None => 0,
@@ -230,13 +217,6 @@ pub fn train_command(
         );
         (info, done)
     } else {
-        if run_path.exists() {
-            return Err(crate::io::OccupiedRunFolder {
-                dir: out.to_path_buf(),
-                holds: "a translation run",
-            }
-            .into());
-        }
         let probe = load_images(&image_files(&request.hand)?[..1], None)?;
         let size = match request.size {
             Some(s) => [i64::from(s), i64::from(s)],
@@ -263,10 +243,9 @@ pub fn train_command(
     let hand = load_images(&image_files(&info.hand)?, target)?.to_device(runtime.device);
     let robot = load_images(&image_files(&info.robot)?, target)?.to_device(runtime.device);
     let (n_a, n_b) = (hand.size()[0], robot.size()[0]);
-    std::fs::create_dir_all(out.join(CHECKPOINTS))
-        .with_context(|| format!("cannot create {}", out.display()))?;
+    let checkpoints = folder.sub_dir(CHECKPOINTS)?;
     if !request.resume {
-        write_json(&run_path, &info)?;
+        folder.save_record(&info)?;
     }
     let c = &info.config;
     tch::manual_seed(info.seed as i64);
@@ -280,12 +259,8 @@ pub fn train_command(
         gan.load_training_state(&dir)
             .with_context(|| format!("cannot load the training state in {}", dir.display()))?;
     } else if let Some(module) = &request.init_model {
-        let module_info: RunInfo = read_json(&module.join(RUN)).with_context(|| {
-            format!(
-                "initial model {}: not a `translate train` run",
-                module.display()
-            )
-        })?;
+        let module_info: RunInfo = RunFolder::read(module, &TRANSLATION_RUN)
+            .with_context(|| format!("initial model {}", module.display()))?;
         if module_info.config.network != c.network || module_info.size != info.size {
             bail!(
                 "initial model {}: trained with another network or image size ({:?}, {}²) than \
@@ -323,14 +298,13 @@ pub fn train_command(
             }
         );
     }
-    let losses_path = out.join(LOSSES);
+    let losses = folder.log(
+        LOSSES,
+        &format!("epoch,{},seconds", StepLosses::CSV_HEADER),
+        Some(&first_rows(epochs_done)),
+    )?;
     if epochs_done == 0 {
-        std::fs::write(
-            &losses_path,
-            format!("epoch,{},seconds\n", StepLosses::CSV_HEADER),
-        )
-        .with_context(|| format!("cannot write {}", losses_path.display()))?;
-        let first = out.join(CHECKPOINTS).join(checkpoint_name(0));
+        let first = checkpoints.join(checkpoint_name(0));
         crate::io::write_atomically(&first, |p| {
             gan.generators
                 .save(p)
@@ -380,15 +354,10 @@ pub fn train_command(
         }
         let done = epoch + 1;
         let seconds = start.elapsed().as_secs_f64();
-        let mut csv = std::fs::OpenOptions::new()
-            .append(true)
-            .open(&losses_path)
-            .with_context(|| format!("cannot write {}", losses_path.display()))?;
-        writeln!(csv, "{done},{},{seconds:.2}", mean.csv())?;
-        drop(csv);
-        plot_losses(&losses_path, &out.join("losses.png"))?;
+        losses.append(&format!("{done},{},{seconds:.2}", mean.csv()))?;
+        plot_losses(losses.path(), &out.join("losses.png"))?;
         if done % c.checkpoint_every.max(1) == 0 || done == total {
-            let path = out.join(CHECKPOINTS).join(checkpoint_name(done));
+            let path = checkpoints.join(checkpoint_name(done));
             crate::io::write_atomically(&path, |p| {
                 gan.generators
                     .save(p)
@@ -396,7 +365,7 @@ pub fn train_command(
             })?;
             write_grid(&gan.g_a, &gan.g_b, &grid_hand, &out.join("grid.png"))?;
         }
-        replace_dir(&out.join(STATE), |dir| {
+        folder.save_dir(STATE, |dir| {
             gan.save_training_state(dir)
                 .with_context(|| format!("cannot write {}", dir.display()))?;
             write_json(&dir.join(PROGRESS), &EpochsDone { epochs_done: done })
@@ -417,7 +386,7 @@ pub fn train_command(
     Ok(format!(
         "trained epochs {}..{total}; generator checkpoints in {}",
         epochs_done + 1,
-        out.join(CHECKPOINTS).display()
+        checkpoints.display()
     ))
 }
 
@@ -427,7 +396,7 @@ fn load_generators(
     checkpoint: &Path,
     device: Device,
 ) -> anyhow::Result<(Generator, Generator, nn::VarStore)> {
-    let info: RunInfo = read_json(&run.join(RUN))?;
+    let info: RunInfo = RunFolder::read(run, &TRANSLATION_RUN)?;
     let mut vs = nn::VarStore::new(device);
     let n = &info.config.network;
     let blocks = n.blocks_for(info.size[0].min(info.size[1]));
@@ -510,7 +479,7 @@ pub fn select_command(
             "a keypoint model compares translated images against the true robot images: give those too"
         );
     }
-    let info: RunInfo = read_json(&run.join(RUN))?;
+    let info: RunInfo = RunFolder::read(run, &TRANSLATION_RUN)?;
     let files = image_files(hand)?;
     let target = Some((info.size[1] as u32, info.size[0] as u32));
     let inputs = load_images(&files, target)?.to_device(runtime.device);
@@ -691,7 +660,7 @@ pub fn apply_command(
     progress: &dyn Progress,
 ) -> anyhow::Result<String> {
     let (epoch, checkpoint) = chosen_checkpoint(run, epoch)?;
-    let info: RunInfo = read_json(&run.join(RUN))?;
+    let info: RunInfo = RunFolder::read(run, &TRANSLATION_RUN)?;
     let (g_a, _, _vs) = load_generators(run, &checkpoint, runtime.device)?;
     let list = if episodes.join("meta.json").is_file() {
         vec![episodes.to_path_buf()]
@@ -775,7 +744,7 @@ pub fn grid_command(
     runtime: &Runtime,
 ) -> anyhow::Result<String> {
     let (epoch, checkpoint) = chosen_checkpoint(run, epoch)?;
-    let info: RunInfo = read_json(&run.join(RUN))?;
+    let info: RunInfo = RunFolder::read(run, &TRANSLATION_RUN)?;
     let (g_a, g_b, _vs) = load_generators(run, &checkpoint, runtime.device)?;
     let files = image_files(hand)?;
     let files = &files[..count.min(files.len())];
