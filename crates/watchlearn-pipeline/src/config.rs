@@ -115,7 +115,17 @@ impl Config {
                 let column = before.len() - before.rfind('\n').map_or(0, |i| i + 1) + 1;
                 format!("line {line}, column {column}: ")
             });
-            anyhow::anyhow!("{}{}", location.unwrap_or_default(), e.message().trim())
+            let message = e.message().trim();
+            // Keys that earlier versions had: say what took their place.
+            let hint = ["keypoint_init", "translate_init"]
+                .iter()
+                .any(|key| message.contains(&format!("unknown field `{key}`")))
+                .then_some(
+                    "; [run] keypoint_init and translate_init were replaced by \
+                     modules = [\"NAME\", …], task modules (docs/modules.md)",
+                )
+                .unwrap_or_default();
+            anyhow::anyhow!("{}{message}{hint}", location.unwrap_or_default())
         })
     }
 
@@ -255,5 +265,17 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("unknown device 'tpu'"), "{err}");
+    }
+
+    #[test]
+    fn a_key_of_an_earlier_version_says_what_replaced_it() {
+        let err = Config::parse("[run]\nkeypoint_init = \"models/keypoints-small-64\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.starts_with("line 2, column 1: unknown field `keypoint_init`"),
+            "{err}"
+        );
+        assert!(err.contains("replaced by modules = [\"NAME\", …]"), "{err}");
     }
 }

@@ -20,7 +20,7 @@ use watchlearn_sim::task::TaskKind;
 use crate::images::{load_image_rgb, rgb_tensor};
 use crate::io::write_json;
 use crate::progress::Progress;
-use crate::run_folder::{BC_RUN, RunFolder, first_rows};
+use crate::run_folder::{BC_RUN, KeepRow, RunFolder, first_rows};
 
 const WEIGHTS: &str = "policy.safetensors";
 const OPTIMIZER: &str = "optimizer.safetensors";
@@ -342,7 +342,13 @@ pub fn bc_train_command(
         adam.load(&out.join(OPTIMIZER))
             .with_context(|| format!("cannot load {}", out.join(OPTIMIZER).display()))?;
     }
-    let losses = folder.log(LOSSES, "epoch,loss", Some(&first_rows(state.epochs_done)))?;
+    let losses = folder.log(
+        LOSSES,
+        "epoch,loss",
+        request
+            .resume
+            .then_some(&first_rows(state.epochs_done) as KeepRow),
+    )?;
     tracing::info!(
         "{} samples from {} episodes ({} image stream(s)), {} views of {}×{}, {} actions, device {}",
         data.len(),

@@ -15,7 +15,7 @@ use watchlearn_translate::{CycleGan, CycleGanConfig, StepLosses, scores};
 use crate::images::{load_image_rgb, rgb_tensor};
 use crate::io::{read_json, replace_dir, write_json};
 use crate::progress::Progress;
-use crate::run_folder::{RunFolder, TRANSLATION_RUN, first_rows};
+use crate::run_folder::{KeepRow, RunFolder, TRANSLATION_RUN, first_rows};
 
 const STATE: &str = "state";
 const PROGRESS: &str = "progress.json";
@@ -301,7 +301,9 @@ pub fn train_command(
     let losses = folder.log(
         LOSSES,
         &format!("epoch,{},seconds", StepLosses::CSV_HEADER),
-        Some(&first_rows(epochs_done)),
+        request
+            .resume
+            .then_some(&first_rows(epochs_done) as KeepRow),
     )?;
     if epochs_done == 0 {
         let first = checkpoints.join(checkpoint_name(0));
