@@ -117,14 +117,15 @@ impl Config {
             });
             let message = e.message().trim();
             // Keys that earlier versions had: say what took their place.
-            let hint = ["keypoint_init", "translate_init"]
+            let replaced = ["keypoint_init", "translate_init"]
                 .iter()
-                .any(|key| message.contains(&format!("unknown field `{key}`")))
-                .then_some(
-                    "; [run] keypoint_init and translate_init were replaced by \
-                     modules = [\"NAME\", …], task modules (docs/modules.md)",
-                )
-                .unwrap_or_default();
+                .any(|key| message.contains(&format!("unknown field `{key}`")));
+            let hint = if replaced {
+                "; [run] keypoint_init and translate_init were replaced by \
+                 modules = [\"NAME\", …], task modules (docs/modules.md)"
+            } else {
+                ""
+            };
             anyhow::anyhow!("{}{message}{hint}", location.unwrap_or_default())
         })
     }
