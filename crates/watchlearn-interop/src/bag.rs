@@ -1,7 +1,11 @@
-//! RealSense `.bag` recordings (rosbag v1, as the RealSense SDK and `realsense-viewer` write
-//! them) → a watchlearn episode with depth registered to the colour camera.
+//! RealSense recordings → a watchlearn episode with depth registered to the colour camera.
+//! Two containers, told apart by their first bytes: rosbag v1 (`.bag`, what the SDK and
+//! `realsense-viewer` wrote up to 2.54) and ROS 2 bags in SQLite (`.db3` or a rosbag2 folder,
+//! what they write since; `ros2.rs` reads those). Each reader turns its recording into
+//! [`Streams`] — the two streams' calibration and their frames — and one implementation pairs,
+//! registers and writes them.
 //!
-//! Topics used (`D`, `S`, `N` are indices; the first colour and first depth stream are taken):
+//! Topics used in v1 bags (`D`, `S`, `N` are indices; the first colour and first depth stream are taken):
 //!
 //! ```text
 //! /device_D/sensor_S/Color_N/image/data         sensor_msgs/Image     rgb8 | bgr8 | rgba8 | bgra8
@@ -39,6 +43,7 @@ use watchlearn_data::{EpisodeWriter, FrameRecord};
 use watchlearn_geometry::{CameraIntrinsics, Distortion, StreamModel, align_depth_to_color};
 
 use crate::ros1::{CameraInfo, Image, Transform, decode_float32};
+use crate::ros2::Pixels;
 use crate::{InteropError, invalid};
 
 /// What the imported episode is of, and how to name its camera.
@@ -66,8 +71,11 @@ impl Default for BagImportOptions {
 /// Counts and choices made during import (also stored in the episode's `meta.json` config).
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct BagImportReport {
+    /// The container: "rosbag v1" or "rosbag2 sqlite3".
+    pub format: String,
     pub color_topic: String,
     pub depth_topic: String,
+    /// v1: the chunks' compression (none, lz4, bz2); ROS 2: empty.
     pub chunk_compression: Vec<String>,
     pub color_messages: usize,
     pub depth_messages: usize,
@@ -91,7 +99,192 @@ pub struct BagImportReport {
 struct StreamTopics {
     image: Option<String>,
     info: Option<String>,
+    /// ROS 2: the SDK's String-encoded intrinsics, where no CameraInfo message is.
+    info_text: Option<String>,
     tf: Option<String>,
+    /// ROS 2: per frame, the camera's frame counter and time (String).
+    metadata: Option<String>,
+}
+
+/// What a topic of a stream (`/device_D/sensor_S/<Kind>_N/<rest>`) carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Role {
+    Image,
+    Info,
+    InfoText,
+    Tf,
+    Metadata,
+}
+
+fn v1_role(rest: &str) -> Option<Role> {
+    match rest {
+        "image/data" => Some(Role::Image),
+        "info/camera_info" => Some(Role::Info),
+        r if r.starts_with("tf/") => Some(Role::Tf),
+        _ => None,
+    }
+}
+
+fn ros2_role(rest: &str) -> Option<Role> {
+    match rest {
+        "image/data" | "image/data/compressed" | "image/data/compressedDepth" => Some(Role::Image),
+        "image/camera_info" => Some(Role::Info),
+        "camera_info" => Some(Role::InfoText),
+        "image/metadata" => Some(Role::Metadata),
+        r if r.starts_with("tf/") => Some(Role::Tf),
+        _ => None,
+    }
+}
+
+/// The first colour and the first depth stream of a recording's topics, and where its
+/// depth units are.
+struct TopicIndex {
+    color_prefix: String,
+    color: StreamTopics,
+    depth_prefix: String,
+    depth: StreamTopics,
+    depth_units_topic: Option<String>,
+}
+
+fn index_topics<'a>(
+    path: &Path,
+    topics: impl Iterator<Item = &'a String>,
+    role: fn(&str) -> Option<Role>,
+    image_topic: &str,
+) -> Result<TopicIndex, InteropError> {
+    let mut streams: BTreeMap<(String, String), StreamTopics> = BTreeMap::new();
+    let mut depth_units_topics = Vec::new();
+    for topic in topics {
+        if topic.contains("/option/") {
+            let option = topic.split("/option/").nth(1).unwrap_or("");
+            if option.replace(' ', "_") == "Depth_Units/value" {
+                depth_units_topics.push(topic.clone());
+            }
+            continue;
+        }
+        let Some((kind, prefix, rest)) = split_stream_topic(topic) else {
+            continue;
+        };
+        if kind != "Color" && kind != "Depth" {
+            continue;
+        }
+        let Some(role) = role(rest) else {
+            continue;
+        };
+        let entry = streams
+            .entry((kind.to_string(), prefix.to_string()))
+            .or_default();
+        let slot = match role {
+            Role::Image => &mut entry.image,
+            Role::Info => &mut entry.info,
+            Role::InfoText => &mut entry.info_text,
+            Role::Tf => &mut entry.tf,
+            Role::Metadata => &mut entry.metadata,
+        };
+        *slot = Some(topic.clone());
+    }
+    let mut pick = |kind: &str, name: &str| {
+        let key = streams
+            .iter()
+            .find(|((k, _), s)| k == kind && s.image.is_some())
+            .map(|(key, _)| key.clone())
+            .ok_or_else(|| {
+                invalid(
+                    path,
+                    format!(
+                        "no {name} stream (/device_*/sensor_*/{kind}_*/{image_topic}) in the recording"
+                    ),
+                )
+            })?;
+        let topics = streams.remove(&key).expect("found above");
+        Ok::<_, InteropError>((key.1, topics))
+    };
+    let (color_prefix, color) = pick("Color", "colour")?;
+    let (depth_prefix, depth) = pick("Depth", "depth")?;
+    let depth_sensor = sensor_prefix(&depth_prefix);
+    let depth_units_topic = depth_units_topics
+        .iter()
+        .find(|t| t.starts_with(depth_sensor))
+        .or(depth_units_topics.first())
+        .cloned();
+    Ok(TopicIndex {
+        color_prefix,
+        color,
+        depth_prefix,
+        depth,
+        depth_units_topic,
+    })
+}
+
+/// How a recording's image payloads decode.
+enum Dialect {
+    /// `sensor_msgs/Image`, ROS 1 serialisation.
+    Ros1,
+    /// CDR; each stream's message type (`Image` or `CompressedImage`).
+    Ros2 {
+        color_type: String,
+        depth_type: String,
+    },
+}
+
+impl Dialect {
+    /// A colour frame's size and RGB8 pixels.
+    fn color(&self, payload: &[u8]) -> Result<(u32, u32, Vec<u8>), String> {
+        match self.pixels(payload, false)? {
+            (w, h, Pixels::Rgb8(rgb)) => Ok((w, h, rgb)),
+            _ => Err("decoded to depth, not colour".into()),
+        }
+    }
+
+    /// A depth frame's size and raw 16-bit units.
+    fn depth(&self, payload: &[u8]) -> Result<(u32, u32, Vec<u16>), String> {
+        match self.pixels(payload, true)? {
+            (w, h, Pixels::Depth16(depth)) => Ok((w, h, depth)),
+            _ => Err("decoded to colour, not depth".into()),
+        }
+    }
+
+    /// The frame's pixels: RGB8 for colour, raw units for depth, and the image's size.
+    fn pixels(&self, payload: &[u8], depth: bool) -> Result<(u32, u32, Pixels), String> {
+        match self {
+            Self::Ros1 => {
+                let image = Image::decode(payload).map_err(|e| e.to_string())?;
+                let pixels = if depth {
+                    Pixels::Depth16(image.to_depth_u16()?)
+                } else {
+                    Pixels::Rgb8(image.to_rgb8()?)
+                };
+                Ok((image.width, image.height, pixels))
+            }
+            Self::Ros2 {
+                color_type,
+                depth_type,
+            } => {
+                let kind = if depth { depth_type } else { color_type };
+                let image = crate::ros2::decode_image(kind, payload, depth)?;
+                Ok((image.width, image.height, image.pixels))
+            }
+        }
+    }
+}
+
+/// A recording's colour and depth streams: calibration, and the frames in time order with
+/// their payloads still encoded.
+struct Streams {
+    format: &'static str,
+    /// `meta.json`'s `import.from`.
+    from: &'static str,
+    chunk_compression: Vec<String>,
+    color_topic: String,
+    depth_topic: String,
+    color_model: StreamModel,
+    depth_model: StreamModel,
+    depth_to_color: Isometry3<f64>,
+    depth_units_m: f64,
+    depth_units_recorded: bool,
+    color_frames: Vec<Frame>,
+    depth_frames: Vec<Frame>,
+    dialect: Dialect,
 }
 
 /// One image message's header stamp (ns), sequence number and payload.
@@ -116,7 +309,8 @@ fn check_bag_header(path: &Path) -> Result<(), InteropError> {
     if !head.starts_with(MAGIC) {
         return Err(invalid(
             path,
-            "not a rosbag v2.0 file (the RealSense SDK's .bag format)",
+            "not a RealSense recording: neither a rosbag v1 file (#ROSBAG V2.0, .bag) nor a \
+             ROS 2 bag (SQLite, .db3)",
         ));
     }
     let u32_at = |at: usize| -> Option<usize> {
@@ -256,14 +450,52 @@ fn median_period_ns(frames: &[Frame]) -> u64 {
     gaps[gaps.len() / 2]
 }
 
-/// Imports `bag` into a new episode at `out` (created atomically: nothing appears unless the
-/// whole import succeeds). `progress(done, total)` is called once per written frame.
+/// Imports the recording at `bag_path` (a v1 `.bag`, a ROS 2 `.db3` or a rosbag2 folder) into
+/// a new episode at `out` (created atomically: nothing appears unless the whole import
+/// succeeds). `progress(done, total)` is called once per written frame.
 pub fn import_bag(
     bag_path: &Path,
     out: &Path,
     options: &BagImportOptions,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<(PathBuf, BagImportReport), InteropError> {
+    let streams = if crate::ros2::is_ros2_bag(bag_path) {
+        read_ros2(bag_path)?
+    } else {
+        read_v1(bag_path)?
+    };
+    write_episode(bag_path, out, options, streams, progress)
+}
+
+/// The first message of `topic`, or an error naming what is missing.
+fn first_payload<'m>(
+    path: &Path,
+    messages: &'m BTreeMap<String, Vec<(u64, Vec<u8>)>>,
+    topic: &Option<String>,
+    what: &str,
+    stream: &str,
+) -> Result<&'m [u8], InteropError> {
+    topic
+        .as_ref()
+        .and_then(|t| messages.get(t))
+        .and_then(|m| m.first())
+        .map(|(_, p)| p.as_slice())
+        .ok_or_else(|| invalid(path, format!("no {what} for {stream}")))
+}
+
+fn decode_err(path: &Path, topic: &str, e: &dyn std::fmt::Display) -> InteropError {
+    invalid(path, format!("{topic}: {e}"))
+}
+
+fn check_depth_units(path: &Path, topic: &str, units: f64) -> Result<f64, InteropError> {
+    if !(units.is_finite() && units > 0.0 && units < 1.0) {
+        return Err(invalid(path, format!("{topic}: depth units {units} m")));
+    }
+    Ok(units)
+}
+
+/// A rosbag v1 recording.
+fn read_v1(bag_path: &Path) -> Result<Streams, InteropError> {
     check_bag_header(bag_path)?;
     let bag = RosBag::new(bag_path).map_err(|e| invalid(bag_path, e.to_string()))?;
 
@@ -304,92 +536,29 @@ pub fn import_bag(
         }
     }
 
-    // Which topics are the first colour and depth streams.
-    let mut streams: BTreeMap<(String, String), StreamTopics> = BTreeMap::new();
-    let mut depth_units_topics = Vec::new();
-    for topic in messages.keys() {
-        if topic.contains("/option/") {
-            let option = topic.split("/option/").nth(1).unwrap_or("");
-            if option.replace(' ', "_") == "Depth_Units/value" {
-                depth_units_topics.push(topic.clone());
-            }
-            continue;
-        }
-        let Some((kind, prefix, rest)) = split_stream_topic(topic) else {
-            continue;
-        };
-        if kind != "Color" && kind != "Depth" {
-            continue;
-        }
-        let entry = streams
-            .entry((kind.to_string(), prefix.to_string()))
-            .or_default();
-        if rest == "image/data" {
-            entry.image = Some(topic.clone());
-        } else if rest == "info/camera_info" {
-            entry.info = Some(topic.clone());
-        } else if rest.starts_with("tf/") {
-            entry.tf = Some(topic.clone());
-        }
-    }
-    let pick = |kind: &str| {
-        streams
-            .iter()
-            .find(|((k, _), s)| k == kind && s.image.is_some())
-            .map(|((_, prefix), s)| (prefix.clone(), s))
+    let index = index_topics(bag_path, messages.keys(), v1_role, "image/data")?;
+    let (color, depth) = (&index.color, &index.depth);
+    let (color_prefix, depth_prefix) = (&index.color_prefix, &index.depth_prefix);
+    let info = |s: &StreamTopics, prefix: &str| -> Result<StreamModel, InteropError> {
+        let payload = first_payload(bag_path, &messages, &s.info, "camera_info", prefix)?;
+        let info = CameraInfo::decode(payload)
+            .map_err(|e| decode_err(bag_path, s.info.as_deref().unwrap_or(""), &e))?;
+        stream_model(&info, prefix, bag_path)
     };
-    let (color_prefix, color) = pick("Color").ok_or_else(|| {
-        invalid(
-            bag_path,
-            "no colour stream (/device_*/sensor_*/Color_*/image/data) in the bag",
-        )
-    })?;
-    let (depth_prefix, depth) = pick("Depth").ok_or_else(|| {
-        invalid(
-            bag_path,
-            "no depth stream (/device_*/sensor_*/Depth_*/image/data) in the bag",
-        )
-    })?;
-    let first_payload = |topic: &Option<String>, what: &str, stream: &str| {
-        topic
-            .as_ref()
-            .and_then(|t| messages.get(t))
-            .and_then(|m| m.first())
-            .map(|(_, p)| p.as_slice())
-            .ok_or_else(|| invalid(bag_path, format!("no {what} for {stream}")))
-    };
-    let decode_err =
-        |topic: &str, e: &dyn std::fmt::Display| invalid(bag_path, format!("{topic}: {e}"));
-
-    let color_info_payload = first_payload(&color.info, "camera_info", &color_prefix)?;
-    let depth_info_payload = first_payload(&depth.info, "camera_info", &depth_prefix)?;
-    let color_info = CameraInfo::decode(color_info_payload)
-        .map_err(|e| decode_err(color.info.as_deref().unwrap_or(""), &e))?;
-    let depth_info = CameraInfo::decode(depth_info_payload)
-        .map_err(|e| decode_err(depth.info.as_deref().unwrap_or(""), &e))?;
-    let color_model = stream_model(&color_info, &color_prefix, bag_path)?;
-    let depth_model = stream_model(&depth_info, &depth_prefix, bag_path)?;
+    let color_model = info(color, color_prefix)?;
+    let depth_model = info(depth, depth_prefix)?;
     let extrinsic = |s: &StreamTopics, prefix: &str| -> Result<Isometry3<f64>, InteropError> {
-        let payload = first_payload(&s.tf, "extrinsics (tf)", prefix)?;
-        let tf = Transform::decode(payload).map_err(|e| decode_err(prefix, &e))?;
-        pose_from_transform(&tf).map_err(|e| decode_err(prefix, &e))
+        let payload = first_payload(bag_path, &messages, &s.tf, "extrinsics (tf)", prefix)?;
+        let tf = Transform::decode(payload).map_err(|e| decode_err(bag_path, prefix, &e))?;
+        pose_from_transform(&tf).map_err(|e| decode_err(bag_path, prefix, &e))
     };
     let depth_to_color =
-        extrinsic(color, &color_prefix)? * extrinsic(depth, &depth_prefix)?.inverse();
-
-    let depth_sensor = sensor_prefix(&depth_prefix);
-    let units_topic = depth_units_topics
-        .iter()
-        .find(|t| t.starts_with(depth_sensor))
-        .or(depth_units_topics.first());
-    let (depth_units_m, depth_units_recorded) = match units_topic {
+        extrinsic(color, color_prefix)? * extrinsic(depth, depth_prefix)?.inverse();
+    let (depth_units_m, depth_units_recorded) = match &index.depth_units_topic {
         Some(topic) => {
             let payload = &messages[topic][0].1;
-            let units = decode_float32(payload).map_err(|e| decode_err(topic, &e))?;
-            if !(units.is_finite() && units > 0.0 && units < 1.0) {
-                return Err(invalid(bag_path, format!("{topic}: depth units {units} m")));
-            }
-            (f64::from(units), true)
+            let units = decode_float32(payload).map_err(|e| decode_err(bag_path, topic, &e))?;
+            (check_depth_units(bag_path, topic, f64::from(units))?, true)
         }
         None => (0.001, false),
     };
@@ -400,7 +569,7 @@ pub fn import_bag(
             let mut frames = Vec::with_capacity(records.len());
             for (record_time, payload) in records {
                 let header = Image::decode(&payload)
-                    .map_err(|e| decode_err(topic, &e))?
+                    .map_err(|e| decode_err(bag_path, topic, &e))?
                     .header;
                 let stamp_ns = if header.stamp_ns != 0 {
                     header.stamp_ns
@@ -421,9 +590,174 @@ pub fn import_bag(
     let color_records = messages.remove(&color_topic).unwrap_or_default();
     let depth_records = messages.remove(&depth_topic).unwrap_or_default();
     drop(messages);
-    let color_frames = frames_of(&color_topic, color_records)?;
-    let depth_frames = frames_of(&depth_topic, depth_records)?;
+    Ok(Streams {
+        format: "rosbag v1",
+        from: "realsense_bag",
+        chunk_compression: compression,
+        color_frames: frames_of(&color_topic, color_records)?,
+        depth_frames: frames_of(&depth_topic, depth_records)?,
+        color_topic,
+        depth_topic,
+        color_model,
+        depth_model,
+        depth_to_color,
+        depth_units_m,
+        depth_units_recorded,
+        dialect: Dialect::Ros1,
+    })
+}
 
+/// A ROS 2 recording (`ros2.rs` has the topics and what the SDK writes in them).
+fn read_ros2(bag_path: &Path) -> Result<Streams, InteropError> {
+    use crate::ros2;
+    let ros2::Ros2Messages {
+        mut messages,
+        types,
+        ..
+    } = ros2::read_messages(bag_path)?;
+    let index = index_topics(
+        bag_path,
+        messages.keys(),
+        ros2_role,
+        "image/data[/compressed|/compressedDepth]",
+    )?;
+    let (color, depth) = (&index.color, &index.depth);
+    let (color_prefix, depth_prefix) = (&index.color_prefix, &index.depth_prefix);
+    let text = |topic: &str, payload: &[u8]| {
+        ros2::decode_string(payload).map_err(|e| decode_err(bag_path, topic, &e))
+    };
+    let info = |s: &StreamTopics, prefix: &str| -> Result<StreamModel, InteropError> {
+        let info = if s.info.is_some() {
+            let payload = first_payload(bag_path, &messages, &s.info, "camera_info", prefix)?;
+            ros2::decode_camera_info(payload)
+                .map_err(|e| decode_err(bag_path, s.info.as_deref().unwrap_or(""), &e))?
+        } else {
+            let topic = s.info_text.as_deref().unwrap_or("");
+            let payload = first_payload(bag_path, &messages, &s.info_text, "camera_info", prefix)?;
+            ros2::parse_intrinsics_text(&text(topic, payload)?)
+                .map_err(|e| decode_err(bag_path, topic, &e))?
+        };
+        stream_model(&info, prefix, bag_path)
+    };
+    let color_model = info(color, color_prefix)?;
+    let depth_model = info(depth, depth_prefix)?;
+    let extrinsic = |s: &StreamTopics, prefix: &str| -> Result<Isometry3<f64>, InteropError> {
+        let topic = s.tf.as_deref().unwrap_or("");
+        let payload = first_payload(bag_path, &messages, &s.tf, "extrinsics (tf)", prefix)?;
+        ros2::parse_extrinsic_text(&text(topic, payload)?)
+            .map_err(|e| decode_err(bag_path, topic, &e))
+    };
+    let depth_to_color =
+        extrinsic(color, color_prefix)? * extrinsic(depth, depth_prefix)?.inverse();
+    let (depth_units_m, depth_units_recorded) = match &index.depth_units_topic {
+        Some(topic) => {
+            let value = text(topic, &messages[topic][0].1)?;
+            let units = value.trim().parse::<f64>().map_err(|_| {
+                invalid(
+                    bag_path,
+                    format!("{topic}: depth units \"{value}\" is not a number"),
+                )
+            })?;
+            (check_depth_units(bag_path, topic, units)?, true)
+        }
+        None => (0.001, false),
+    };
+
+    // The camera's frame time and counter from each frame's metadata (same bag timestamp);
+    // the header stamp (the writing time) where a frame has none.
+    let metadata_of = |s: &StreamTopics| -> BTreeMap<u64, (u32, u64)> {
+        s.metadata
+            .as_ref()
+            .and_then(|t| messages.get(t))
+            .into_iter()
+            .flatten()
+            .filter_map(|(time, payload)| {
+                let text = ros2::decode_string(payload).ok()?;
+                Some((*time, ros2::parse_frame_metadata(&text)?))
+            })
+            .collect()
+    };
+    let (color_metadata, depth_metadata) = (metadata_of(color), metadata_of(depth));
+    let color_topic = color.image.clone().unwrap_or_default();
+    let depth_topic = depth.image.clone().unwrap_or_default();
+    let kind_of = |topic: &str| types.get(topic).cloned().unwrap_or_default();
+    let (color_type, depth_type) = (kind_of(&color_topic), kind_of(&depth_topic));
+    let frames_of = |topic: &str,
+                     kind: &str,
+                     metadata: &BTreeMap<u64, (u32, u64)>,
+                     records: Vec<(u64, Vec<u8>)>|
+     -> Result<Vec<Frame>, InteropError> {
+        let mut frames = Vec::with_capacity(records.len());
+        for (record_time, payload) in records {
+            let (seq, stamp_ns) = match metadata.get(&record_time) {
+                Some(&(number, stamp)) => (number, stamp),
+                None => {
+                    let header = ros2::image_header(kind, &payload)
+                        .map_err(|e| decode_err(bag_path, topic, &e))?;
+                    let stamp = if header.stamp_ns != 0 {
+                        header.stamp_ns
+                    } else {
+                        record_time
+                    };
+                    (0, stamp)
+                }
+            };
+            frames.push(Frame {
+                stamp_ns,
+                seq,
+                payload,
+            });
+        }
+        frames.sort_by_key(|f| f.stamp_ns);
+        Ok(frames)
+    };
+    let color_records = messages.remove(&color_topic).unwrap_or_default();
+    let depth_records = messages.remove(&depth_topic).unwrap_or_default();
+    drop(messages);
+    Ok(Streams {
+        format: "rosbag2 sqlite3",
+        from: "realsense_ros2_bag",
+        chunk_compression: Vec::new(),
+        color_frames: frames_of(&color_topic, &color_type, &color_metadata, color_records)?,
+        depth_frames: frames_of(&depth_topic, &depth_type, &depth_metadata, depth_records)?,
+        color_topic,
+        depth_topic,
+        color_model,
+        depth_model,
+        depth_to_color,
+        depth_units_m,
+        depth_units_recorded,
+        dialect: Dialect::Ros2 {
+            color_type,
+            depth_type,
+        },
+    })
+}
+
+/// Pairs each colour frame with the nearest depth frame, registers depth to colour and writes
+/// the episode: the same for every container.
+fn write_episode(
+    bag_path: &Path,
+    out: &Path,
+    options: &BagImportOptions,
+    streams: Streams,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<(PathBuf, BagImportReport), InteropError> {
+    let Streams {
+        format,
+        from,
+        chunk_compression,
+        color_topic,
+        depth_topic,
+        color_model,
+        depth_model,
+        depth_to_color,
+        depth_units_m,
+        depth_units_recorded,
+        color_frames,
+        depth_frames,
+        dialect,
+    } = streams;
     let period_ns = median_period_ns(&color_frames);
     let max_offset_ns = if period_ns > 0 {
         period_ns / 2
@@ -461,9 +795,10 @@ pub fn import_bag(
         0.0
     };
     let mut report = BagImportReport {
+        format: format.into(),
         color_topic: color_topic.clone(),
         depth_topic: depth_topic.clone(),
-        chunk_compression: compression,
+        chunk_compression,
         color_messages: color_frames.len(),
         depth_messages: depth_frames.len(),
         frames_written: 0,
@@ -483,37 +818,29 @@ pub fn import_bag(
     let t0 = color_frames[pairs[0].0].stamp_ns;
     for (n, &(ci, di)) in pairs.iter().enumerate() {
         let (c, d) = (&color_frames[ci], &depth_frames[di]);
-        let color_image = Image::decode(&c.payload).map_err(|e| decode_err(&color_topic, &e))?;
-        let depth_image = Image::decode(&d.payload).map_err(|e| decode_err(&depth_topic, &e))?;
         let frame_err = |topic: &str, seq: u32, e: String| {
             invalid(bag_path, format!("{topic}: frame seq {seq}: {e}"))
         };
-        if (color_image.width, color_image.height) != (cw, ch) {
+        let (color_w, color_h, rgb) = dialect
+            .color(&c.payload)
+            .map_err(|e| frame_err(&color_topic, c.seq, e))?;
+        let (depth_w, depth_h, raw_depth) = dialect
+            .depth(&d.payload)
+            .map_err(|e| frame_err(&depth_topic, d.seq, e))?;
+        if (color_w, color_h) != (cw, ch) {
             return Err(frame_err(
                 &color_topic,
                 c.seq,
-                format!(
-                    "{}×{} image, camera_info says {cw}×{ch}",
-                    color_image.width, color_image.height
-                ),
+                format!("{color_w}×{color_h} image, camera_info says {cw}×{ch}"),
             ));
         }
-        if (depth_image.width, depth_image.height) != (dw, dh) {
+        if (depth_w, depth_h) != (dw, dh) {
             return Err(frame_err(
                 &depth_topic,
                 d.seq,
-                format!(
-                    "{}×{} image, camera_info says {dw}×{dh}",
-                    depth_image.width, depth_image.height
-                ),
+                format!("{depth_w}×{depth_h} image, camera_info says {dw}×{dh}"),
             ));
         }
-        let rgb = color_image
-            .to_rgb8()
-            .map_err(|e| frame_err(&color_topic, c.seq, e))?;
-        let raw_depth = depth_image
-            .to_depth_u16()
-            .map_err(|e| frame_err(&depth_topic, d.seq, e))?;
         let aligned = align_depth_to_color(
             &raw_depth,
             &depth_model,
@@ -549,7 +876,7 @@ pub fn import_bag(
         fps,
         serde_json::json!({
             "import": {
-                "from": "realsense_bag",
+                "from": from,
                 "file": bag_path.display().to_string(),
                 "color_distortion": color_model.distortion,
                 "depth_intrinsics": depth_model.intrinsics,

@@ -9,6 +9,7 @@ pub mod bag;
 pub mod folder;
 pub mod lerobot;
 pub mod ros1;
+pub mod ros2;
 
 use std::path::{Path, PathBuf};
 

@@ -148,7 +148,7 @@ impl<'a> Image<'a> {
         Ok(image)
     }
 
-    fn check_layout(&self) -> Result<(), String> {
+    pub(crate) fn check_layout(&self) -> Result<(), String> {
         let Some(bpp) = bytes_per_pixel(&self.encoding) else {
             return Ok(()); // unknown encodings are refused by whoever needs the pixels
         };

@@ -357,7 +357,7 @@ fn corrupt_bags_are_refused_on_one_line_without_output() {
 
     for (bag, expected) in [
         (&truncated, "truncated"),
-        (&not_a_bag, "not a rosbag"),
+        (&not_a_bag, "neither a rosbag v1 file"),
         (&cut_header, "truncated inside the bag header"),
         (&no_depth, "no depth stream"),
         (&corrupt, "chunk record"),

@@ -1,5 +1,6 @@
-//! Property-based fuzzing of the untrusted-input parsers: the RealSense bag importer, the
-//! episode meta/frames parser and the folder intrinsics parser. Every mutated input must give a
+//! Property-based fuzzing of the untrusted-input parsers: the RealSense bag importer (rosbag v1
+//! and ROS 2 `.db3`: mutated SQLite pages, and mutated CDR payloads inside an intact
+//! database), the episode meta/frames parser and the folder intrinsics parser. Every mutated input must give a
 //! result or an error (one line, naming the file), never a panic, and a failed import must leave
 //! nothing behind. `PROPTEST_CASES=N` sets the number of cases (default 64 here; the ≥ 1 minute
 //! runs and their case counts are in docs/benchmarks.md).
@@ -10,6 +11,7 @@ use std::path::Path;
 
 use proptest::prelude::*;
 use support::bag_writer::{Message, camera_info, float32, image, transform, write_bag};
+use support::db3_writer::sdk_like_recording;
 use watchlearn_interop::folder::FolderIntrinsics;
 use watchlearn_interop::{BagImportOptions, import_bag};
 
@@ -172,6 +174,47 @@ proptest! {
                 let msg = e.to_string();
                 prop_assert!(!msg.contains('\n'), "{msg}");
                 prop_assert!(msg.contains("fuzzed.bag"), "{msg}");
+                prop_assert!(!out.exists());
+            }
+        }
+        let partial = std::fs::read_dir(tmp.path()).unwrap()
+            .filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().starts_with(".partial"))
+            .count();
+        prop_assert_eq!(partial, 0);
+    }
+
+    #[test]
+    fn mutated_db3_files_never_panic_or_leave_partial_output(
+        muts in mutations(),
+        raw in any::<bool>(),
+        // The file's bytes, or one message's CDR payload inside an intact database.
+        payload in prop::option::of(any::<prop::sample::Index>()),
+    ) {
+        let tmp = tempfile::tempdir().unwrap();
+        let db3 = tmp.path().join("fuzzed.db3");
+        sdk_like_recording(&db3, 3, raw);
+        match payload {
+            None => {
+                let bytes = std::fs::read(&db3).unwrap();
+                std::fs::write(&db3, apply(bytes, &muts)).unwrap();
+            }
+            Some(index) => {
+                let db = rusqlite::Connection::open(&db3).unwrap();
+                let count: i64 = db.query_row("SELECT count(*) FROM messages", [], |r| r.get(0)).unwrap();
+                let id = index.index(count as usize) as i64 + 1;
+                let data: Vec<u8> = db.query_row("SELECT data FROM messages WHERE id = ?1", [id], |r| r.get(0)).unwrap();
+                db.execute("UPDATE messages SET data = ?1 WHERE id = ?2", rusqlite::params![apply(data, &muts), id]).unwrap();
+            }
+        }
+        let out = tmp.path().join("episode");
+        match import_bag(&db3, &out, &BagImportOptions::default(), &mut |_, _| {}) {
+            Ok((dir, _)) => {
+                watchlearn_data::Episode::open(&dir).unwrap();
+            }
+            Err(e) => {
+                let msg = e.to_string();
+                prop_assert!(!msg.contains('\n'), "{msg}");
+                prop_assert!(msg.contains("fuzzed.db3"), "{msg}");
                 prop_assert!(!out.exists());
             }
         }

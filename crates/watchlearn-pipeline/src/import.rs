@@ -69,7 +69,8 @@ fn with_bar<T>(
     imported
 }
 
-/// A RealSense `.bag` as an episode; returns a one-line account of what was imported.
+/// A RealSense recording (v1 `.bag`, ROS 2 `.db3` or rosbag2 folder) as an episode; returns a
+/// one-line account of what was imported.
 pub fn bag(file: &Path, recording: &Recording, progress: &dyn Progress) -> anyhow::Result<String> {
     let (camera, task, embodiment, camera_to_world) = recording_fields(recording)?;
     let options = BagImportOptions {
@@ -82,7 +83,7 @@ pub fn bag(file: &Path, recording: &Recording, progress: &dyn Progress) -> anyho
         import_bag(file, &recording.out, &options, report).map_err(Into::into)
     })?;
     Ok(format!(
-        "{}: {} frames at {} fps from {} colour / {} depth messages (chunks: {}); \
+        "{}: {} frames at {} fps from {} colour / {} depth messages ({}); \
                  left out {} colour frames without depth within half a period; camera dropped \
                  {} colour, {} depth frames; {} depth frames unused; largest colour-depth offset \
                  {:.1} ms; depth units {} m{}",
@@ -91,7 +92,15 @@ pub fn bag(file: &Path, recording: &Recording, progress: &dyn Progress) -> anyho
         report.fps,
         report.color_messages,
         report.depth_messages,
-        report.chunk_compression.join(", "),
+        if report.chunk_compression.is_empty() {
+            report.format.clone()
+        } else {
+            format!(
+                "{}, chunks: {}",
+                report.format,
+                report.chunk_compression.join(", ")
+            )
+        },
         report.color_without_depth,
         report.color_dropped,
         report.depth_dropped,

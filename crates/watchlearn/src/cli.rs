@@ -695,9 +695,11 @@ impl RecordingArgs {
 
 #[derive(Debug, Subcommand)]
 pub enum ImportAction {
-    /// A RealSense .bag (rosbag v1): colour, depth registered to colour, intrinsics, stamps.
+    /// A RealSense recording: a .bag (rosbag v1, SDK ≤ 2.54) or a .db3 / rosbag2 folder (ROS 2,
+    /// what the SDK and realsense-viewer write today), told apart by content: colour, depth
+    /// registered to colour, intrinsics, stamps.
     Bag {
-        /// The .bag file.
+        /// The .bag or .db3 file, or a rosbag2 folder (with metadata.yaml).
         file: PathBuf,
         #[command(flatten)]
         recording: RecordingArgs,
