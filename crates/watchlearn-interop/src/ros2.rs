@@ -17,8 +17,8 @@
 //! ```
 //!
 //! What the SDK writes, checked on recordings it made (`scripts/reference/realsense_db3.py`):
-//! the PNG of a compressed colour image holds the channels in the order of the format's first
-//! word (`rgb8`: RGB, despite "compressed bgr8"); `compressedDepth` data is image_transport's
+//! the PNG of a compressed colour image holds true colour (its "rgb8; png compressed bgr8" says
+//! image_transport went through bgr8 on the way, which the encoder undoes); `compressedDepth` data is image_transport's
 //! 12-byte header (format, two depth parameters) and a 16-bit PNG of the raw depth units; the
 //! header stamps of image messages are the writing time, while the camera's own frame time and
 //! counter are in the frame's metadata message (same bag timestamp), which is what frames are
@@ -514,14 +514,10 @@ fn decode_compressed(image: &CompressedImage, depth: bool) -> Result<DecodedImag
             }
         }
     } else {
-        let mut rgb = decoded.into_rgb8().into_raw();
-        // The channels are in the order of the original encoding.
-        if original.starts_with("bgr") {
-            for px in rgb.chunks_exact_mut(3) {
-                px.swap(0, 2);
-            }
-        }
-        Pixels::Rgb8(rgb)
+        // PNG and JPEG files hold true colour whatever the original encoding: image_transport
+        // converts to bgr8 and OpenCV's encoder writes the file's own RGB order (the SDK's
+        // "rgb8; png compressed bgr8" frames decode to exactly the frames recorded).
+        Pixels::Rgb8(decoded.into_rgb8().into_raw())
     };
     Ok(DecodedImage {
         header: image.header.to_ros1(),
@@ -604,6 +600,38 @@ mod tests {
             assert!(
                 decode_image("sensor_msgs/msg/CompressedImage", &message[..end], false).is_err()
             );
+        }
+    }
+
+    #[test]
+    fn jpeg_colour_decodes_to_its_true_colours_whatever_the_original_encoding() {
+        let mut jpeg = Vec::new();
+        image::RgbImage::from_pixel(8, 8, image::Rgb([200, 90, 30]))
+            .write_to(
+                &mut std::io::Cursor::new(&mut jpeg),
+                image::ImageFormat::Jpeg,
+            )
+            .unwrap();
+        let expected = [200u8, 90, 30];
+        for format in [
+            "rgb8; jpeg compressed bgr8",
+            "bgr8; jpeg compressed bgr8",
+            "jpeg",
+        ] {
+            let message = cdr(&[
+                Field::U32(0),
+                Field::U32(0),
+                Field::Str("Color"),
+                Field::Str(format),
+                Field::Bytes(&jpeg),
+            ]);
+            let image = decode_image("sensor_msgs/msg/CompressedImage", &message, false).unwrap();
+            let Pixels::Rgb8(rgb) = image.pixels else {
+                panic!("colour expected")
+            };
+            for (got, want) in rgb[..3].iter().zip(expected) {
+                assert!(got.abs_diff(want) <= 3, "{format}: {:?}", &rgb[..3]);
+            }
         }
     }
 
