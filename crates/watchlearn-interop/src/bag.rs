@@ -494,6 +494,30 @@ fn check_depth_units(path: &Path, topic: &str, units: f64) -> Result<f64, Intero
     Ok(units)
 }
 
+/// A header stamp, or the bag's record time where the recorder left the stamp zero.
+fn stamp_or(stamp_ns: u64, record_time: u64) -> u64 {
+    if stamp_ns != 0 { stamp_ns } else { record_time }
+}
+
+/// One stream's image messages as frames sorted by stamp; `seq_and_stamp(record time,
+/// payload)` reads a frame's sequence number and stamp (ns) without decoding its pixels.
+fn frames_in_time_order(
+    records: Vec<(u64, Vec<u8>)>,
+    seq_and_stamp: impl Fn(u64, &[u8]) -> Result<(u32, u64), InteropError>,
+) -> Result<Vec<Frame>, InteropError> {
+    let mut frames = Vec::with_capacity(records.len());
+    for (record_time, payload) in records {
+        let (seq, stamp_ns) = seq_and_stamp(record_time, &payload)?;
+        frames.push(Frame {
+            stamp_ns,
+            seq,
+            payload,
+        });
+    }
+    frames.sort_by_key(|f| f.stamp_ns);
+    Ok(frames)
+}
+
 /// A rosbag v1 recording.
 fn read_v1(bag_path: &Path) -> Result<Streams, InteropError> {
     check_bag_header(bag_path)?;
@@ -564,27 +588,14 @@ fn read_v1(bag_path: &Path) -> Result<Streams, InteropError> {
     };
 
     // Image headers (stamp, seq) in time order; payloads kept for decoding at write time.
-    let frames_of =
-        |topic: &str, records: Vec<(u64, Vec<u8>)>| -> Result<Vec<Frame>, InteropError> {
-            let mut frames = Vec::with_capacity(records.len());
-            for (record_time, payload) in records {
-                let header = Image::decode(&payload)
-                    .map_err(|e| decode_err(bag_path, topic, &e))?
-                    .header;
-                let stamp_ns = if header.stamp_ns != 0 {
-                    header.stamp_ns
-                } else {
-                    record_time
-                };
-                frames.push(Frame {
-                    stamp_ns,
-                    seq: header.seq,
-                    payload,
-                });
-            }
-            frames.sort_by_key(|f| f.stamp_ns);
-            Ok(frames)
-        };
+    let frames_of = |topic: &str, records| {
+        frames_in_time_order(records, |record_time, payload| {
+            let header = Image::decode(payload)
+                .map_err(|e| decode_err(bag_path, topic, &e))?
+                .header;
+            Ok((header.seq, stamp_or(header.stamp_ns, record_time)))
+        })
+    };
     let color_topic = color.image.clone().unwrap_or_default();
     let depth_topic = depth.image.clone().unwrap_or_default();
     let color_records = messages.remove(&color_topic).unwrap_or_default();
@@ -682,34 +693,17 @@ fn read_ros2(bag_path: &Path) -> Result<Streams, InteropError> {
     let depth_topic = depth.image.clone().unwrap_or_default();
     let kind_of = |topic: &str| types.get(topic).cloned().unwrap_or_default();
     let (color_type, depth_type) = (kind_of(&color_topic), kind_of(&depth_topic));
-    let frames_of = |topic: &str,
-                     kind: &str,
-                     metadata: &BTreeMap<u64, (u32, u64)>,
-                     records: Vec<(u64, Vec<u8>)>|
-     -> Result<Vec<Frame>, InteropError> {
-        let mut frames = Vec::with_capacity(records.len());
-        for (record_time, payload) in records {
-            let (seq, stamp_ns) = match metadata.get(&record_time) {
-                Some(&(number, stamp)) => (number, stamp),
+    let frames_of = |topic: &str, kind: &str, metadata: &BTreeMap<u64, (u32, u64)>, records| {
+        frames_in_time_order(records, |record_time, payload| {
+            match metadata.get(&record_time) {
+                Some(&(number, stamp)) => Ok((number, stamp)),
                 None => {
-                    let header = ros2::image_header(kind, &payload)
+                    let header = ros2::image_header(kind, payload)
                         .map_err(|e| decode_err(bag_path, topic, &e))?;
-                    let stamp = if header.stamp_ns != 0 {
-                        header.stamp_ns
-                    } else {
-                        record_time
-                    };
-                    (0, stamp)
+                    Ok((0, stamp_or(header.stamp_ns, record_time)))
                 }
-            };
-            frames.push(Frame {
-                stamp_ns,
-                seq,
-                payload,
-            });
-        }
-        frames.sort_by_key(|f| f.stamp_ns);
-        Ok(frames)
+            }
+        })
     };
     let color_records = messages.remove(&color_topic).unwrap_or_default();
     let depth_records = messages.remove(&depth_topic).unwrap_or_default();

@@ -1045,12 +1045,7 @@ pub fn eval_command(
 
 /// A [`tracking_report`] as Markdown tables.
 pub fn tracking_text(report: &crate::tracking::TrackingReport) -> String {
-    let n = |v: &[f64], count: usize, separator: &str| {
-        (0..count)
-            .map(|i| format!("{:.2}", v.get(i).copied().unwrap_or(f64::NAN)))
-            .collect::<Vec<_>>()
-            .join(separator)
-    };
+    let n = crate::report::numbers;
     let mut text = format!(
         "{} episodes, camera {}\n| keypoint | 2D error px (mean / p95) | 3D error cm (mean / p95) | frames | hidden from depth | 3D error cm where seen |\n|---|---|---|---|---|---|\n",
         report.episodes, report.camera

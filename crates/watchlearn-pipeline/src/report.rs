@@ -58,6 +58,15 @@ fn paper_table5(task: TaskKind) -> (f64, f64) {
     }
 }
 
+/// The first `n` numbers of a vector, two decimals, joined by `separator` (NaN where one is
+/// missing): how reports print x / y / z.
+pub(crate) fn numbers(v: &[f64], n: usize, separator: &str) -> String {
+    (0..n)
+        .map(|i| format!("{:.2}", v.get(i).copied().unwrap_or(f64::NAN)))
+        .collect::<Vec<_>>()
+        .join(separator)
+}
+
 /// The paper's Table 1: mean total wrist motion recovered from 20 demonstrations, cm.
 const PAPER_TABLE1: [f64; 3] = [21.385, 20.455, -1.114];
 

@@ -9,7 +9,7 @@ use anyhow::{Context, bail};
 use watchlearn_eval::CellResult;
 use watchlearn_sim::task::TaskKind;
 
-use super::report::paper_rows;
+use super::report::{numbers, paper_rows};
 use crate::summary::{Summary, TaskSummary};
 
 /// Markdown for every task of every summary, in the order given.
@@ -157,15 +157,6 @@ fn task_tables(text: &mut String, name: &str, task: &TaskSummary) -> anyhow::Res
         )?;
     }
     Ok(())
-}
-
-/// The first `n` numbers of a vector, two decimals, joined by `separator` (NaN where one is
-/// missing): how the tables print x / y / z.
-fn numbers(v: &[f64], n: usize, separator: &str) -> String {
-    (0..n)
-        .map(|i| format!("{:.2}", v.get(i).copied().unwrap_or(f64::NAN)))
-        .collect::<Vec<_>>()
-        .join(separator)
 }
 
 #[cfg(test)]

@@ -13,29 +13,7 @@ use watchlearn_pipeline::{NoProgress, Progress, ProgressBar};
 use watchlearn_sim::embodiment::Embodiment;
 use watchlearn_sim::task::TaskKind;
 
-const CONFIG: &str = "\
-[sac]
-hidden = 16
-batch_size = 8
-[sac.encoder]
-filters = 8
-feature_dim = 8
-[online]
-steps = 80
-random_steps = 20
-updates_after = 20
-frame_stack = 2
-replay_capacity = 500
-success_window = 2
-[raq]
-query_every = 25
-pretrain_steps = 10
-retrain_steps = 5
-batch_size = 4
-filters = 4
-[place]
-time_limit_s = 1.0
-";
+const CONFIG: &str = include_str!("tiny-online.toml");
 
 /// Asks to stop from its `after`-th question on (the run asks once per episode end).
 struct StopAfter {
@@ -70,6 +48,7 @@ fn an_online_run_asked_to_stop_checkpoints_at_the_episode_end_and_resumes() {
     let runtime = Runtime::init(&config.runtime).unwrap();
     let env = config.env(TaskKind::Place, Embodiment::Robot);
     let mut online = config.online.clone();
+    online.steps = 80;
     online.stop_success_rate = None;
     let request = |resume: bool| OnlineRequest {
         method: Method::Raq,

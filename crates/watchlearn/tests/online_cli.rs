@@ -5,29 +5,7 @@ mod common;
 
 use common::{ok, record_demos, s, stderr_line, watchlearn};
 
-const CONFIG: &str = "\
-[sac]
-hidden = 16
-batch_size = 8
-[sac.encoder]
-filters = 8
-feature_dim = 8
-[online]
-steps = 60
-random_steps = 20
-updates_after = 20
-frame_stack = 2
-replay_capacity = 500
-success_window = 2
-[raq]
-query_every = 25
-pretrain_steps = 10
-retrain_steps = 5
-batch_size = 4
-filters = 4
-[place]
-time_limit_s = 1.0
-";
+const CONFIG: &str = include_str!("../../watchlearn-pipeline/tests/tiny-online.toml");
 
 fn rows(path: &std::path::Path) -> usize {
     std::fs::read_to_string(path).unwrap().lines().count() - 1
