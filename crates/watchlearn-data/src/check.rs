@@ -201,6 +201,14 @@ pub fn check_episode(dir: &Path) -> EpisodeCheck {
         if cam_dir.join("translated").is_dir() {
             streams.push(("translated", false)); // translated frames have the run's size
         }
+        if cam_dir.join(crate::episode::ROBOT_TRUTH_STREAM).is_dir() {
+            streams.push((crate::episode::ROBOT_TRUTH_STREAM, true));
+        }
+        if cam_dir.join(crate::episode::CLEAN_PLATE_DIR).is_dir()
+            && let Err(e) = episode.clean_plate(&camera.name)
+        {
+            findings.push(finding(Severity::Error, &cam_dir, e.to_string()));
+        }
         for (stream, sized_like_camera) in streams {
             let stream_dir = cam_dir.join(stream);
             let files = std::fs::read_dir(&stream_dir)

@@ -7,6 +7,9 @@
 //!   <camera>/rgb/000000.png   RGB8
 //!   <camera>/depth/000000.png uint16 grey, millimetres, 0 = no reading
 //!   <camera>/labels/000000.png optional uint8 object ids (simulated episodes)
+//!   <camera>/robot_truth/000000.png optional RGB8: the robot at the person's pose, same state
+//!                             (simulated human demonstrations; the translators' paired truth)
+//!   <camera>/clean_plate/rgb.png, depth.png  optional: the scene without the person
 //! ```
 //!
 //! The writer builds the episode in a hidden sibling directory and renames it into place at
@@ -27,6 +30,10 @@ pub const FORMAT_VERSION: u32 = 1;
 pub const KEYPOINT_NAMES: [&str; 3] = ["wrist", "thumb_tip", "index_tip"];
 const META_FILE: &str = "meta.json";
 const FRAMES_FILE: &str = "frames.jsonl";
+/// Stream of the paired robot frames of a simulated human demonstration.
+pub const ROBOT_TRUTH_STREAM: &str = "robot_truth";
+/// Folder (per camera) of the clean plate: the scene without the person, `rgb.png` + `depth.png`.
+pub const CLEAN_PLATE_DIR: &str = "clean_plate";
 /// Prefix of in-progress episode directories (never listed as episodes).
 const TEMP_PREFIX: &str = ".partial-";
 
@@ -325,6 +332,33 @@ impl EpisodeWriter {
         Ok(())
     }
 
+    /// Writes one camera's paired robot frame for the frame being built (call before
+    /// `push_frame`).
+    pub fn write_robot_truth(&mut self, camera: &str, rgb: &RgbImage) -> Result<(), DataError> {
+        self.save(camera, ROBOT_TRUTH_STREAM, |p| rgb.save(p))
+    }
+
+    /// Writes one camera's clean plate (once per episode).
+    pub fn write_clean_plate(
+        &mut self,
+        camera: &str,
+        rgb: &RgbImage,
+        depth_mm: &ImageBuffer<Luma<u16>, Vec<u16>>,
+    ) -> Result<(), DataError> {
+        let dir = self.temp.join(camera).join(CLEAN_PLATE_DIR);
+        fs::create_dir_all(&dir).map_err(io_err(&dir))?;
+        for (name, result) in [
+            ("rgb.png", rgb.save(dir.join("rgb.png"))),
+            ("depth.png", depth_mm.save(dir.join("depth.png"))),
+        ] {
+            result.map_err(|cause| DataError::Image {
+                path: dir.join(name),
+                cause,
+            })?;
+        }
+        Ok(())
+    }
+
     /// Appends the frame's record; its `index` is set to the frame number.
     pub fn push_frame(&mut self, mut record: FrameRecord) -> Result<(), DataError> {
         record.index = self.frame_count;
@@ -593,6 +627,56 @@ impl Episode {
                 format!("expected 16-bit grey depth, found {:?}", other.color()),
             )),
         }
+    }
+
+    /// The paired robot frame (`robot_truth` stream), if the episode has them.
+    pub fn robot_truth(&self, camera: &str, index: usize) -> Result<RgbImage, DataError> {
+        let (_, image) = self.load(camera, ROBOT_TRUTH_STREAM, index)?;
+        Ok(image.to_rgb8())
+    }
+
+    pub fn has_robot_truth(&self, camera: &str) -> bool {
+        self.frame_path(camera, ROBOT_TRUTH_STREAM, 0).is_file()
+    }
+
+    /// The camera's clean plate (colour, depth in mm), or none if the episode has none.
+    #[allow(clippy::type_complexity)]
+    pub fn clean_plate(
+        &self,
+        camera: &str,
+    ) -> Result<Option<(RgbImage, ImageBuffer<Luma<u16>, Vec<u16>>)>, DataError> {
+        let meta = self.camera_checked(camera)?;
+        let dir = self.dir.join(camera).join(CLEAN_PLATE_DIR);
+        if !dir.is_dir() {
+            return Ok(None);
+        }
+        let open = |name: &str| {
+            let path = dir.join(name);
+            let image = image::open(&path).map_err(|cause| DataError::Image {
+                path: path.clone(),
+                cause,
+            })?;
+            let k = &meta.intrinsics;
+            if (image.width(), image.height()) != (k.width, k.height) {
+                return Err(format_err(
+                    &path,
+                    format!(
+                        "{}×{} clean plate, intrinsics say {}×{}",
+                        image.width(),
+                        image.height(),
+                        k.width,
+                        k.height
+                    ),
+                ));
+            }
+            Ok((path, image))
+        };
+        let (_, rgb) = open("rgb.png")?;
+        let (depth_path, depth) = open("depth.png")?;
+        let image::DynamicImage::ImageLuma16(depth) = depth else {
+            return Err(format_err(&depth_path, "expected 16-bit grey depth"));
+        };
+        Ok(Some((rgb.to_rgb8(), depth)))
     }
 
     pub fn labels(&self, camera: &str, index: usize) -> Result<GrayImage, DataError> {

@@ -33,6 +33,9 @@ pub struct RecordRequest {
     pub out: PathBuf,
     /// Instead of the task: move the held object by this much (metres) and stop (Table 1).
     pub translate_m: Option<[f64; 3]>,
+    /// Also write each frame as the robot would show it (`robot_truth/`): the paired ground
+    /// truth the translators are scored against.
+    pub robot_truth: bool,
 }
 
 /// The demonstrator that normally drives an embodiment: the simulated person drives the hand,
@@ -199,10 +202,21 @@ pub fn record_episode(
         None => Demonstrator::new(request.demonstrator, env.task(), request.motion, seed),
     };
     let mut writer = EpisodeWriter::create(dir)?;
+    // The clean plate, as a camera running before the person walks in would record it.
+    for view in env.observe_clean_plate() {
+        let (rgb, depth, _) = images(&view);
+        writer.write_clean_plate(view.name.name(), &rgb, &depth)?;
+    }
     loop {
         for view in &obs.views {
             let (rgb, depth, labels) = images(view);
             writer.write_images(view.name.name(), &rgb, &depth, Some(&labels))?;
+        }
+        if request.robot_truth {
+            for view in env.observe_robot_stand_in() {
+                let (rgb, _, _) = images(&view);
+                writer.write_robot_truth(view.name.name(), &rgb)?;
+            }
         }
         for view in &obs.full_views {
             let (rgb, depth, labels) = images(view);

@@ -506,6 +506,7 @@ fn run_task(
                 first_seed,
                 out,
                 translate_m,
+                robot_truth: false,
             },
             progress,
         )

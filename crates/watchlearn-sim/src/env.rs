@@ -9,10 +9,10 @@ use serde::{Deserialize, Serialize};
 use watchlearn_geometry::{CameraIntrinsics, DepthNoiseModel};
 
 use crate::cameras::{CameraConfig, CameraConfigError, CameraName, RigCamera, camera_rig};
-use crate::embodiment::Embodiment;
+use crate::embodiment::{Effector, Embodiment};
 use crate::place::TaskConfigError;
 use crate::render::{Camera, Frame, Rasterizer, Scene};
-use crate::scene::{SceneStyle, compose, labels, paint_background};
+use crate::scene::{Cast, SceneStyle, compose, compose_cast, labels, paint_background};
 use crate::task::{ActionError, Task, TaskKind, TaskState, TasksConfig};
 
 /// Everything that defines an environment.
@@ -111,6 +111,20 @@ const RENDER_STREAM: u64 = 0x9e37_79b9_7f4a_7c15;
 /// stay those of a run without twins.
 const FULL_SIZE_NOISE_STREAM: u64 = 0x5851_f42d_4c95_7f2d;
 
+/// Seed streams of the clean plate's and the robot stand-in's depth noise: rendering them
+/// leaves the episode's own frames as they were.
+const PLATE_NOISE_STREAM: u64 = 0x2545_f491_4f6c_dd1d;
+const STAND_IN_NOISE_STREAM: u64 = 0x94d0_49bb_1331_11eb;
+
+/// Which seeded stream a render draws its depth noise from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum NoiseStream {
+    Main,
+    FullSize,
+    Plate,
+    StandIn,
+}
+
 #[derive(Debug)]
 pub struct Env {
     config: EnvConfig,
@@ -126,6 +140,11 @@ pub struct Env {
     noise_rng: SmallRng,
     /// The full-size twins' depth noise (`cameras.full_size`).
     full_noise_rng: SmallRng,
+    plate_noise_rng: SmallRng,
+    stand_in_noise_rng: SmallRng,
+    /// The robot posed at the human's TCP for paired renders (`observe_robot_stand_in`),
+    /// created on first use after each reset and moved by IK from its last joints.
+    stand_in: Option<Effector>,
     seed: u64,
 }
 
@@ -144,6 +163,9 @@ impl Env {
             rng: StdRng::seed_from_u64(0),
             noise_rng: SmallRng::seed_from_u64(0),
             full_noise_rng: SmallRng::seed_from_u64(0),
+            plate_noise_rng: SmallRng::seed_from_u64(0),
+            stand_in_noise_rng: SmallRng::seed_from_u64(0),
+            stand_in: None,
             seed: 0,
             config,
         };
@@ -170,6 +192,9 @@ impl Env {
         self.task.effector_mut().set_appearance(self.style.human);
         self.noise_rng = SmallRng::seed_from_u64(self.rng.random());
         self.full_noise_rng = SmallRng::seed_from_u64(seed ^ FULL_SIZE_NOISE_STREAM);
+        self.plate_noise_rng = SmallRng::seed_from_u64(seed ^ PLATE_NOISE_STREAM);
+        self.stand_in_noise_rng = SmallRng::seed_from_u64(seed ^ STAND_IN_NOISE_STREAM);
+        self.stand_in = None;
         self.seed = seed;
         self.observe()
     }
@@ -220,13 +245,23 @@ impl Env {
         // and a per-step observation allocates no copy of the list.
         for i in 0..self.cameras.len() {
             let rig = self.cameras[i];
-            views.push(self.render_view(rig.name, &rig.camera, &keypoints_world, false));
+            views.push(self.render_view(
+                rig.name,
+                &rig.camera,
+                &keypoints_world,
+                NoiseStream::Main,
+            ));
             if full_size > 0 {
                 let camera = Camera {
                     intrinsics: CameraIntrinsics::d435_square(full_size),
                     pose: rig.camera.pose,
                 };
-                full_views.push(self.render_view(rig.name, &camera, &keypoints_world, true));
+                full_views.push(self.render_view(
+                    rig.name,
+                    &camera,
+                    &keypoints_world,
+                    NoiseStream::FullSize,
+                ));
             }
         }
         let t = state.tcp.translation.vector;
@@ -247,23 +282,62 @@ impl Env {
         }
     }
 
-    /// One camera's images and ground-truth keypoints. The full-size twin draws its depth
-    /// noise from its own stream, so turning it on leaves the other frames as they were.
+    /// The clean plate: every camera's view of the scenery alone (no person or robot, no held
+    /// object or particles), as a recording's frames before the person walks in. Its depth
+    /// noise has its own stream, so the episode's frames are the same with or without it.
+    pub fn observe_clean_plate(&mut self) -> Vec<CameraView> {
+        compose_cast(&self.task, &self.style, Cast::SceneryOnly, &mut self.scene);
+        self.render_cast(NoiseStream::Plate)
+    }
+
+    /// The current state as the robot would show it: the Panda's TCP at the effector's (by IK
+    /// from the stand-in's previous joints, so no configuration flips between frames), holding
+    /// the object where it is, at the same grip opening. The paired ground truth of a human
+    /// demonstration's frame; for a robot episode it is the robot itself.
+    pub fn observe_robot_stand_in(&mut self) -> Vec<CameraView> {
+        let tcp = self.task.effector().tcp_pose();
+        match &mut self.stand_in {
+            Some(robot) => robot.teleport(tcp),
+            None => self.stand_in = Some(Effector::new(Embodiment::Robot, tcp, Default::default())),
+        }
+        let robot = self.stand_in.as_ref().expect("set above");
+        let cast = match self.config.embodiment {
+            Embodiment::Robot => Cast::Everything,
+            Embodiment::Human => Cast::HeldBy(robot),
+        };
+        compose_cast(&self.task, &self.style, cast, &mut self.scene);
+        self.render_cast(NoiseStream::StandIn)
+    }
+
+    /// Renders the composed scene from every camera (no full-size twins).
+    fn render_cast(&mut self, noise: NoiseStream) -> Vec<CameraView> {
+        let keypoints_world = self.task.effector().keypoints(self.task.state().opening);
+        (0..self.cameras.len())
+            .map(|i| {
+                let rig = self.cameras[i];
+                self.render_view(rig.name, &rig.camera, &keypoints_world, noise)
+            })
+            .collect()
+    }
+
+    /// One camera's images and ground-truth keypoints. Each kind of render draws its depth
+    /// noise from its own stream, so rendering extra views leaves the others as they were.
     fn render_view(
         &mut self,
         name: CameraName,
         camera: &Camera,
         keypoints_world: &[Point3<f64>; 3],
-        full: bool,
+        noise: NoiseStream,
     ) -> CameraView {
         self.rasterizer.render(&self.scene, camera, &mut self.frame);
         paint_background(&mut self.frame, &self.style.background);
         let (w, h) = (self.frame.width, self.frame.height);
         let mut depth_mm = vec![0u16; w * h];
-        let noise_rng = if full {
-            &mut self.full_noise_rng
-        } else {
-            &mut self.noise_rng
+        let noise_rng = match noise {
+            NoiseStream::Main => &mut self.noise_rng,
+            NoiseStream::FullSize => &mut self.full_noise_rng,
+            NoiseStream::Plate => &mut self.plate_noise_rng,
+            NoiseStream::StandIn => &mut self.stand_in_noise_rng,
         };
         self.config
             .depth_noise

@@ -7,7 +7,7 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::embodiment::{HumanAppearance, SKIN_TONES};
+use crate::embodiment::{Effector, HumanAppearance, SKIN_TONES};
 use crate::render::{Frame, Scene, SceneItem};
 use crate::robot::ShapeKind;
 use crate::task::{SceneryRole, Task};
@@ -207,10 +207,27 @@ impl SceneStyle {
     }
 }
 
+/// Who is in a composed scene besides the scenery.
+#[derive(Debug, Clone, Copy)]
+pub enum Cast<'a> {
+    /// The task's own effector with the held object and particles: what the cameras see.
+    Everything,
+    /// The scenery alone, as before the person walks in with the object: the clean plate.
+    SceneryOnly,
+    /// The held object and particles where they are, held by `effector` instead of the task's
+    /// own (the robot standing in for the person, for paired ground truth).
+    HeldBy(&'a Effector),
+}
+
 /// Fills `scene` with everything visible in `task` now, styled by `style`. The human's colours
 /// are the effector's own (`Effector::set_appearance`), so that a style is applied once per
 /// episode, not per frame.
 pub fn compose(task: &Task, style: &SceneStyle, scene: &mut Scene) {
+    compose_cast(task, style, Cast::Everything, scene);
+}
+
+/// [`compose`] with another cast (see [`Cast`]).
+pub fn compose_cast(task: &Task, style: &SceneStyle, cast: Cast, scene: &mut Scene) {
     scene.items.clear();
     scene.background_rgb = match style.background {
         Background::Solid { rgb } => rgb,
@@ -234,6 +251,14 @@ pub fn compose(task: &Task, style: &SceneStyle, scene: &mut Scene) {
             label,
         });
     }
+    let effector = match cast {
+        Cast::Everything => task.effector(),
+        Cast::HeldBy(effector) => effector,
+        Cast::SceneryOnly => {
+            scene.items.extend(style.distractors.iter().copied());
+            return;
+        }
+    };
     let state = task.state();
     for (shape, origin) in task.object_shapes() {
         scene.items.push(SceneItem {
@@ -252,7 +277,6 @@ pub fn compose(task: &Task, style: &SceneStyle, scene: &mut Scene) {
             label: labels::PARTICLES,
         });
     }
-    let effector = task.effector();
     let mut poses = Vec::new();
     effector.part_poses_into(state.opening, &mut poses);
     for part in effector.visual_parts() {

@@ -50,6 +50,16 @@ impl TaskKind {
         crate::arm::ArmController::downward_orientation() * nalgebra::Vector3::z_axis()
     }
 
+    /// The TCP orientation of the task's start posture turned by `roll` about its rotation
+    /// axis (the downward hand for a task without one): `pour_orientation` for pouring.
+    pub fn tcp_orientation(self, roll: f64) -> nalgebra::UnitQuaternion<f64> {
+        let down = crate::arm::ArmController::downward_orientation();
+        match self.rotation_axis() {
+            Some(axis) => nalgebra::UnitQuaternion::from_axis_angle(&axis, roll) * down,
+            None => down,
+        }
+    }
+
     /// Names of the action components, in order.
     pub fn action_names(self) -> &'static [&'static str] {
         match self {

@@ -228,3 +228,47 @@ fn full_size_twins_scale_the_keypoints_and_leave_the_other_frames_alone() {
     let err = Env::new(bad).unwrap_err().to_string();
     assert!(err.contains("cameras.full_size = 64"), "{err}");
 }
+
+#[test]
+fn the_clean_plate_and_the_robot_stand_in_leave_the_episode_as_it_was() {
+    for task in TaskKind::ALL {
+        let mut plain = Env::new(config(task, Embodiment::Human, 32)).unwrap();
+        let mut extra = Env::new(config(task, Embodiment::Human, 32)).unwrap();
+        let (a, b) = (plain.reset(4), extra.reset(4));
+        assert_eq!(a, b);
+        let plate = extra.observe_clean_plate();
+        for view in &plate {
+            // Scenery only: no person, object or particles.
+            assert!(
+                view.labels
+                    .iter()
+                    .all(|&l| ![labels::EFFECTOR, labels::OBJECT, labels::PARTICLES].contains(&l))
+            );
+        }
+        let mut demo = Demonstrator::new(
+            DemonstratorKind::Human,
+            plain.task(),
+            HumanMotionConfig::default(),
+            4,
+        );
+        for _ in 0..6 {
+            let action = demo.act(plain.task());
+            let stand_in = extra.observe_robot_stand_in();
+            let (a, b) = (plain.step(&action).unwrap(), extra.step(&action).unwrap());
+            assert_eq!(a.obs, b.obs);
+            // The stand-in is the robot, holding the object where the person holds it.
+            let robot: usize = stand_in
+                .iter()
+                .map(|v| v.labels.iter().filter(|&&l| l == labels::EFFECTOR).count())
+                .sum();
+            let object: usize = stand_in
+                .iter()
+                .map(|v| v.labels.iter().filter(|&&l| l == labels::OBJECT).count())
+                .sum();
+            assert!(
+                robot > 0 && object > 0,
+                "{task:?}: {robot} robot, {object} object pixels"
+            );
+        }
+    }
+}

@@ -352,6 +352,10 @@ pub enum DemosAction {
             allow_negative_numbers = true
         )]
         translate_cm: Option<Vec<f64>>,
+        /// Also write every frame as the robot would show it at the same pose and state
+        /// (`<camera>/robot_truth/`): the paired truth `translate score` compares against.
+        #[arg(long)]
+        robot_truth: bool,
         #[command(flatten)]
         render: RenderArgs,
     },

@@ -498,6 +498,7 @@ fn demos_command(action: DemosAction, config: &Config, progress: &Bars) -> anyho
             offset_cm,
             translate_cm,
             render,
+            robot_truth,
         } => {
             if translate_cm.is_some() && embodiment != Embodiment::Human {
                 bail!("--translate-cm is a human demonstration: use --embodiment human");
@@ -520,6 +521,7 @@ fn demos_command(action: DemosAction, config: &Config, progress: &Bars) -> anyho
                 first_seed: config.runtime.seed,
                 out,
                 translate_m: translate_cm.map(|v| [v[0] / 100.0, v[1] / 100.0, v[2] / 100.0]),
+                robot_truth,
             };
             println(&demos::record(&request, progress)?)
         }
