@@ -18,7 +18,11 @@ struct Level {
 
 impl Level {
     fn half(&self) -> Level {
-        let (w, h, c) = ((self.width + 1) / 2, (self.height + 1) / 2, self.channels);
+        let (w, h, c) = (
+            self.width.div_ceil(2),
+            self.height.div_ceil(2),
+            self.channels,
+        );
         let mut values = vec![0.0; w * h * c];
         let mut weights = vec![0.0; w * h];
         for y in 0..self.height {
@@ -117,7 +121,7 @@ fn push_pull(values: &mut [f32], unknown: &[bool], width: usize, height: usize, 
     }];
     while pyramid
         .last()
-        .is_some_and(|l| (l.width > 1 || l.height > 1) && l.weights.iter().any(|&w| w == 0.0))
+        .is_some_and(|l| (l.width > 1 || l.height > 1) && l.weights.contains(&0.0))
     {
         let next = pyramid.last().expect("not empty").half();
         pyramid.push(next);
