@@ -54,7 +54,7 @@ pub struct BagImportOptions {
     pub embodiment: String,
     /// The colour camera's pose in the robot/world frame, when known (identity otherwise:
     /// tracked actions then come out in camera axes).
-    pub camera_to_world: PoseRecord,
+    pub camera_to_world: Option<PoseRecord>,
 }
 
 impl Default for BagImportOptions {
@@ -63,7 +63,7 @@ impl Default for BagImportOptions {
             camera: "realsense".into(),
             task: "unknown".into(),
             embodiment: "human".into(),
-            camera_to_world: PoseRecord::from_isometry(&Isometry3::identity()),
+            camera_to_world: None,
         }
     }
 }

@@ -89,7 +89,8 @@ pub struct FolderImportOptions {
     pub task: String,
     pub embodiment: String,
     pub fps: f64,
-    pub camera_to_world: PoseRecord,
+    /// The camera's pose in the robot/world frame, when known (identity otherwise).
+    pub camera_to_world: Option<PoseRecord>,
 }
 
 impl Default for FolderImportOptions {
@@ -99,7 +100,7 @@ impl Default for FolderImportOptions {
             task: "unknown".into(),
             embodiment: "human".into(),
             fps: 20.0,
-            camera_to_world: PoseRecord::from_isometry(&nalgebra::Isometry3::identity()),
+            camera_to_world: None,
         }
     }
 }

@@ -20,16 +20,22 @@ use watchlearn_geometry::CameraIntrinsics;
 
 /// `meta.json` of an imported recording: one camera whose depth (mm) is registered to its
 /// colour frames, no ground truth, no actions until `keypoints track` adds them; `config` says
-/// where it came from.
+/// where it came from, and `config.camera_pose` the pose given (null: unknown, identity used).
 pub(crate) fn recording_meta(
     camera: &str,
     task: &str,
     embodiment: &str,
-    camera_to_world: PoseRecord,
+    camera_to_world: Option<PoseRecord>,
     intrinsics: CameraIntrinsics,
     fps: f64,
-    config: serde_json::Value,
+    mut config: serde_json::Value,
 ) -> EpisodeMeta {
+    if let Some(map) = config.as_object_mut() {
+        map.insert(
+            "camera_pose".into(),
+            serde_json::to_value(camera_to_world).unwrap_or_default(),
+        );
+    }
     EpisodeMeta {
         format: FORMAT_NAME.into(),
         version: FORMAT_VERSION,
@@ -43,7 +49,8 @@ pub(crate) fn recording_meta(
         cameras: vec![CameraMeta {
             name: camera.into(),
             intrinsics,
-            camera_to_world,
+            camera_to_world: camera_to_world
+                .unwrap_or_else(|| PoseRecord::from_isometry(&nalgebra::Isometry3::identity())),
             depth_scale_m: 0.001,
             jitter: None,
             has_labels: false,

@@ -11,6 +11,7 @@ pub mod level;
 pub mod lift;
 pub mod model;
 pub mod refine;
+pub mod segment;
 pub mod smooth;
 pub mod track;
 pub mod train;

@@ -191,6 +191,12 @@ impl KeypointModel {
 
     /// Heat maps N×K×H×W for images N×3×H×W with values in [0, 1]; H and W multiples of 32.
     pub fn forward_t(&self, images: &Tensor, train: bool) -> Tensor {
+        self.unit_maps_t(images, train) * AMPLITUDE
+    }
+
+    /// The head's output before the heat-map gain: unit-scale maps, N×K×H×W (the person
+    /// segmenter reads them as logits).
+    pub fn unit_maps_t(&self, images: &Tensor, train: bool) -> Tensor {
         let size = images.size();
         let (h, w) = (size[2], size[3]);
         let features = self.backbone.features(&imagenet_normalise(images), train);
@@ -208,7 +214,7 @@ impl KeypointModel {
         // The net works at unit scale and a fixed gain gives the paper's amplitude-255 maps:
         // the loss keeps the paper's scale, while Adam's steps (of a size independent of the
         // loss scale) do not have to grow weights 255-fold first.
-        let maps = if self.config.last_block == HeadResolution::Half {
+        if self.config.last_block == HeadResolution::Half {
             x.apply_t(&self.full, train)
                 .apply(&self.out)
                 .upsample_bilinear2d([h, w], false, None, None)
@@ -216,8 +222,7 @@ impl KeypointModel {
             x.upsample_bilinear2d([h, w], false, None, None)
                 .apply_t(&self.full, train)
                 .apply(&self.out)
-        };
-        maps * AMPLITUDE
+        }
     }
 
     /// Heat-map MSE against Gaussian targets plus the weighted coordinate MSE of the

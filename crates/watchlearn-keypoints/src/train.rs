@@ -215,43 +215,19 @@ pub fn augment(batch: &LabelledSet, config: &AugmentConfig) -> (Tensor, Tensor, 
     let device = batch.images.device();
     let mut images = batch.images.shallow_clone();
     if let Some(fg) = &batch.foreground {
-        // Background replacement: random colour plus smooth noise where the mask is 0.
-        let replace = uniform(n, 0.0, 1.0, device)
-            .lt(config.background_probability)
-            .to_kind(Kind::Float)
-            .view([n, 1, 1, 1]);
-        let colour = Tensor::rand([n, 3, 1, 1], (Kind::Float, device));
-        let noise = Tensor::rand([n, 3, h / 8 + 1, w / 8 + 1], (Kind::Float, device))
-            .upsample_bilinear2d([h, w], false, None, None);
-        let background = (colour * 0.7 + noise * 0.3).clamp(0.0, 1.0);
-        let keep = (replace.neg() + 1.0 + fg).clamp(0.0, 1.0);
-        images = &images * &keep + background * (1.0 - keep);
+        images = replace_background(&images, fg, config);
     }
-    // One affine warp per image: output pixel ← input at A·p + t (normalised coordinates).
-    let angle = uniform(n, -1.0, 1.0, device) * config.max_rotation_deg.to_radians();
-    let scale = uniform(n, config.scale[0], config.scale[1], device);
-    let flip = uniform(n, 0.0, 1.0, device)
-        .lt(config.flip_probability)
-        .to_kind(Kind::Float)
-        * -2.0
-        + 1.0;
-    let tx = uniform(n, -1.0, 1.0, device) * (2.0 * config.max_shift);
-    let ty = uniform(n, -1.0, 1.0, device) * (2.0 * config.max_shift);
-    let (c, s) = (angle.cos() / &scale, angle.sin() / &scale);
-    // Inverse map (output → input) with the flip applied to the output x.
-    let a00 = &c * &flip;
-    let a01 = -&s;
-    let a10 = &s * &flip;
-    let a11 = c.shallow_clone();
-    let theta = Tensor::stack(
-        &[
-            Tensor::stack(&[&a00, &a01, &tx], -1),
-            Tensor::stack(&[&a10, &a11, &ty], -1),
-        ],
-        1,
-    );
-    let grid = Tensor::affine_grid_generator(&theta, [n, 3, h, w], false);
+    let warp = Warp::random(n, config, device);
+    let grid = warp.grid(n, h, w);
     images = images.grid_sampler(&grid, 0, 1, false);
+    let Warp {
+        a00,
+        a01,
+        a10,
+        a11,
+        tx,
+        ty,
+    } = warp;
     // Keypoints move the other way: p_out = A⁻¹ (p_in − t), in normalised coordinates.
     let norm = Tensor::from_slice(&[2.0 / w as f32, 2.0 / h as f32]).to_device(device);
     let p = &batch.uv * &norm - 1.0;
@@ -279,21 +255,96 @@ pub fn augment(batch: &LabelledSet, config: &AugmentConfig) -> (Tensor, Tensor, 
         .logical_and(&uv.select(2, 1).ge(0.0))
         .logical_and(&uv.select(2, 1).lt(h as f64));
     let visible = &batch.visible * inside.to_kind(Kind::Float);
-    // Colour: brightness, contrast, per-channel gain.
+    (colour_and_blur(&images, config), uv, visible)
+}
+
+/// Random background behind the foreground (mask 1) of some images of a batch: random colour
+/// plus smooth noise, with probability `background_probability` per image.
+pub(crate) fn replace_background(
+    images: &Tensor,
+    foreground: &Tensor,
+    config: &AugmentConfig,
+) -> Tensor {
+    let size = images.size();
+    let (n, h, w) = (size[0], size[2], size[3]);
+    let device = images.device();
+    let replace = uniform(n, 0.0, 1.0, device)
+        .lt(config.background_probability)
+        .to_kind(Kind::Float)
+        .view([n, 1, 1, 1]);
+    let colour = Tensor::rand([n, 3, 1, 1], (Kind::Float, device));
+    let noise = Tensor::rand([n, 3, h / 8 + 1, w / 8 + 1], (Kind::Float, device))
+        .upsample_bilinear2d([h, w], false, None, None);
+    let background = (colour * 0.7 + noise * 0.3).clamp(0.0, 1.0);
+    let keep = (replace.neg() + 1.0 + foreground).clamp(0.0, 1.0);
+    images * &keep + background * (1.0 - keep)
+}
+
+/// One random affine warp per image (rotation, scale, flip, shift), as the inverse map
+/// output → input in normalised coordinates: input = A·output + t.
+pub(crate) struct Warp {
+    pub a00: Tensor,
+    pub a01: Tensor,
+    pub a10: Tensor,
+    pub a11: Tensor,
+    pub tx: Tensor,
+    pub ty: Tensor,
+}
+
+impl Warp {
+    pub(crate) fn random(n: i64, config: &AugmentConfig, device: Device) -> Self {
+        let angle = uniform(n, -1.0, 1.0, device) * config.max_rotation_deg.to_radians();
+        let scale = uniform(n, config.scale[0], config.scale[1], device);
+        let flip = uniform(n, 0.0, 1.0, device)
+            .lt(config.flip_probability)
+            .to_kind(Kind::Float)
+            * -2.0
+            + 1.0;
+        let tx = uniform(n, -1.0, 1.0, device) * (2.0 * config.max_shift);
+        let ty = uniform(n, -1.0, 1.0, device) * (2.0 * config.max_shift);
+        let (c, s) = (angle.cos() / &scale, angle.sin() / &scale);
+        // The flip is applied to the output x.
+        Self {
+            a00: &c * &flip,
+            a01: -&s,
+            a10: &s * &flip,
+            a11: c,
+            tx,
+            ty,
+        }
+    }
+
+    /// The sampling grid for N×C×H×W images.
+    pub(crate) fn grid(&self, n: i64, h: i64, w: i64) -> Tensor {
+        let theta = Tensor::stack(
+            &[
+                Tensor::stack(&[&self.a00, &self.a01, &self.tx], -1),
+                Tensor::stack(&[&self.a10, &self.a11, &self.ty], -1),
+            ],
+            1,
+        );
+        Tensor::affine_grid_generator(&theta, [n, 3, h, w], false)
+    }
+}
+
+/// Brightness, contrast and per-channel gain jitter, then a 3×3 box blur on some images.
+pub(crate) fn colour_and_blur(images: &Tensor, config: &AugmentConfig) -> Tensor {
+    let size = images.size();
+    let n = size[0];
+    let device = images.device();
     let j = config.colour_jitter;
     let gain = (Tensor::rand([n, 3, 1, 1], (Kind::Float, device)) * 2.0 - 1.0) * j + 1.0;
     let brightness = (Tensor::rand([n, 1, 1, 1], (Kind::Float, device)) * 2.0 - 1.0) * j;
     let contrast = (Tensor::rand([n, 1, 1, 1], (Kind::Float, device)) * 2.0 - 1.0) * j + 1.0;
     let mean = images.mean_dim([1i64, 2, 3].as_slice(), true, Kind::Float);
-    images = ((&images - &mean) * contrast + mean + brightness) * gain;
+    let images = ((images - &mean) * contrast + mean + brightness) * gain;
     // Blur some images with a 3×3 box filter.
     let blur = uniform(n, 0.0, 1.0, device)
         .lt(config.blur_probability)
         .to_kind(Kind::Float)
         .view([n, 1, 1, 1]);
     let blurred = images.avg_pool2d([3, 3], [1, 1], [1, 1], false, false, None::<i64>);
-    images = (&images * (blur.neg() + 1.0) + blurred * &blur).clamp(0.0, 1.0);
-    (images, uv, visible)
+    (&images * (blur.neg() + 1.0) + blurred * &blur).clamp(0.0, 1.0)
 }
 
 /// Sums over a data set, evaluated without augmentation.

@@ -11,6 +11,7 @@
 //! person mask comes from `watchlearn-keypoints`' segmenter, the grasp from its tracker), read or
 //! write files, or know episodes: the pipeline hands it pixels, a camera and a pose.
 
+pub mod align;
 pub mod fill;
 
 use nalgebra::{Isometry3, Translation3, Vector3};

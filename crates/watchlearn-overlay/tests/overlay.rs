@@ -18,6 +18,9 @@ fn env(task: TaskKind, embodiment: Embodiment) -> Env {
     };
     c.cameras.size = 64;
     c.cameras.jitter.enabled = true;
+    if std::env::var("EXACT").is_ok() {
+        c.depth_noise = watchlearn_geometry::DepthNoiseModel::exact();
+    }
     Env::new(c).unwrap()
 }
 
@@ -192,4 +195,40 @@ fn a_mask_of_the_wrong_size_is_refused_with_what_is_wrong() {
         e.to_string(),
         "person mask: 15 values for a 4×4 image (expected 16)"
     );
+}
+
+#[test]
+fn the_hand_model_aligned_to_the_persons_depth_recovers_an_offset_of_the_tracked_grasp() {
+    use watchlearn_overlay::align::{HandAligner, median_offset};
+    let bias = Vector3::new(0.015, -0.018, 0.010);
+    for task in TaskKind::ALL {
+        let mut env = env(task, Embodiment::Human);
+        env.reset(3);
+        let cameras: Vec<_> = env.cameras().iter().map(|r| r.camera).collect();
+        let mut aligner = HandAligner::new();
+        let mut offsets = Vec::new();
+        demonstrate(&mut env, 3, 40, |_, obs| {
+            let mut tracked = obs.state.tcp;
+            tracked.translation.vector += bias;
+            for (c, view) in obs.views.iter().enumerate() {
+                let mask = effector_mask(view);
+                let frame = PersonFrame {
+                    width: view.width,
+                    height: view.height,
+                    rgb: &view.rgb,
+                    depth_mm: &view.depth_mm,
+                    person: &mask,
+                };
+                offsets.extend(aligner.offset(&frame, &cameras[c], &tracked, obs.state.opening));
+            }
+        });
+        assert!(offsets.len() > 40, "{task:?}: {} estimates", offsets.len());
+        let offset = median_offset(&offsets).unwrap();
+        // The offset undoes the bias, to within the depth noise and the pixel grid of 64².
+        let residual = (offset + bias).norm();
+        assert!(
+            residual < 0.003,
+            "{task:?}: offset {offset:?} for bias {bias:?}"
+        );
+    }
 }

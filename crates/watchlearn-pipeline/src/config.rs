@@ -32,6 +32,8 @@ pub struct Config {
     /// How the simulated human demonstrator moves.
     pub human: HumanMotionConfig,
     pub keypoints: KeypointsConfig,
+    /// The person segmenter of the robot-overlay translator.
+    pub segment: watchlearn_keypoints::segment::SegmentConfig,
     /// CycleGAN training (hand → robot images).
     pub translate: CycleGanConfig,
     /// Behaviour cloning.

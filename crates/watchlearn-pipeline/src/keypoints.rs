@@ -675,12 +675,12 @@ fn full_size_twin(
 /// What the grasp actions take from an episode's task: its rotation axis (for an episode
 /// with a rotation action) and, where the task is known, its start posture's approach.
 #[derive(Debug, Clone, Copy)]
-struct TaskGeometry {
+pub(crate) struct TaskGeometry {
     rotation_axis: Option<nalgebra::Unit<nalgebra::Vector3<f64>>>,
     start_approach: Option<nalgebra::Unit<nalgebra::Vector3<f64>>>,
 }
 
-fn task_geometry(episode: &watchlearn_data::Episode) -> anyhow::Result<TaskGeometry> {
+pub(crate) fn task_geometry(episode: &watchlearn_data::Episode) -> anyhow::Result<TaskGeometry> {
     let task: Result<watchlearn_sim::task::TaskKind, String> = episode.meta.task.parse();
     let rotation_axis = if episode.meta.action_names.len() == 4 {
         let task = task.as_ref().map_err(|e| {
@@ -746,7 +746,7 @@ fn raw_tracked_actions(
 
 /// The grasp's motion from a track (every frame needs all three keypoints in 3D; the tracker
 /// fills gaps between detections).
-fn grasp_track(
+pub(crate) fn grasp_track(
     track: &[Vec<watchlearn_keypoints::track::TrackedKeypoint>],
     robot_from_camera: &nalgebra::Matrix3<f64>,
     task: TaskGeometry,
@@ -909,6 +909,47 @@ impl LoadedTrackModels {
     }
 }
 
+/// The file `keypoints track` writes a camera's track to.
+pub fn track_path(episode_dir: &Path, camera: &str) -> PathBuf {
+    episode_dir.join(format!("keypoints_{camera}.jsonl"))
+}
+
+/// A camera's track as `keypoints track` wrote it, one entry of three keypoints per frame.
+pub fn read_track(
+    episode_dir: &Path,
+    camera: &str,
+) -> anyhow::Result<Vec<Vec<watchlearn_keypoints::track::TrackedKeypoint>>> {
+    #[derive(Deserialize)]
+    struct Line {
+        index: usize,
+        keypoints: Vec<watchlearn_keypoints::track::TrackedKeypoint>,
+    }
+    let path = track_path(episode_dir, camera);
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    let mut track = Vec::new();
+    for (i, line) in text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+    {
+        let line: Line = serde_json::from_str(line)
+            .with_context(|| format!("{}: line {}", path.display(), i + 1))?;
+        if line.index != track.len() || line.keypoints.len() != 3 {
+            bail!(
+                "{}: line {}: frame {} with {} keypoints (expected frame {} with 3)",
+                path.display(),
+                i + 1,
+                line.index,
+                line.keypoints.len(),
+                track.len()
+            );
+        }
+        track.push(line.keypoints);
+    }
+    Ok(track)
+}
+
 /// Tracks one episode with a loaded model and writes what `keypoints track` writes.
 pub fn track_and_write(
     episode_dir: &Path,
@@ -930,7 +971,7 @@ pub fn track_and_write(
         1.0 / episode.meta.fps,
     )
     .with_context(|| format!("{}: camera {camera}", episode_dir.display()))?;
-    let path = episode_dir.join(format!("keypoints_{camera}.jsonl"));
+    let path = track_path(episode_dir, camera);
     let mut text = String::new();
     for (i, frame) in track.iter().enumerate() {
         text += &serde_json::to_string(&serde_json::json!({ "index": i, "keypoints": frame }))?;

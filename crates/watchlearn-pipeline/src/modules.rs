@@ -46,6 +46,9 @@ pub struct Manifest {
     /// A pre-trained translator (a `translate train` run folder).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub translator: Option<Component>,
+    /// A pre-trained person segmenter for the robot overlay (a `segment train` run folder).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub segmenter: Option<Component>,
     /// SHA-256 (hex) of every file in the module but this manifest, by path inside it.
     pub files: BTreeMap<String, String>,
 }
@@ -84,6 +87,7 @@ pub struct Module {
 pub enum ComponentKind {
     Keypoints,
     Translator,
+    Segmenter,
 }
 
 impl ComponentKind {
@@ -91,6 +95,7 @@ impl ComponentKind {
         match self {
             Self::Keypoints => "keypoints",
             Self::Translator => "translator",
+            Self::Segmenter => "segmenter",
         }
     }
 }
@@ -139,6 +144,7 @@ impl Module {
         for (kind, component) in [
             (ComponentKind::Keypoints, &manifest.keypoints),
             (ComponentKind::Translator, &manifest.translator),
+            (ComponentKind::Segmenter, &manifest.segmenter),
         ] {
             if let Some(c) = component {
                 check_inside(&path, &c.path, kind.name())?;
@@ -216,6 +222,7 @@ impl Module {
         [
             (ComponentKind::Keypoints, &self.manifest.keypoints),
             (ComponentKind::Translator, &self.manifest.translator),
+            (ComponentKind::Segmenter, &self.manifest.segmenter),
         ]
         .into_iter()
         .filter_map(|(k, c)| c.as_ref().map(|c| (k, c)))
@@ -495,6 +502,7 @@ mod tests {
                 },
             }),
             translator: None,
+            segmenter: None,
             files: BTreeMap::new(),
         };
         std::fs::write(dir.join(MANIFEST), toml::to_string(&manifest).unwrap()).unwrap();

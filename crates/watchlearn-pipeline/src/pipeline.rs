@@ -19,10 +19,11 @@ use super::keypoints::FrameMode;
 use super::online::{Method, OnlineRequest};
 use super::policy::{ActionStream, EvalRequest, ImageStream, PolicySpec};
 use crate::config::Config;
-use crate::io::fresh_dir;
+use crate::io::{fresh_dir, write_json};
 use crate::progress::Progress;
 use crate::run_folder::{BC_RUN, KEYPOINT_RUN, ONLINE_RUN, RunFolder, RunKind, TRANSLATION_RUN};
 use crate::run_stages as stage;
+use crate::segment::SEGMENT_RUN;
 use crate::stages::StageCache;
 
 /// The `[run]` section: what `watchlearn run` records, trains and evaluates. The other
@@ -100,6 +101,33 @@ pub struct RunConfig {
     pub trials: usize,
     /// Rollout GIFs per policy and offset in the report.
     pub gifs: usize,
+    /// What turns the person's frames into the robot's: `cyclegan` (the paper's) or `overlay`
+    /// (the person removed with the clean plate, the robot drawn at the tracked grasp).
+    pub translator: Translator,
+    /// Record the demonstrations' paired robot frames (the robot at the person's pose, same
+    /// state) and score the translated frames against them (SSIM, PSNR) in the report.
+    pub robot_truth: bool,
+}
+
+/// The translated demonstrations scored against their paired robot frames (`[run]
+/// robot_truth`), in a task's run folder.
+pub const PAIRED_SCORES: &str = "translation-scores.json";
+
+/// `[run] translator`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Translator {
+    Cyclegan,
+    Overlay,
+}
+
+impl Translator {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Cyclegan => "cyclegan",
+            Self::Overlay => "overlay",
+        }
+    }
 }
 
 /// `[run] bc_encoder_init`.
@@ -141,6 +169,8 @@ impl Default for RunConfig {
             offsets_cm: vec![0.0, 3.0, 5.0],
             trials: 100,
             gifs: 1,
+            translator: Translator::Cyclegan,
+            robot_truth: false,
         }
     }
 }
@@ -206,6 +236,7 @@ pub struct RunRequest {
 struct TaskModels {
     keypoints: Option<PathBuf>,
     translator: Option<PathBuf>,
+    segmenter: Option<PathBuf>,
 }
 
 /// The models of the (found and verified) `[run] modules` for `task`: each model kind from at most
@@ -217,12 +248,16 @@ fn task_models(
 ) -> anyhow::Result<TaskModels> {
     use crate::modules::ComponentKind;
     let mut models = TaskModels::default();
-    let mut from: [Option<&str>; 2] = [None, None];
+    let mut from: [Option<&str>; 3] = [None, None, None];
     for module in modules {
         let name = module.manifest.name.as_str();
-        for (i, kind) in [ComponentKind::Keypoints, ComponentKind::Translator]
-            .into_iter()
-            .enumerate()
+        for (i, kind) in [
+            ComponentKind::Keypoints,
+            ComponentKind::Translator,
+            ComponentKind::Segmenter,
+        ]
+        .into_iter()
+        .enumerate()
         {
             let Some(dir) = module.component_for(kind, task, image_size)? else {
                 continue;
@@ -237,6 +272,7 @@ fn task_models(
             match kind {
                 ComponentKind::Keypoints => models.keypoints = Some(dir),
                 ComponentKind::Translator => models.translator = Some(dir),
+                ComponentKind::Segmenter => models.segmenter = Some(dir),
             }
         }
     }
@@ -496,7 +532,12 @@ fn run_task(
         seed: s,
         ..*runtime
     };
-    let record = |env: EnvConfig, episodes: usize, first_seed: u64, out: PathBuf, translate_m| {
+    let record = |env: EnvConfig,
+                  episodes: usize,
+                  first_seed: u64,
+                  out: PathBuf,
+                  translate_m,
+                  robot_truth| {
         super::demos::record(
             &super::demos::RecordRequest {
                 env,
@@ -506,7 +547,7 @@ fn run_task(
                 first_seed,
                 out,
                 translate_m,
-                robot_truth: false,
+                robot_truth,
             },
             progress,
         )
@@ -528,6 +569,7 @@ fn run_task(
             human: config.human,
             episodes: demos,
             seed: seed.demos,
+            robot_truth: run.robot_truth,
         },
         |_| {
             fresh_dir(&demos_dir)?;
@@ -537,6 +579,7 @@ fn run_task(
                 seed.demos,
                 demos_dir.clone(),
                 None,
+                run.robot_truth,
             ))
         },
     )?;
@@ -570,6 +613,7 @@ fn run_task(
                     seed.keypoint_episodes,
                     kp_data.join("episodes"),
                     None,
+                    false,
                 )?;
             }
             Ok(())
@@ -589,6 +633,7 @@ fn run_task(
                     human: config.human,
                     episodes: run.table1_demos,
                     seed: seed.table1,
+                    robot_truth: false,
                 }),
                 |_| {
                     fresh_dir(dir)?;
@@ -598,6 +643,7 @@ fn run_task(
                         seed.table1,
                         dir.clone(),
                         Some([0.2, 0.2, 0.0]),
+                        false,
                     ))
                 },
             )?)
@@ -793,66 +839,142 @@ fn run_task(
             Ok(())
         },
     )?;
-    let tr_dir = dirs.join("translate");
-    let tr_key = cache.run(
-        name,
-        &stage::TranslateTrain {
-            data: &pairs_key,
-            translate: &config.translate,
-            size: run.image_size,
-            seed: runtime.seed,
-            init: models
-                .translator
-                .as_ref()
-                .map(|p| super::translate::module_key(p))
-                .transpose()?,
-        },
-        |resume| {
-            resumable(&tr_dir, &TRANSLATION_RUN, resume, |resume| {
-                said(super::translate::train_command(
-                    &config.translate,
-                    &super::translate::TrainRequest {
-                        hand: pairs.join("a/hand"),
-                        robot: pairs.join("b/robot"),
-                        out: tr_dir.clone(),
-                        resume,
-                        size: Some(run.image_size),
-                        init_model: models.translator.clone(),
-                    },
-                    runtime,
-                    progress,
-                ))
-            })?;
-            said(super::translate::select_command(
-                &tr_dir,
-                &pairs.join("val/hand"),
-                Some(&pairs.join("val/robot")),
-                None,
-                0.5,
-                runtime,
-            ))?;
-            said(super::translate::grid_command(
-                &tr_dir,
-                &pairs.join("val/hand"),
-                None,
-                6,
-                &tr_dir.join("grid-selected.png"),
-                runtime,
-            ))
-        },
-    )?;
-    let apply_key = cache.run(
-        name,
-        &stage::TranslateApply {
-            model: &tr_key,
-            demos: &demos_key,
-        },
-        |_| {
-            said(super::translate::apply_command(
-                &demos_dir, &tr_dir, None, runtime, progress,
-            ))
-        },
-    )?;
+    // The translator: CycleGAN (the paper's), or the robot overlay.
+    let apply_key = match run.translator {
+        Translator::Cyclegan => {
+            let tr_dir = dirs.join("translate");
+            let tr_key = cache.run(
+                name,
+                &stage::TranslateTrain {
+                    data: &pairs_key,
+                    translate: &config.translate,
+                    size: run.image_size,
+                    seed: runtime.seed,
+                    init: models
+                        .translator
+                        .as_ref()
+                        .map(|p| super::translate::module_key(p))
+                        .transpose()?,
+                },
+                |resume| {
+                    resumable(&tr_dir, &TRANSLATION_RUN, resume, |resume| {
+                        said(super::translate::train_command(
+                            &config.translate,
+                            &super::translate::TrainRequest {
+                                hand: pairs.join("a/hand"),
+                                robot: pairs.join("b/robot"),
+                                out: tr_dir.clone(),
+                                resume,
+                                size: Some(run.image_size),
+                                init_model: models.translator.clone(),
+                            },
+                            runtime,
+                            progress,
+                        ))
+                    })?;
+                    said(super::translate::select_command(
+                        &tr_dir,
+                        &pairs.join("val/hand"),
+                        Some(&pairs.join("val/robot")),
+                        None,
+                        0.5,
+                        runtime,
+                    ))?;
+                    said(super::translate::grid_command(
+                        &tr_dir,
+                        &pairs.join("val/hand"),
+                        None,
+                        6,
+                        &tr_dir.join("grid-selected.png"),
+                        runtime,
+                    ))
+                },
+            )?;
+            cache.run(
+                name,
+                &stage::TranslateApply {
+                    model: &tr_key,
+                    demos: &demos_key,
+                },
+                |_| {
+                    said(super::translate::apply_command(
+                        &demos_dir, &tr_dir, None, runtime, progress,
+                    ))
+                },
+            )?
+        }
+        Translator::Overlay => {
+            let (seg_dir, seg_key) = match &models.segmenter {
+                Some(dir) => (dir.clone(), file_key(&dir.join("checkpoint.safetensors"))?),
+                None => {
+                    let seg_dir = dirs.join("segment");
+                    let key = cache.run(
+                        name,
+                        &stage::SegmentTrain {
+                            data: &kp_data_key,
+                            segment: &config.segment,
+                            seed: runtime.seed,
+                            backbone: &kp_key,
+                        },
+                        |resume| {
+                            resumable(&seg_dir, &SEGMENT_RUN, resume, |resume| {
+                                let mut data = vec![kp_data.join("images")];
+                                if run.keypoint_episodes > 0 {
+                                    data.push(kp_data.join("episodes"));
+                                }
+                                said(super::segment::train_command(
+                                    &config.segment,
+                                    &super::segment::TrainRequest {
+                                        data,
+                                        out: seg_dir.clone(),
+                                        resume,
+                                        init_model: Some(kp_dir.clone()),
+                                    },
+                                    runtime,
+                                    progress,
+                                ))
+                            })
+                        },
+                    )?;
+                    (seg_dir, key)
+                }
+            };
+            cache.run(
+                name,
+                &stage::OverlayApply {
+                    segmenter: &seg_key,
+                    demos: &demos_key,
+                    track: &track_key,
+                    camera,
+                    aligned: true,
+                },
+                |_| {
+                    said(super::overlay::apply_command(
+                        &demos_dir,
+                        &seg_dir,
+                        Some(camera),
+                        true,
+                        &config.keypoints,
+                        runtime,
+                        progress,
+                    ))
+                },
+            )?
+        }
+    };
+    if run.robot_truth {
+        let scores = super::overlay::score_command(&demos_dir)?;
+        for s in &scores {
+            tracing::info!(
+                "{name}: {} frames against the robot's: SSIM {:.3}, PSNR {:.2} dB ({} frames)",
+                s.camera,
+                s.ssim,
+                s.psnr_db,
+                s.frames
+            );
+        }
+        write_json(&dirs.join(PAIRED_SCORES), &scores)?;
+    }
 
     // 4. Policies on (translated image, keypoint action).
     let policy_inputs = stage::PolicyInputs {

@@ -228,10 +228,17 @@ impl Report {
         // BC may also learn from the recorded frames (`[run] bc_images`); its run says which.
         let kept_bc = dir.join(super::pipeline::bc_dir_name(t.bc_choice.best_seed));
         let bc_images = crate::policy::trained_on_images(&kept_bc)?;
-        let images = if bc_images == ImageStream::TranslatedAndRgb {
-            "CycleGAN-translated images (BC: each frame also as recorded)"
-        } else {
+        let tr = dir.join("translate");
+        let cyclegan = tr.join("selection.json").is_file();
+        let translated = if cyclegan {
             "CycleGAN-translated images"
+        } else {
+            "robot-overlay images"
+        };
+        let images = if bc_images == ImageStream::TranslatedAndRgb {
+            format!("{translated} (BC: each frame also as recorded)")
+        } else {
+            translated.to_string()
         };
         blocks.push(Block::Text(format!(
             "{} simulated human demonstrations; policies learn from {images} and \
@@ -384,49 +391,44 @@ impl Report {
         }
 
         // Translation.
-        let tr = dir.join("translate");
-        let selection: Selection = crate::io::read_json(&tr.join("selection.json"))?;
-        blocks.push(Block::Heading(3, "Image translation (CycleGAN)".into()));
-        blocks.push(Block::Text(format!(
-            "Selected epoch {}: {}. Scores on paired validation images (the same states \
-             rendered with the robot):",
-            selection.selected_epoch, selection.reason
-        )));
-        let mut rows = Vec::new();
-        for s in &selection.scores {
-            // A NaN score is `null` in the file: shown as missing, as before it was typed.
-            let f = |v: Option<f64>, unit: &str| {
-                v.filter(|v| !v.is_nan())
-                    .map_or("–".into(), |v| format!("{v:.3}{unit}"))
-            };
-            rows.push(vec![
-                s.epoch.to_string(),
-                f(Some(s.variation_ratio), ""),
-                f(s.psnr_db, " dB"),
-                f(s.ssim, ""),
-            ]);
+        let selection = if cyclegan {
+            Some(self.cyclegan_blocks(&tr, &mut blocks)?)
+        } else {
+            self.overlay_blocks(dir, &mut blocks)?;
+            None
+        };
+        let paired_path = dir.join(super::pipeline::PAIRED_SCORES);
+        let paired_scores: Option<Vec<crate::overlay::PairedScores>> = if paired_path.is_file() {
+            Some(crate::io::read_json(&paired_path)?)
+        } else {
+            None
+        };
+        if let Some(scores) = &paired_scores {
+            blocks.push(Block::Text(format!(
+                "The demonstrations' translated frames against the robot's own frames of the                  same states ({translated}; recorded with `[run] robot_truth`):"
+            )));
+            blocks.push(Block::Table(
+                ["camera", "frames", "SSIM", "PSNR"]
+                    .map(String::from)
+                    .to_vec(),
+                scores
+                    .iter()
+                    .map(|s| {
+                        vec![
+                            s.camera.clone(),
+                            s.frames.to_string(),
+                            format!("{:.3}", s.ssim),
+                            format!("{:.2} dB", s.psnr_db),
+                        ]
+                    })
+                    .collect(),
+            ));
         }
-        blocks.push(Block::Table(
-            [
-                "epoch",
-                "variation ratio",
-                "PSNR to the true robot image",
-                "SSIM",
-            ]
-            .map(String::from)
-            .to_vec(),
-            rows,
-        ));
-        for (file, caption) in [
-            (
-                "grid-selected.png",
-                "input hand image, translated to the robot, reconstructed (selected epoch)",
-            ),
-            ("losses.png", "CycleGAN losses per epoch"),
-        ] {
-            if tr.join(file).is_file() {
-                blocks.push(Block::Figure(self.rel(&tr.join(file)), caption.into()));
-            }
+        if let Some(path) = self.translated_samples(dir)? {
+            blocks.push(Block::Figure(
+                self.rel(&path),
+                "first demonstration: recorded, translated, and the robot's own frame".into(),
+            ));
         }
 
         // Policies: Tables 3/4.
@@ -611,6 +613,8 @@ impl Report {
             keypoints: tracking,
             table1,
             translation: selection,
+            translator: Some(if cyclegan { "cyclegan" } else { "overlay" }.into()),
+            paired_scores,
             seeds: Some(*seeds),
             evaluation,
             bc_seeds: t.bc_seeds.clone(),
@@ -619,6 +623,164 @@ impl Report {
             table5,
         };
         Ok((blocks, summary, printed))
+    }
+
+    /// The CycleGAN run's checkpoint scores and figures; returns its selection.
+    fn cyclegan_blocks(&self, tr: &Path, blocks: &mut Vec<Block>) -> anyhow::Result<Selection> {
+        let selection: Selection = crate::io::read_json(&tr.join("selection.json"))?;
+        blocks.push(Block::Heading(3, "Image translation (CycleGAN)".into()));
+        blocks.push(Block::Text(format!(
+            "Selected epoch {}: {}. Scores on paired validation images (the same states \
+             rendered with the robot):",
+            selection.selected_epoch, selection.reason
+        )));
+        let mut rows = Vec::new();
+        for s in &selection.scores {
+            // A NaN score is `null` in the file: shown as missing, as before it was typed.
+            let f = |v: Option<f64>, unit: &str| {
+                v.filter(|v| !v.is_nan())
+                    .map_or("–".into(), |v| format!("{v:.3}{unit}"))
+            };
+            rows.push(vec![
+                s.epoch.to_string(),
+                f(Some(s.variation_ratio), ""),
+                f(s.psnr_db, " dB"),
+                f(s.ssim, ""),
+            ]);
+        }
+        blocks.push(Block::Table(
+            [
+                "epoch",
+                "variation ratio",
+                "PSNR to the true robot image",
+                "SSIM",
+            ]
+            .map(String::from)
+            .to_vec(),
+            rows,
+        ));
+        for (file, caption) in [
+            (
+                "grid-selected.png",
+                "input hand image, translated to the robot, reconstructed (selected epoch)",
+            ),
+            ("losses.png", "CycleGAN losses per epoch"),
+        ] {
+            if tr.join(file).is_file() {
+                blocks.push(Block::Figure(self.rel(&tr.join(file)), caption.into()));
+            }
+        }
+
+        Ok(selection)
+    }
+
+    /// The overlay's segmenter and what posing the robot took.
+    fn overlay_blocks(&self, dir: &Path, blocks: &mut Vec<Block>) -> anyhow::Result<()> {
+        blocks.push(Block::Heading(
+            3,
+            "Image translation (robot overlay)".into(),
+        ));
+        let first = watchlearn_data::list_episodes(&dir.join("demos"))?;
+        let Some(first) = first.first() else {
+            return Ok(());
+        };
+        let episode = watchlearn_data::Episode::open(first)?;
+        let mut rows = Vec::new();
+        for view in episode.meta.views() {
+            let path = first
+                .join(&view.name)
+                .join("translated")
+                .join("translated.json");
+            let info: crate::overlay::OverlayInfo = crate::io::read_json(&path)?;
+            rows.push(vec![
+                view.name.clone(),
+                info.track_camera.clone(),
+                format!("{:.1} mm", info.largest_ik_error_m * 1000.0),
+                format!("{:.3} rad", info.largest_joint_step_rad),
+                format!("{:.2} ms", info.overlay_ms_per_frame),
+            ]);
+        }
+        blocks.push(Block::Text(
+            "The person segmented and replaced by the clean plate, the Panda posed by IK at the \
+             tracked grasp and drawn over it by depth (first demonstration):"
+                .into(),
+        ));
+        blocks.push(Block::Table(
+            [
+                "camera",
+                "posed from",
+                "largest IK error",
+                "largest joint step",
+                "time per frame",
+            ]
+            .map(String::from)
+            .to_vec(),
+            rows,
+        ));
+        let seg_metrics = dir.join("segment").join("metrics.csv");
+        if let Some(last) = std::fs::read_to_string(&seg_metrics)
+            .ok()
+            .and_then(|t| t.lines().last().map(str::to_string))
+        {
+            let cols: Vec<&str> = last.split(',').collect();
+            if let (Some(epoch), Some(iou)) = (cols.first(), cols.get(4)) {
+                blocks.push(Block::Text(format!(
+                    "Person segmenter: test IoU {iou} after {epoch} epochs (held-out scenes of \
+                     its training images)."
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// A strip of the first demonstration's frames (recorded | translated | robot truth) of
+    /// the action camera, written next to the demonstrations; none without translated frames.
+    fn translated_samples(&self, dir: &Path) -> anyhow::Result<Option<PathBuf>> {
+        let list = watchlearn_data::list_episodes(&dir.join("demos"))?;
+        let Some(first) = list.first() else {
+            return Ok(None);
+        };
+        let episode = watchlearn_data::Episode::open(first)?;
+        let Some(view) = episode.meta.views().next() else {
+            return Ok(None);
+        };
+        let camera = view.name.clone();
+        if !first.join(&camera).join("translated").is_dir() {
+            return Ok(None);
+        }
+        let truth = episode.has_robot_truth(&camera);
+        let n = episode.len();
+        let picks: Vec<usize> = (0..4).map(|i| i * (n - 1) / 3).collect();
+        let (w, h) = (view.intrinsics.width, view.intrinsics.height);
+        let rows = if truth { 3 } else { 2 };
+        let mut strip = image::RgbImage::new(w * picks.len() as u32, h * rows);
+        for (c, &t) in picks.iter().enumerate() {
+            let mut tiles = vec![
+                episode.rgb(&camera, t)?,
+                crate::images::load_image_rgb(&episode.frame_path(&camera, "translated", t))?,
+            ];
+            if truth {
+                tiles.push(episode.robot_truth(&camera, t)?);
+            }
+            for (r, tile) in tiles.into_iter().enumerate() {
+                let tile = if tile.dimensions() == (w, h) {
+                    tile
+                } else {
+                    image::imageops::resize(&tile, w, h, image::imageops::FilterType::Triangle)
+                };
+                image::imageops::replace(
+                    &mut strip,
+                    &tile,
+                    (c as u32 * w).into(),
+                    (r as u32 * h).into(),
+                );
+            }
+        }
+        let path = dir.join("translated-samples.png");
+        strip
+            .save(&path)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        Ok(Some(path))
     }
 
     fn markdown(&self, blocks: &[Block]) -> String {

@@ -47,6 +47,8 @@ named_stage! {
     TranslateData => "translate-data",
     TranslateTrain => "translate-train",
     TranslateApply => "translate-apply",
+    SegmentTrain => "segment-train",
+    OverlayApply => "overlay-apply",
     SqilTrain => "sqil-train",
     RaqTrain => "raq-train",
     BcSelect => "bc-select",
@@ -61,6 +63,10 @@ pub struct Demos<'a> {
     pub human: HumanMotionConfig,
     pub episodes: usize,
     pub seed: u64,
+    /// Paired robot frames recorded too (left out of the key when off, so that the keys of
+    /// runs made before it stay the same).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub robot_truth: bool,
 }
 
 /// The first seeds of the keypoint model's labelled images and episodes.
@@ -178,6 +184,30 @@ pub struct TranslateTrain<'a> {
 pub struct TranslateApply<'a> {
     pub model: &'a str,
     pub demos: &'a str,
+}
+
+/// The robot overlay's person segmenter trained on the keypoint model's labelled images, its
+/// backbone started from the run's keypoint model.
+#[derive(Debug, Serialize)]
+pub struct SegmentTrain<'a> {
+    pub data: &'a str,
+    pub segment: &'a watchlearn_keypoints::segment::SegmentConfig,
+    pub seed: u64,
+    /// Key of [`KeypointsTrain`], whose backbone it starts from.
+    pub backbone: &'a str,
+}
+
+/// The demonstrations' frames translated by the robot overlay.
+#[derive(Debug, Serialize)]
+pub struct OverlayApply<'a> {
+    /// Key of [`SegmentTrain`], or of the module's segmenter files.
+    pub segmenter: &'a str,
+    pub demos: &'a str,
+    /// Key of [`Track`]: the grasp that poses the robot.
+    pub track: &'a str,
+    pub camera: &'a str,
+    /// The grasp moved onto the person's measured surface before drawing.
+    pub aligned: bool,
 }
 
 /// What a policy learns from: translated frames and tracked actions of one camera.

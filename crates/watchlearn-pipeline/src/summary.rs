@@ -97,8 +97,15 @@ pub struct TaskSummary {
     /// The paper's Table 1 (hand motion recovered), where the run measured it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub table1: Option<TrackingReport>,
-    /// The translator checkpoint chosen, and every checkpoint's scores.
-    pub translation: Selection,
+    /// The translator checkpoint chosen, and every checkpoint's scores (CycleGAN runs).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub translation: Option<Selection>,
+    /// `cyclegan` or `overlay` (summaries before the overlay: CycleGAN).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub translator: Option<String>,
+    /// The translated demonstrations against their paired robot frames, per camera.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub paired_scores: Option<Vec<crate::overlay::PairedScores>>,
     /// The first seed of each data set and of the test trials.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub seeds: Option<RunSeeds>,

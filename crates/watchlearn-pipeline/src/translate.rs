@@ -652,6 +652,19 @@ fn module_discriminators(module: &Path, epoch: usize) -> anyhow::Result<Option<P
     Ok((done == epoch).then(|| dir.join("discriminators.safetensors")))
 }
 
+/// The episode at `episodes`, or the episodes of the folder (at least one).
+pub fn episode_list(episodes: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    let list = if episodes.join("meta.json").is_file() {
+        vec![episodes.to_path_buf()]
+    } else {
+        watchlearn_data::list_episodes(episodes)?
+    };
+    if list.is_empty() {
+        bail!("{}: no episodes", episodes.display());
+    }
+    Ok(list)
+}
+
 /// `watchlearn translate apply`: translated frames beside the originals, per camera:
 /// `<camera>/translated/NNNNNN.png` and `translated.json` (which model and checkpoint).
 pub fn apply_command(
@@ -664,14 +677,7 @@ pub fn apply_command(
     let (epoch, checkpoint) = chosen_checkpoint(run, epoch)?;
     let info: RunInfo = RunFolder::read(run, &TRANSLATION_RUN)?;
     let (g_a, _, _vs) = load_generators(run, &checkpoint, runtime.device)?;
-    let list = if episodes.join("meta.json").is_file() {
-        vec![episodes.to_path_buf()]
-    } else {
-        watchlearn_data::list_episodes(episodes)?
-    };
-    if list.is_empty() {
-        bail!("{}: no episodes", episodes.display());
-    }
+    let list = episode_list(episodes)?;
     let mut frames_done = 0;
     for path in &list {
         let episode = watchlearn_data::Episode::open(path)?;

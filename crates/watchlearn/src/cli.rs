@@ -132,10 +132,15 @@ pub enum Command {
         #[command(subcommand)]
         action: KeypointsAction,
     },
-    /// Image translation: CycleGAN from hand images to robot images.
+    /// Image translation: CycleGAN from hand images to robot images, or the robot overlay.
     Translate {
         #[command(subcommand)]
         action: TranslateAction,
+    },
+    /// Person segmentation for the robot overlay: train and score the segmenter.
+    Segment {
+        #[command(subcommand)]
+        action: SegmentAction,
     },
     /// Behaviour cloning from demonstration episodes.
     Bc {
@@ -544,11 +549,35 @@ pub enum TranslateAction {
     /// Translate the frames of an episode (or a folder of episodes), every camera.
     Apply {
         episodes: PathBuf,
-        #[arg(long, value_name = "RUN")]
-        model: PathBuf,
+        /// cyclegan (a `translate train` run, --model) or overlay (the person removed with the
+        /// episode's clean plate and the robot drawn at the tracked grasp: --segmenter; needs
+        /// `keypoints track` first).
+        #[arg(long, default_value = "cyclegan")]
+        method: TranslatorMethod,
+        /// The CycleGAN run (--method cyclegan).
+        #[arg(long, value_name = "RUN", required_if_eq("method", "cyclegan"))]
+        model: Option<PathBuf>,
         /// Checkpoint epoch (default: the run's selection, else its latest).
         #[arg(long)]
         epoch: Option<usize>,
+        /// A `segment train` run (--method overlay).
+        #[arg(long, value_name = "RUN", required_if_eq("method", "overlay"))]
+        segmenter: Option<PathBuf>,
+        /// The camera whose keypoint track poses the robot (default: the first with one).
+        #[arg(long, value_name = "NAME")]
+        track_camera: Option<String>,
+        /// Draw the robot at the tracked grasp as it is, without first moving it onto the
+        /// person's measured surface (one offset per episode, from the hand model aligned to
+        /// the depth of the segmented person).
+        #[arg(long)]
+        no_align: bool,
+    },
+    /// SSIM and PSNR of translated frames (either method) against the paired robot frames of
+    /// simulated episodes recorded with `demos record --robot-truth`, per camera.
+    Score {
+        episodes: PathBuf,
+        #[arg(long)]
+        json: bool,
     },
     /// A PNG grid: input, translated and reconstructed images (like the paper's Fig. 7).
     Grid {
@@ -683,6 +712,14 @@ pub struct RecordingArgs {
     /// (default identity: tracked actions then come out in camera axes).
     #[arg(long, value_name = "FILE")]
     pub camera_pose: Option<PathBuf>,
+    /// The recording's first N frames show the scene without the person: they become the
+    /// clean plate the robot overlay fills the person's pixels from, not demonstration frames.
+    #[arg(long, value_name = "N", conflicts_with = "clean_plate")]
+    pub clean_plate_frames: Option<usize>,
+    /// An imported episode of the empty scene (same camera, same pose) whose frames' median is
+    /// the clean plate.
+    #[arg(long, value_name = "EPISODE_DIR")]
+    pub clean_plate: Option<PathBuf>,
 }
 
 impl RecordingArgs {
@@ -693,6 +730,13 @@ impl RecordingArgs {
             task: self.task.clone(),
             embodiment: self.embodiment.clone(),
             camera_pose: self.camera_pose.clone(),
+            clean_plate: match (self.clean_plate_frames, &self.clean_plate) {
+                (Some(n), _) => watchlearn_pipeline::import::CleanPlateSource::FirstFrames(n),
+                (None, Some(dir)) => {
+                    watchlearn_pipeline::import::CleanPlateSource::Episode(dir.clone())
+                }
+                (None, None) => watchlearn_pipeline::import::CleanPlateSource::None,
+            },
         }
     }
 }
@@ -767,6 +811,45 @@ pub enum ExportAction {
         /// The camera whose tracked actions to export (with --actions keypoints).
         #[arg(long, default_value = "front")]
         action_camera: String,
+    },
+}
+
+/// Which translator turns the person's frames into the robot's.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum TranslatorMethod {
+    Cyclegan,
+    Overlay,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum SegmentAction {
+    /// Train on labelled masks (`sim images` folders or simulated episodes); checkpoints every
+    /// epoch.
+    Train {
+        /// Labelled images with masks (repeatable).
+        #[arg(long, value_name = "PATH", required = true)]
+        data: Vec<PathBuf>,
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        /// Continue the run in --out from its last checkpoint.
+        #[arg(long)]
+        resume: bool,
+        /// Epochs in all (overrides [segment.train] epochs).
+        #[arg(long)]
+        epochs: Option<usize>,
+        /// Backbone: small, b0 … b7 (overrides [segment.model] backbone).
+        #[arg(long)]
+        backbone: Option<watchlearn_nn::efficientnet::EfficientNetVariant>,
+        /// Start the backbone from a `keypoints train` run (a task module's keypoint model).
+        #[arg(long, value_name = "RUN")]
+        init_model: Option<PathBuf>,
+    },
+    /// Person IoU of a segmenter on labelled images.
+    Eval {
+        #[arg(long, value_name = "RUN")]
+        model: PathBuf,
+        #[arg(long, value_name = "PATH", required = true)]
+        data: Vec<PathBuf>,
     },
 }
 

@@ -19,8 +19,8 @@ use watchlearn_sim::task::TaskKind;
 
 use crate::cli::{
     BcAction, BenchAction, Cli, Command, ConfigAction, DataAction, DemosAction, ExportAction,
-    ImportAction, KeypointsAction, ModuleAction, RaqAction, RobotAction, SimAction, SqilAction,
-    TranslateAction,
+    ImportAction, KeypointsAction, ModuleAction, RaqAction, RobotAction, SegmentAction, SimAction,
+    SqilAction, TranslateAction, TranslatorMethod,
 };
 use crate::output::{println, show};
 use crate::progress::Bars;
@@ -178,6 +178,44 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             )
         }
         Command::Translate { action } => translate_command(action, &config, &runtime()?, progress),
+        Command::Segment {
+            action:
+                SegmentAction::Train {
+                    data,
+                    out,
+                    resume,
+                    epochs,
+                    backbone,
+                    init_model,
+                },
+        } => {
+            let mut c = config.segment.clone();
+            if let Some(e) = epochs {
+                c.train.epochs = e;
+            }
+            if let Some(b) = backbone {
+                c.model.backbone = b;
+            }
+            let request = watchlearn_pipeline::segment::TrainRequest {
+                data,
+                out,
+                resume,
+                init_model,
+            };
+            println(&watchlearn_pipeline::segment::train_command(
+                &c,
+                &request,
+                &runtime()?,
+                progress,
+            )?)
+        }
+        Command::Segment {
+            action: SegmentAction::Eval { model, data },
+        } => println(&watchlearn_pipeline::segment::eval_command(
+            &model,
+            &data,
+            &runtime()?,
+        )?),
         Command::Bc {
             action:
                 BcAction::Train {
@@ -729,11 +767,44 @@ fn translate_command(
         }
         TranslateAction::Apply {
             episodes,
+            method,
             model,
             epoch,
-        } => println(&translate::apply_command(
-            &episodes, &model, epoch, runtime, progress,
-        )?),
+            segmenter,
+            track_camera,
+            no_align,
+        } => match method {
+            TranslatorMethod::Cyclegan => println(&translate::apply_command(
+                &episodes,
+                &anyhow::Context::context(model, "--method cyclegan needs --model RUN")?,
+                epoch,
+                runtime,
+                progress,
+            )?),
+            TranslatorMethod::Overlay => println(&watchlearn_pipeline::overlay::apply_command(
+                &episodes,
+                &anyhow::Context::context(segmenter, "--method overlay needs --segmenter RUN")?,
+                track_camera.as_deref(),
+                !no_align,
+                &config.keypoints,
+                runtime,
+                progress,
+            )?),
+        },
+        TranslateAction::Score { episodes, json } => {
+            let scores = watchlearn_pipeline::overlay::score_command(&episodes)?;
+            let text = scores
+                .iter()
+                .map(|s| {
+                    format!(
+                        "{}: SSIM {:.3}, PSNR {:.2} dB over {} frames",
+                        s.camera, s.ssim, s.psnr_db, s.frames
+                    )
+                })
+                .collect::<Vec<_>>()
+                .join("\n");
+            show(&text, &scores, json)
+        }
         TranslateAction::Grid {
             model,
             hand,

@@ -1,0 +1,387 @@
+//! `watchlearn segment train|eval`: the robot overlay's person segmenter trained on labelled
+//! masks (the simulator's label images, from `sim images` folders or simulated episodes),
+//! resumable like the keypoint trainer, and scored by IoU on images it never saw.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use serde::{Deserialize, Serialize};
+use tch::{Kind, Tensor, nn};
+use watchlearn_keypoints::KeypointModelConfig;
+use watchlearn_keypoints::segment::{
+    MaskSet, PersonSegmenter, SegmentConfig, SegmentEpoch, evaluate, iou_counts, train,
+};
+use watchlearn_keypoints::train::{TrainConfig, split_by_group};
+use watchlearn_nn::Runtime;
+
+use crate::progress::Progress;
+use crate::run_folder::{KeepRow, RunFolder, RunKind, first_rows};
+
+/// `segment train`: `segmenter.json`, `checkpoint.safetensors`, `optimizer.safetensors`,
+/// `metrics.csv`.
+pub const SEGMENT_RUN: RunKind = RunKind {
+    record: "segmenter.json",
+    holds: "a segmenter",
+    noun: "segmentation run",
+    command: "segment train",
+};
+
+const CHECKPOINT: &str = "checkpoint.safetensors";
+const OPTIMIZER: &str = "optimizer.safetensors";
+const METRICS: &str = "metrics.csv";
+
+/// What a segmentation run records about itself.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct SegmentRun {
+    model: KeypointModelConfig,
+    train: TrainConfig,
+    person_label: u8,
+    /// Height, width.
+    image_size: [i64; 2],
+    epochs_done: usize,
+    data: Vec<PathBuf>,
+    /// The keypoint run whose backbone it started from.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    init: Option<PathBuf>,
+}
+
+/// Images and person masks of `dirs` (what `keypoints train` reads; every image needs a mask),
+/// with each image's group for the split. All images share one size, a multiple of 32.
+pub fn load_mask_sets(
+    dirs: &[PathBuf],
+    person_label: u8,
+) -> anyhow::Result<(MaskSet, Vec<String>)> {
+    let (mut images, mut person, mut foreground, mut groups) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut size = None;
+    for dir in dirs {
+        for item in crate::keypoints::labelled_items(dir)? {
+            let Some(mask_path) = &item.mask else {
+                bail!(
+                    "{}: no mask for this image (the segmenter learns from label images: \
+                     `sim images` folders or simulated episodes)",
+                    item.rgb.display()
+                );
+            };
+            let rgb = crate::images::load_image_rgb(&item.rgb)?;
+            let (w, h) = rgb.dimensions();
+            match size {
+                None if w % 32 != 0 || h % 32 != 0 => bail!(
+                    "{}: {w}×{h} images; the model needs sides that are multiples of 32",
+                    item.rgb.display()
+                ),
+                None => size = Some((w, h)),
+                Some(s) if s != (w, h) => bail!(
+                    "{}: {w}×{h}, but earlier images are {}×{}",
+                    item.rgb.display(),
+                    s.0,
+                    s.1
+                ),
+                Some(_) => {}
+            }
+            let mask = image::open(mask_path)
+                .with_context(|| format!("cannot read mask {}", mask_path.display()))?
+                .to_luma8();
+            if mask.dimensions() != (w, h) {
+                bail!(
+                    "{}: {}×{} mask for a {w}×{h} image",
+                    mask_path.display(),
+                    mask.width(),
+                    mask.height()
+                );
+            }
+            let shape = [1, i64::from(h), i64::from(w)];
+            let ids = mask.as_raw();
+            let is = |f: &dyn Fn(u8) -> bool| -> Tensor {
+                let v: Vec<f32> = ids.iter().map(|&l| f32::from(u8::from(f(l)))).collect();
+                Tensor::from_slice(&v).view(shape)
+            };
+            person.push(is(&|l| l == person_label));
+            foreground.push(is(&|l| l != 0));
+            images.push(crate::images::rgb_tensor(&rgb));
+            groups.push(item.group.clone());
+        }
+    }
+    if images.is_empty() {
+        bail!("no labelled images in {dirs:?}");
+    }
+    Ok((
+        MaskSet {
+            images: Tensor::stack(&images, 0),
+            person: Tensor::stack(&person, 0),
+            foreground: Some(Tensor::stack(&foreground, 0)),
+        },
+        groups,
+    ))
+}
+
+/// Options of `segment train` that are not in the config file.
+#[derive(Debug, Clone)]
+pub struct TrainRequest {
+    pub data: Vec<PathBuf>,
+    pub out: PathBuf,
+    pub resume: bool,
+    /// A `keypoints train` run whose backbone the segmenter starts from (its head is new).
+    pub init_model: Option<PathBuf>,
+}
+
+/// Copies the backbone (`features.*`) of a keypoint run into `vs`.
+fn load_backbone(vs: &nn::VarStore, run: &Path, model: &KeypointModelConfig) -> anyhow::Result<()> {
+    let (_, keypoints) = crate::keypoints::load_model(run, tch::Device::Cpu)
+        .with_context(|| format!("initial backbone {}", run.display()))?;
+    if keypoints.config.backbone != model.backbone {
+        bail!(
+            "initial backbone {}: a {:?} backbone, the segmenter is configured with {:?}; set \
+             [segment.model] backbone to the run's",
+            run.display(),
+            keypoints.config.backbone,
+            model.backbone
+        );
+    }
+    let checkpoint = run.join("checkpoint.safetensors");
+    let saved = Tensor::read_safetensors(&checkpoint)
+        .with_context(|| format!("cannot load {}", checkpoint.display()))?;
+    let mut variables = vs.variables();
+    let mut copied = 0;
+    tch::no_grad(|| {
+        for (name, tensor) in &saved {
+            if name.starts_with("features.")
+                && let Some(var) = variables.get_mut(name)
+                && var.size() == tensor.size()
+            {
+                var.copy_(tensor);
+                copied += 1;
+            }
+        }
+    });
+    if copied == 0 {
+        bail!(
+            "{}: no backbone weights to start from",
+            checkpoint.display()
+        );
+    }
+    tracing::info!("backbone ({copied} tensors) from {}", run.display());
+    Ok(())
+}
+
+fn plot_curves(csv: &Path, png: &Path) -> anyhow::Result<()> {
+    use crate::plots::{Series, line_panels, read_csv_rows};
+    let rows = read_csv_rows(csv)?;
+    let col = |i: usize| rows.iter().map(|r| (r[0], r[i])).collect::<Vec<_>>();
+    line_panels(
+        png,
+        "epoch",
+        &[
+            (
+                "loss",
+                "BCE + Dice (train), BCE (test)",
+                vec![
+                    Series {
+                        label: "train",
+                        points: col(1),
+                    },
+                    Series {
+                        label: "test",
+                        points: col(3),
+                    },
+                ],
+            ),
+            (
+                "person IoU",
+                "IoU",
+                vec![
+                    Series {
+                        label: "train",
+                        points: col(2),
+                    },
+                    Series {
+                        label: "test",
+                        points: col(4),
+                    },
+                ],
+            ),
+        ],
+    )
+}
+
+/// `watchlearn segment train`.
+pub fn train_command(
+    config: &SegmentConfig,
+    request: &TrainRequest,
+    runtime: &Runtime,
+    progress: &dyn Progress,
+) -> anyhow::Result<String> {
+    let out = &request.out;
+    let (folder, resumed) = RunFolder::open::<SegmentRun>(out, &SEGMENT_RUN, request.resume)?;
+    let mut state = match resumed {
+        Some(state) => state,
+        None => SegmentRun {
+            model: watchlearn_keypoints::segment::segmenter_config(config.model.clone()),
+            train: config.train.clone(),
+            person_label: config.person_label,
+            image_size: [0, 0],
+            epochs_done: 0,
+            data: request.data.clone(),
+            init: request.init_model.clone(),
+        },
+    };
+    state.train.epochs = config.train.epochs;
+    let (data, groups) = load_mask_sets(&state.data, state.person_label)?;
+    let size = data.images.size();
+    state.image_size = [size[2], size[3]];
+    let (train_idx, test_idx) = split_by_group(&groups, state.train.test_fraction, runtime.seed);
+    let (train_set, test_set) = (data.select(&train_idx), data.select(&test_idx));
+    let share = data.person.mean(Kind::Double).double_value(&[]);
+    tracing::info!(
+        "{} training and {} test images of {}×{} ({:.1} % person pixels), backbone {:?}, device {}",
+        train_set.len(),
+        test_set.len(),
+        size[3],
+        size[2],
+        share * 100.0,
+        state.model.backbone,
+        runtime.device_label()
+    );
+    tch::manual_seed(runtime.seed as i64 ^ state.epochs_done as i64);
+    let mut vs = nn::VarStore::new(runtime.device);
+    let model = PersonSegmenter::new(&vs.root(), state.model.clone());
+    let mut optimizer = watchlearn_nn::Adam::new(&vs, state.train.learning_rate);
+    if request.resume {
+        vs.load(out.join(CHECKPOINT))
+            .with_context(|| format!("cannot load {}", out.join(CHECKPOINT).display()))?;
+        let path = out.join(OPTIMIZER);
+        optimizer
+            .load(&path)
+            .with_context(|| format!("cannot load the optimizer state {}", path.display()))?;
+    } else if let Some(run) = &request.init_model {
+        load_backbone(&vs, run, &state.model)?;
+    }
+    let metrics = folder.log(
+        METRICS,
+        SegmentEpoch::CSV_HEADER,
+        request
+            .resume
+            .then_some(&first_rows(state.epochs_done) as KeepRow),
+    )?;
+    let remaining = state.train.epochs.saturating_sub(state.epochs_done);
+    let bar = progress.bar(remaining as u64, "epochs");
+    let first = state.epochs_done;
+    let train_config = state.train.clone();
+    let history = train(
+        &model,
+        &vs,
+        &mut optimizer,
+        &train_set,
+        &test_set,
+        &train_config,
+        first,
+        |m, optimizer| -> anyhow::Result<()> {
+            folder.save_files(&[
+                (CHECKPOINT, &|p: &Path| Ok(vs.save(p)?)),
+                (OPTIMIZER, &|p: &Path| Ok(optimizer.save(p)?)),
+            ])?;
+            metrics.append(&m.csv_row())?;
+            plot_curves(metrics.path(), &out.join("curves.png"))?;
+            state.epochs_done = m.epoch;
+            folder.save_record(&state)?;
+            tracing::info!(
+                "epoch {}: test IoU {:.3} (train {:.3}), loss {:.4}, {:.1} s",
+                m.epoch,
+                m.test_iou,
+                m.train_iou,
+                m.train_loss,
+                m.seconds
+            );
+            bar.inc(1);
+            crate::progress::stop_point(progress)?;
+            Ok(())
+        },
+    )?;
+    bar.finish();
+    let Some(last) = history.last() else {
+        return Ok(format!(
+            "{}: already trained for {} epochs",
+            out.display(),
+            state.epochs_done
+        ));
+    };
+    Ok(format!(
+        "trained {} epochs ({} to {}): test person IoU {:.3} (train {:.3}); segmenter in {}",
+        history.len(),
+        first + 1,
+        last.epoch,
+        last.test_iou,
+        last.train_iou,
+        out.display()
+    ))
+}
+
+/// A trained segmenter, loaded.
+#[derive(Debug)]
+pub struct Segmenter {
+    _vs: nn::VarStore,
+    model: PersonSegmenter,
+    /// Height, width it learnt from.
+    pub image_size: [i64; 2],
+    device: tch::Device,
+}
+
+impl Segmenter {
+    pub fn load(run: &Path, device: tch::Device) -> anyhow::Result<Self> {
+        let state: SegmentRun = RunFolder::read(run, &SEGMENT_RUN)?;
+        let mut vs = nn::VarStore::new(device);
+        let model = PersonSegmenter::new(&vs.root(), state.model);
+        let checkpoint = run.join(CHECKPOINT);
+        vs.load(&checkpoint)
+            .with_context(|| format!("cannot load {}", checkpoint.display()))?;
+        Ok(Self {
+            _vs: vs,
+            model,
+            image_size: state.image_size,
+            device,
+        })
+    }
+
+    /// Person probability N×1×H×W (CPU) for images N×3×H×W in [0, 1].
+    pub fn probabilities(&self, images: &Tensor) -> Tensor {
+        self.model
+            .probabilities(&images.to_device(self.device), 16)
+            .to_device(tch::Device::Cpu)
+    }
+
+    /// One boolean mask per image (probability ≥ 0.5), row-major.
+    pub fn masks(&self, images: &Tensor) -> Vec<Vec<bool>> {
+        let p = self.probabilities(images).ge(0.5).to_kind(Kind::Uint8);
+        let n = p.size()[0];
+        (0..n)
+            .map(|i| {
+                let v = Vec::<u8>::try_from(p.get(i).flatten(0, -1)).expect("a byte vector");
+                v.into_iter().map(|b| b != 0).collect()
+            })
+            .collect()
+    }
+}
+
+/// `watchlearn segment eval`: person IoU of a segmenter on labelled images (all of them).
+pub fn eval_command(run: &Path, data: &[PathBuf], runtime: &Runtime) -> anyhow::Result<String> {
+    let state: SegmentRun = RunFolder::read(run, &SEGMENT_RUN)?;
+    let segmenter = Segmenter::load(run, runtime.device)?;
+    let (set, _) = load_mask_sets(data, state.person_label)?;
+    let size = set.images.size();
+    if [size[2], size[3]] != segmenter.image_size {
+        bail!(
+            "{}: {}×{} images, the segmenter learnt from {}×{}",
+            data[0].display(),
+            size[3],
+            size[2],
+            segmenter.image_size[1],
+            segmenter.image_size[0]
+        );
+    }
+    let (bce, iou) = evaluate(&segmenter.model, &set.to_device(runtime.device), 16);
+    let (inter, union) = iou_counts(&segmenter.probabilities(&set.images), &set.person);
+    Ok(format!(
+        "person IoU {iou:.3} over {} images ({inter:.0} of {union:.0} pixels), BCE {bce:.4}",
+        set.len()
+    ))
+}

@@ -1,0 +1,371 @@
+//! The robot-overlay translator end to end with the shipped modules (keypoints-small-64,
+//! segment-small-64) at 64²: simulated human demonstrations become the robot's frames, scored
+//! against the robot's own frames of the same states; an imported recording with a camera pose
+//! and a clean plate from its first frames goes the same way; what the overlay cannot work
+//! without (a clean plate, a camera pose, a segmenter) fails on one line with nothing written.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+
+use common::{copy_dir, ok, record_demos, s, stderr_line, watchlearn};
+use watchlearn_data::Episode;
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn quick_profile() -> PathBuf {
+    repo().join("config/profiles/quick.toml")
+}
+
+fn model(name: &str) -> PathBuf {
+    repo().join("models").join(name)
+}
+
+fn track(episode: &Path, camera: &str) {
+    ok(&watchlearn(&[
+        "-q",
+        "--threads",
+        "1",
+        "--config",
+        s(&quick_profile()),
+        "keypoints",
+        "track",
+        s(episode),
+        "--model",
+        s(&model("keypoints-small-64")),
+        "--camera",
+        camera,
+    ]));
+}
+
+fn overlay(episodes: &Path, extra: &[&str]) -> std::process::Output {
+    let (segmenter, profile) = (model("segment-small-64"), quick_profile());
+    let mut args = vec![
+        "-q",
+        "--threads",
+        "1",
+        "--config",
+        s(&profile),
+        "translate",
+        "apply",
+        s(episodes),
+        "--method",
+        "overlay",
+        "--segmenter",
+        s(&segmenter),
+    ];
+    args.extend_from_slice(extra);
+    watchlearn(&args)
+}
+
+#[derive(serde::Deserialize)]
+struct Score {
+    camera: String,
+    frames: usize,
+    ssim: f64,
+}
+
+#[test]
+fn a_persons_demonstrations_become_the_robots_and_score_close_to_its_own_frames() {
+    let root = tempfile::tempdir().unwrap();
+    let demos = root.path().join("demos");
+    record_demos(
+        &demos,
+        "place",
+        "human",
+        2,
+        64,
+        &["--robot-truth", "--camera-jitter", "--seed", "21"],
+    );
+    for episode in watchlearn_data::list_episodes(&demos).unwrap() {
+        track(&episode, "side");
+    }
+    let said = ok(&overlay(&demos, &[]));
+    assert!(said.contains("overlaid"), "{said}");
+    let scores: Vec<Score> = serde_json::from_str(&ok(&watchlearn(&[
+        "translate",
+        "score",
+        s(&demos),
+        "--json",
+    ])))
+    .unwrap();
+    assert_eq!(scores.len(), 2);
+    for score in &scores {
+        assert!(
+            score.frames > 50,
+            "{}: {} frames",
+            score.camera,
+            score.frames
+        );
+        // Seen at 64² on 20 demonstrations: SSIM 0.926 (front), 0.950 (side); CycleGAN's
+        // shipped translator on the same frames 0.62 / 0.75.
+        assert!(
+            score.ssim > 0.88,
+            "{}: SSIM {:.3}",
+            score.camera,
+            score.ssim
+        );
+    }
+    // The translated frames, the paired truth and the plates are a valid episode's streams.
+    let check = ok(&watchlearn(&["data", "check", s(&demos)]));
+    assert!(check.contains("0 errors"), "{check}");
+    let episode = Episode::open(&watchlearn_data::list_episodes(&demos).unwrap()[0]).unwrap();
+    let info: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(episode.dir.join("front/translated/translated.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(info["method"], "overlay");
+    // IK seeded from the previous frame: no configuration flips.
+    assert!(
+        info["largest_joint_step_rad"].as_f64().unwrap() < 0.3,
+        "{info}"
+    );
+}
+
+#[test]
+fn without_a_clean_plate_a_camera_pose_or_a_segmenter_nothing_is_written() {
+    let root = tempfile::tempdir().unwrap();
+    let demos = root.path().join("demos");
+    record_demos(&demos, "place", "human", 1, 64, &["--seed", "22"]);
+    let episode = watchlearn_data::list_episodes(&demos).unwrap()[0].clone();
+    track(&episode, "side");
+
+    // No clean plate in one camera: refused before any camera is translated.
+    let no_plate = root.path().join("no-plate");
+    copy_dir(&demos, &no_plate);
+    let ep = no_plate.join(episode.file_name().unwrap());
+    std::fs::remove_dir_all(ep.join("side/clean_plate")).unwrap();
+    let out = overlay(&no_plate, &[]);
+    assert!(!out.status.success());
+    let line = stderr_line(&out);
+    assert!(
+        line.contains("side/clean_plate") && line.contains("no clean plate"),
+        "{line}"
+    );
+    assert!(!ep.join("front/translated").exists() && !ep.join("side/translated").exists());
+
+    // No keypoint track.
+    let untracked = root.path().join("untracked");
+    copy_dir(&demos, &untracked);
+    let ep = untracked.join(episode.file_name().unwrap());
+    std::fs::remove_file(ep.join("keypoints_side.jsonl")).unwrap();
+    let line = stderr_line(&overlay(&untracked, &[]));
+    assert!(line.contains("no keypoint track"), "{line}");
+
+    // No segmenter run where one is named; none named at all.
+    let line = stderr_line(&watchlearn(&[
+        "translate",
+        "apply",
+        s(&demos),
+        "--method",
+        "overlay",
+        "--segmenter",
+        s(&root.path().join("nothing")),
+    ]));
+    assert!(line.contains("nothing"), "{line}");
+    let out = watchlearn(&["translate", "apply", s(&demos), "--method", "overlay"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--segmenter"));
+
+    // Scoring needs paired robot frames.
+    let line = stderr_line(&watchlearn(&["translate", "score", s(&demos)]));
+    assert!(line.contains("robot_truth"), "{line}");
+}
+
+/// The front camera of a simulated episode as an image folder a real camera would have left:
+/// `plate_frames` copies of the clean plate first, then the demonstration.
+fn as_folder(episode: &Episode, plate_frames: usize, dir: &Path) {
+    std::fs::create_dir_all(dir.join("rgb")).unwrap();
+    std::fs::create_dir_all(dir.join("depth")).unwrap();
+    let (plate_rgb, plate_depth) = episode.clean_plate("front").unwrap().unwrap();
+    let mut n = 0;
+    let mut put = |rgb: &image::RgbImage,
+                   depth: &image::ImageBuffer<image::Luma<u16>, Vec<u16>>| {
+        rgb.save(dir.join(format!("rgb/{n:05}.png"))).unwrap();
+        depth.save(dir.join(format!("depth/{n:05}.png"))).unwrap();
+        n += 1;
+    };
+    for _ in 0..plate_frames {
+        put(&plate_rgb, &plate_depth);
+    }
+    for t in 0..episode.len() {
+        put(
+            &episode.rgb("front", t).unwrap(),
+            &episode.depth_mm("front", t).unwrap(),
+        );
+    }
+    let k = episode.meta.camera("front").unwrap().intrinsics;
+    let intrinsics = serde_json::json!({
+        "fx": k.fx, "fy": k.fy, "cx": k.cx - 0.5, "cy": k.cy - 0.5,
+        "width": k.width, "height": k.height, "depth_scale": 0.001,
+    });
+    std::fs::write(dir.join("intrinsics.json"), intrinsics.to_string()).unwrap();
+}
+
+#[test]
+fn a_recording_with_a_camera_pose_and_its_first_frames_as_the_plate_is_overlaid() {
+    let root = tempfile::tempdir().unwrap();
+    let r = root.path();
+    let demos = r.join("demos");
+    record_demos(&demos, "place", "human", 1, 64, &["--seed", "23"]);
+    let episode = Episode::open(&watchlearn_data::list_episodes(&demos).unwrap()[0]).unwrap();
+    as_folder(&episode, 3, &r.join("folder"));
+    let pose = r.join("pose.json");
+    std::fs::write(
+        &pose,
+        serde_json::to_string(&episode.meta.camera("front").unwrap().camera_to_world).unwrap(),
+    )
+    .unwrap();
+    let folder = r.join("folder");
+    let import = |out: &Path, extra: &[&str]| {
+        let mut args = vec![
+            "-q",
+            "import",
+            "folder",
+            s(&folder),
+            "--out",
+            s(out),
+            "--task",
+            "place",
+            "--camera",
+            "front",
+            "--fps",
+            "20",
+        ];
+        args.extend_from_slice(extra);
+        watchlearn(&args)
+    };
+    let recorded = r.join("recorded/ep");
+    let said = ok(&import(
+        &recorded,
+        &["--camera-pose", s(&pose), "--clean-plate-frames", "3"],
+    ));
+    assert!(
+        said.contains("clean plate from the first 3 frames"),
+        "{said}"
+    );
+    let imported = Episode::open(&recorded).unwrap();
+    assert_eq!(imported.len(), episode.len());
+    let (plate, _) = imported.clean_plate("front").unwrap().unwrap();
+    assert_eq!(plate, episode.clean_plate("front").unwrap().unwrap().0);
+    assert_eq!(
+        imported.rgb("front", 0).unwrap(),
+        episode.rgb("front", 0).unwrap()
+    );
+    // No staging folder is left beside it.
+    assert_eq!(std::fs::read_dir(r.join("recorded")).unwrap().count(), 1);
+    track(&recorded, "front");
+    ok(&overlay(&recorded, &[]));
+    assert_eq!(
+        std::fs::read_dir(recorded.join("front/translated"))
+            .unwrap()
+            .count(),
+        episode.len() + 1
+    );
+
+    // Imported without a camera pose: the overlay cannot place the robot.
+    let unposed = r.join("unposed");
+    ok(&import(&unposed, &["--clean-plate-frames", "3"]));
+    track(&unposed, "front");
+    let out = overlay(&unposed, &[]);
+    let line = stderr_line(&out);
+    assert!(line.contains("--camera-pose"), "{line}");
+    assert!(!unposed.join("front/translated").exists());
+    // More plate frames than the recording has: refused, nothing left.
+    let line = stderr_line(&import(
+        &r.join("too-many"),
+        &["--clean-plate-frames", "1000"],
+    ));
+    assert!(line.contains("--clean-plate-frames 1000"), "{line}");
+    assert!(!r.join("too-many").exists());
+}
+
+#[test]
+fn the_segmenter_trains_resumes_and_the_shipped_one_finds_the_person_in_unseen_scenes() {
+    let root = tempfile::tempdir().unwrap();
+    let r = root.path();
+    let images = |out: &Path, seed: &str, count: &str| {
+        ok(&watchlearn(&[
+            "-q",
+            "--seed",
+            seed,
+            "sim",
+            "images",
+            "--task",
+            "place",
+            "--count",
+            count,
+            "--size",
+            "64",
+            "--variety",
+            "--camera-jitter",
+            "--out",
+            s(out),
+        ]))
+    };
+    images(&r.join("train"), "31", "12");
+    images(&r.join("unseen"), "9300", "15");
+    let config = r.join("tiny.toml");
+    std::fs::write(
+        &config,
+        "[segment.model]\nbackbone = \"small\"\n[segment.train]\nepochs = 1\nbatch_size = 8\n",
+    )
+    .unwrap();
+    let (data, out, init) = (r.join("train"), r.join("seg"), model("keypoints-small-64"));
+    let train = |extra: &[&str]| {
+        let mut args = vec![
+            "-q",
+            "--threads",
+            "1",
+            "--config",
+            s(&config),
+            "segment",
+            "train",
+            "--data",
+            s(&data),
+            "--out",
+            s(&out),
+            "--init-model",
+            s(&init),
+        ];
+        args.extend_from_slice(extra);
+        watchlearn(&args)
+    };
+    let said = ok(&train(&[]));
+    assert!(said.contains("trained 1 epochs"), "{said}");
+    let line = stderr_line(&train(&[]));
+    assert!(line.contains("--resume"), "{line}");
+    let said = ok(&train(&["--resume", "--epochs", "2"]));
+    assert!(said.contains("trained 1 epochs (2 to 2)"), "{said}");
+    let metrics = std::fs::read_to_string(r.join("seg/metrics.csv")).unwrap();
+    assert_eq!(metrics.lines().count(), 3, "{metrics}");
+
+    // The shipped segmenter on scenes (backgrounds, colours, distractors, camera poses) it
+    // never saw. Seen: IoU 0.80 over 200 such images per task.
+    let said = ok(&watchlearn(&[
+        "segment",
+        "eval",
+        "--model",
+        s(&model("segment-small-64")),
+        "--data",
+        s(&r.join("unseen")),
+    ]));
+    let iou: f64 = said
+        .split_whitespace()
+        .nth(2)
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("{said}"));
+    assert!(iou > 0.7, "{said}");
+    // Masks are what it learns from: images without them are refused on one line.
+    let line = stderr_line(&watchlearn(&[
+        "segment",
+        "eval",
+        "--model",
+        s(&model("segment-small-64")),
+        "--data",
+        s(&r.join("nothing")),
+    ]));
+    assert!(line.contains("nothing"), "{line}");
+}
