@@ -9,6 +9,89 @@ use watchlearn_sim::env::{CameraView, Env, Obs};
 pub trait Controller {
     fn name(&self) -> String;
     fn act(&mut self, envs: &[Env], obs: &[Obs], step: usize) -> Vec<Vec<f64>>;
+    /// Called once the environments of a batch of trials are reset, before the first `act`.
+    fn begin(&mut self, _envs: &mut [Env]) {}
+}
+
+/// A controller that sees the robot's camera frames with the robot re-rendered over itself at
+/// its measured joints (`watchlearn_overlay::rerender_robot`): the test-time half of the robot
+/// overlay, so that a policy trained on overlaid frames is deployed on frames drawn the same
+/// way. Each trial's clean plate is taken when its environment is reset.
+pub struct RerenderedRobot {
+    pub inner: Box<dyn Controller>,
+    /// Pixels the robot's mask is grown by (0 in the simulator, whose robot is the renderer's).
+    pub grow_px: usize,
+    plates: Vec<Vec<watchlearn_overlay::CleanPlate>>,
+    painter: watchlearn_overlay::RobotPainter,
+}
+
+impl std::fmt::Debug for RerenderedRobot {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RerenderedRobot")
+            .field("inner", &self.inner.name())
+            .field("grow_px", &self.grow_px)
+            .finish()
+    }
+}
+
+impl RerenderedRobot {
+    pub fn new(inner: Box<dyn Controller>, grow_px: usize) -> Self {
+        Self {
+            inner,
+            grow_px,
+            plates: Vec::new(),
+            painter: watchlearn_overlay::RobotPainter::new(),
+        }
+    }
+}
+
+impl Controller for RerenderedRobot {
+    fn name(&self) -> String {
+        format!("{} (robot re-rendered)", self.inner.name())
+    }
+
+    fn begin(&mut self, envs: &mut [Env]) {
+        self.plates = envs
+            .iter_mut()
+            .map(|env| {
+                env.observe_clean_plate()
+                    .into_iter()
+                    .map(|v| watchlearn_overlay::CleanPlate::full(v.rgb, v.depth_mm))
+                    .collect()
+            })
+            .collect();
+        self.inner.begin(envs);
+    }
+
+    fn act(&mut self, envs: &[Env], obs: &[Obs], step: usize) -> Vec<Vec<f64>> {
+        let seen: Vec<Obs> = obs
+            .iter()
+            .zip(envs)
+            .zip(&self.plates)
+            .map(|((o, env), plates)| {
+                let mut o = o.clone();
+                let Some(q) = o.joints else {
+                    return o;
+                };
+                for ((view, rig), plate) in o.views.iter_mut().zip(env.cameras()).zip(plates) {
+                    if let Ok(rgb) = watchlearn_overlay::rerender_robot(
+                        &mut self.painter,
+                        &view.rgb,
+                        &view.depth_mm,
+                        plate,
+                        &rig.camera,
+                        q,
+                        o.state.opening,
+                        self.grow_px,
+                    ) {
+                        view.rgb = rgb;
+                    }
+                }
+                o
+            })
+            .collect();
+        self.inner.act(envs, &seen, step)
+    }
 }
 
 /// The simulator's scripted oracle (it reads the true state).
@@ -134,6 +217,12 @@ impl std::fmt::Debug for EnsembleController {
 impl Controller for EnsembleController {
     fn name(&self) -> String {
         self.label.clone()
+    }
+
+    fn begin(&mut self, envs: &mut [Env]) {
+        for member in &mut self.members {
+            member.begin(envs);
+        }
     }
 
     fn act(&mut self, envs: &[Env], obs: &[Obs], step: usize) -> Vec<Vec<f64>> {

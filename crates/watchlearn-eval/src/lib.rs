@@ -16,6 +16,7 @@ pub mod wilson;
 
 pub use controllers::{
     BcController, BlindController, Controller, EnsembleController, OracleController,
+    RerenderedRobot,
 };
 pub use online_env::{SacController, SimEnvironment, observation_frame};
 pub use rollout::{CellResult, EvalError, evaluate, evaluate_observed, markdown_table};

@@ -126,6 +126,7 @@ pub fn evaluate_observed(
             let mut vec = VecEnv::new(&config, n, threads)?;
             let seeds: Vec<u64> = (0..n as u64).map(|i| seed + (start as u64) + i).collect();
             let mut obs = vec.reset(&seeds);
+            controller.begin(&mut vec.envs);
             for (i, o) in obs.iter().enumerate() {
                 on_frame(offset_cm, start + i, o);
             }

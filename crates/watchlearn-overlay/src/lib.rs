@@ -286,3 +286,66 @@ pub fn overlay(
     composite(&cleaned, robot, &mut out);
     Ok((out, report))
 }
+
+/// How much nearer than the drawn robot a measurement must be to count as something in front
+/// of it (the depth noise of a D435 at a metre is a few millimetres), m.
+const VISIBLE_MARGIN_M: f64 = 0.015;
+
+/// The robot's own camera frame made to look like the overlay's training images (Phantom's
+/// test-time step): the robot's pixels, where it is drawn at its measured joints `q` (grown by
+/// `grow_px` pixels for edges a real robot's calibration misses), are replaced from the clean
+/// plate, and the
+/// robot is drawn again by the same renderer. A policy trained on overlaid frames then sees
+/// the rendered robot it learnt from, not the camera's.
+pub fn rerender_robot(
+    painter: &mut RobotPainter,
+    rgb: &[u8],
+    depth_mm: &[u16],
+    plate: &CleanPlate,
+    camera: &Camera,
+    q: [f64; 7],
+    opening: f64,
+    grow_px: usize,
+) -> Result<Vec<u8>, OverlayError> {
+    let (w, h) = (
+        camera.intrinsics.width as usize,
+        camera.intrinsics.height as usize,
+    );
+    painter.set_joints(q);
+    let robot = painter.render(camera, opening);
+    let mut mask = vec![false; w * h];
+    check_len("frame depth", depth_mm.len(), 1, w, h)?;
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            // Only where the camera sees the robot: where it measured something nearer (the
+            // held cup, particles), that stays.
+            let seen_m = f64::from(depth_mm[i]) / 1000.0;
+            let hidden = seen_m > 0.0 && seen_m < f64::from(robot.depth_m[i]) - VISIBLE_MARGIN_M;
+            if robot.labels[i] == BACKGROUND_LABEL || hidden {
+                continue;
+            }
+            let g = grow_px as i64;
+            for dy in -g..=g {
+                for dx in -g..=g {
+                    let (nx, ny) = (x as i64 + dx, y as i64 + dy);
+                    if (0..w as i64).contains(&nx) && (0..h as i64).contains(&ny) {
+                        mask[ny as usize * w + nx as usize] = true;
+                    }
+                }
+            }
+        }
+    }
+    let frame = PersonFrame {
+        width: w,
+        height: h,
+        rgb,
+        depth_mm,
+        person: &mask,
+    };
+    let cleaned = remove_person(&frame, plate)?;
+    let robot = painter.render(camera, opening);
+    let mut out = Vec::with_capacity(cleaned.rgb.len());
+    composite(&cleaned, robot, &mut out);
+    Ok(out)
+}

@@ -232,3 +232,47 @@ fn the_hand_model_aligned_to_the_persons_depth_recovers_an_offset_of_the_tracked
         );
     }
 }
+
+#[test]
+fn the_robots_own_frames_rerendered_at_its_measured_joints_stay_its_frames() {
+    for task in TaskKind::ALL {
+        let mut env = env(task, Embodiment::Robot);
+        env.reset(11);
+        let plates = plates(&mut env);
+        let cameras: Vec<_> = env.cameras().iter().map(|r| r.camera).collect();
+        let mut painter = RobotPainter::new();
+        let mut worst = [0.0f64; 2];
+        demonstrate(&mut env, 11, 40, |_, obs| {
+            let q = obs.joints.expect("the robot has joints");
+            for (c, view) in obs.views.iter().enumerate() {
+                for grow in [0, 1] {
+                    let out = watchlearn_overlay::rerender_robot(
+                        &mut painter,
+                        &view.rgb,
+                        &view.depth_mm,
+                        &plates[c],
+                        &cameras[c],
+                        q,
+                        obs.state.opening,
+                        grow,
+                    )
+                    .unwrap();
+                    worst[grow] = worst[grow].max(difference(&out, &view.rgb, 40).0);
+                }
+            }
+        });
+        // The simulator's robot is the renderer's: at its measured joints it covers its own
+        // pixels exactly; a grown mask also takes the ring around it from the plate, which
+        // lacks the held cup and particles beside the fingers.
+        assert!(
+            worst[0] < 0.005,
+            "{task:?}: {:.2} % of pixels far off",
+            worst[0] * 100.0
+        );
+        assert!(
+            worst[1] < 0.02,
+            "{task:?}: {:.2} % off (grown)",
+            worst[1] * 100.0
+        );
+    }
+}

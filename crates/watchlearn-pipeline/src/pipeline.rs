@@ -107,6 +107,9 @@ pub struct RunConfig {
     /// Record the demonstrations' paired robot frames (the robot at the person's pose, same
     /// state) and score the translated frames against them (SSIM, PSNR) in the report.
     pub robot_truth: bool,
+    /// Policies are validated and tested on the robot's frames with the robot re-rendered
+    /// over itself at its measured joints (the overlay's test-time step).
+    pub rerender_robot: bool,
 }
 
 /// The translated demonstrations scored against their paired robot frames (`[run]
@@ -171,6 +174,7 @@ impl Default for RunConfig {
             gifs: 1,
             translator: Translator::Cyclegan,
             robot_truth: false,
+            rerender_robot: false,
         }
     }
 }
@@ -1131,6 +1135,7 @@ fn run_task(
             trials: run.validation_trials,
             env: &robot_env,
             dir: &dirs.join("bc-select"),
+            rerender_robot: run.rerender_robot,
         },
         cache,
         runtime,
@@ -1156,6 +1161,7 @@ fn run_task(
         gifs: run.gifs,
         gif_camera: Some(camera.to_string()),
         first_seed: seed.test,
+        rerender_robot: run.rerender_robot,
     };
     let eval_runtime = with_seed(0);
     cache.run(
@@ -1169,6 +1175,7 @@ fn run_task(
             first_seed: seed.test,
             gifs: run.gifs,
             env: &robot_env,
+            rerender_robot: run.rerender_robot,
         },
         |_| {
             fresh_dir(&eval_dir)?;
@@ -1269,6 +1276,7 @@ struct ChooseArgs<'a> {
     trials: usize,
     env: &'a EnvConfig,
     dir: &'a Path,
+    rerender_robot: bool,
 }
 
 /// Which BC policy the run hands on: the only one, or of each seed's and their ensemble's the
@@ -1301,6 +1309,7 @@ fn choose_bc(
             trials: args.trials,
             first_seed,
             env: args.env,
+            rerender_robot: args.rerender_robot,
         },
         |_| {
             fresh_dir(args.dir)?;
@@ -1316,6 +1325,7 @@ fn choose_bc(
                     gifs: 0,
                     gif_camera: None,
                     first_seed,
+                    rerender_robot: args.rerender_robot,
                 },
                 runtime,
                 threads,

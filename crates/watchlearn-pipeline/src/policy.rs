@@ -708,6 +708,9 @@ pub struct EvalRequest {
     /// Seed of trial 0 at every offset (trial i uses `first_seed + i`): the test block's
     /// start unless choosing on validation trials (`docs/evaluation.md`).
     pub first_seed: u64,
+    /// Policies see the robot re-rendered over itself at its measured joints (the test-time
+    /// half of the robot overlay, `watchlearn_eval::RerenderedRobot`).
+    pub rerender_robot: bool,
 }
 
 /// `watchlearn eval`: the robustness table of every `--policy`, same seeds for all.
@@ -734,6 +737,9 @@ pub fn eval_command(
     };
     for (p, spec) in request.policies.iter().enumerate() {
         let (mut controller, shape) = controller(spec, &names, runtime)?;
+        if request.rerender_robot {
+            controller = Box::new(watchlearn_eval::RerenderedRobot::new(controller, 0));
+        }
         let mut env = base.clone();
         env.embodiment = watchlearn_sim::embodiment::Embodiment::Robot;
         match (shape, request.task) {

@@ -273,6 +273,9 @@ pub struct BcSelect<'a> {
     pub trials: usize,
     pub first_seed: u64,
     pub env: &'a EnvConfig,
+    /// `[run] rerender_robot` (left out of the key when off).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub rerender_robot: bool,
 }
 
 /// The test table: the blind-replay floor, every BC seed (and their ensemble), SQIL.
@@ -287,6 +290,9 @@ pub struct Eval<'a> {
     pub first_seed: u64,
     pub gifs: usize,
     pub env: &'a EnvConfig,
+    /// `[run] rerender_robot` (left out of the key when off).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub rerender_robot: bool,
 }
 
 /// The paper's Table 5: SQIL against RAQ on the test trials.

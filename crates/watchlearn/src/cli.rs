@@ -215,6 +215,11 @@ pub enum Command {
         /// for anything that chooses.
         #[arg(long, value_enum, default_value = "test")]
         trial_seeds: TrialSeeds,
+        /// Show the policies the robot's frames with the robot re-rendered over itself at its
+        /// measured joints (the robot overlay's test-time step, for policies trained on
+        /// overlaid frames).
+        #[arg(long)]
+        rerender_robot: bool,
     },
     /// Bring real recordings in as episodes (RealSense bags, image folders).
     Import {
@@ -471,6 +476,14 @@ pub enum BenchAction {
         /// Also run the PyTorch reference with this Python (e.g. .venv/bin/python).
         #[arg(long, value_name = "PYTHON")]
         reference: Option<PathBuf>,
+    },
+    /// The robot overlay's time per frame by step (removal, alignment, IK, render,
+    /// composite) and the person segmenter's, against CycleGAN's generator on the same frame.
+    Overlay {
+        #[arg(long, default_value_t = 256)]
+        size: u32,
+        #[arg(long, default_value_t = 60)]
+        frames: usize,
     },
     /// BC training step ([bc] config: two views, random shift and colour jitter, Adam) with the
     /// images channels last, as `bc train` runs, against the channels-first baseline, in one run.

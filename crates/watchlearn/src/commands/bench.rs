@@ -389,3 +389,135 @@ fn run_reference(py: &Path, script: &Path, args: &[&str]) -> anyhow::Result<serd
     }
     Ok(serde_json::from_slice(&output.stdout)?)
 }
+
+/// `watchlearn bench overlay`: the robot overlay's time per frame at `size`² on a simulated
+/// human placement (one camera; the true person mask, so that the segmenter is timed on its
+/// own), by step, against CycleGAN's generator translating the same frame (the paper's
+/// translator at [translate.network]).
+pub fn overlay(
+    segment: &watchlearn_keypoints::segment::SegmentConfig,
+    translate: &watchlearn_translate::CycleGanConfig,
+    size: u32,
+    frames: usize,
+    threads: usize,
+) -> anyhow::Result<()> {
+    use tch::{Kind, Tensor, nn};
+    use watchlearn_overlay::align::HandAligner;
+    use watchlearn_overlay::{CleanPlate, PersonFrame, RobotPainter, composite, remove_person};
+    use watchlearn_sim::render::Camera;
+    tch::set_num_threads(threads as i32);
+    let mut config = EnvConfig {
+        task: TaskKind::Place,
+        embodiment: Embodiment::Human,
+        ..Default::default()
+    };
+    config.cameras.size = size;
+    let mut env = Env::new(config)?;
+    let mut obs = env.reset(0);
+    let plate = env.observe_clean_plate().swap_remove(0);
+    let plate = CleanPlate::full(plate.rgb, plate.depth_mm);
+    let camera: Camera = env.cameras()[0].camera;
+    let mut demo = Demonstrator::new(
+        DemonstratorKind::Human,
+        env.task(),
+        HumanMotionConfig::default(),
+        0,
+    );
+    let (mut painter, mut aligner) = (RobotPainter::new(), HandAligner::new());
+    let mut ms = [0.0f64; 5];
+    let mut out = Vec::new();
+    let mut done = 0;
+    while done < frames {
+        let view = &obs.views[0];
+        let mask: Vec<bool> = view
+            .labels
+            .iter()
+            .map(|&l| l == watchlearn_sim::scene::labels::EFFECTOR)
+            .collect();
+        let frame = PersonFrame {
+            width: view.width,
+            height: view.height,
+            rgb: &view.rgb,
+            depth_mm: &view.depth_mm,
+            person: &mask,
+        };
+        let mut lap = Instant::now();
+        let mut tick = |i: usize, ms: &mut [f64; 5]| {
+            ms[i] += lap.elapsed().as_secs_f64() * 1000.0;
+            lap = Instant::now();
+        };
+        let cleaned = remove_person(&frame, &plate)?;
+        tick(0, &mut ms);
+        let _ = aligner.offset(&frame, &camera, &obs.state.tcp, obs.state.opening);
+        tick(1, &mut ms);
+        painter.pose(&obs.state.tcp);
+        tick(2, &mut ms);
+        let robot = painter.render(&camera, obs.state.opening);
+        tick(3, &mut ms);
+        composite(&cleaned, robot, &mut out);
+        tick(4, &mut ms);
+        done += 1;
+        if obs.state.done || demo.finished() {
+            obs = env.reset(done as u64);
+            painter.reset();
+            demo = Demonstrator::new(
+                DemonstratorKind::Human,
+                env.task(),
+                HumanMotionConfig::default(),
+                done as u64,
+            );
+        } else {
+            let action = demo.act(env.task());
+            obs = env.step(&action)?.obs;
+        }
+    }
+    let per = ms.map(|v| v / frames as f64);
+    let overlay_ms: f64 = per.iter().sum();
+    let side = i64::from(size);
+    let image = Tensor::rand([1, 3, side, side], (Kind::Float, tch::Device::Cpu));
+    let vs = nn::VarStore::new(tch::Device::Cpu);
+    let segmenter =
+        watchlearn_keypoints::segment::PersonSegmenter::new(&vs.root(), segment.model.clone());
+    let segment_ms = mean_ms(2, 10, || {
+        let _ = segmenter.probabilities(&image, 1);
+    });
+    let gan_vs = nn::VarStore::new(tch::Device::Cpu);
+    let n = &translate.network;
+    let generator = watchlearn_translate::model::Generator::new(
+        &gan_vs.root(),
+        n.generator_filters,
+        n.blocks_for(side),
+    );
+    let signed = &image * 2.0 - 1.0;
+    let cyclegan_ms = mean_ms(2, 10, || {
+        tch::no_grad(|| {
+            let _ = tch::nn::Module::forward(&generator, &signed);
+        });
+    });
+    let text = format!(
+        "Robot overlay at {size}², one camera, {frames} frames of simulated human placement, \
+         {threads} thread(s)\n\
+         | step | ms per frame |\n|---|---|\n\
+         | person removal (clean plate, inpainting) | {:.2} |\n\
+         | hand model aligned to the depth | {:.2} |\n\
+         | IK from the previous frame | {:.2} |\n\
+         | robot render | {:.2} |\n\
+         | depth composite | {:.2} |\n\
+         | **overlay, all of the above** | **{overlay_ms:.2}** |\n\
+         | person segmenter ({:?} backbone, batch 1) | {segment_ms:.2} |\n\
+         | **overlay + segmenter** | **{:.2}** |\n\
+         | CycleGAN generator ({} filters, {} blocks; the baseline) | {cyclegan_ms:.2} |\n\
+         | ratio CycleGAN / (overlay + segmenter) | {:.2} |\n",
+        per[0],
+        per[1],
+        per[2],
+        per[3],
+        per[4],
+        segment.model.backbone,
+        overlay_ms + segment_ms,
+        n.generator_filters,
+        n.blocks_for(side),
+        cyclegan_ms / (overlay_ms + segment_ms),
+    );
+    crate::output::print(&text)
+}

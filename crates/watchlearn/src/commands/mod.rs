@@ -329,6 +329,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 gifs,
                 gif_camera: None,
                 first_seed: trial_seeds.first(trials)?,
+                rerender_robot: false,
             };
             println(
                 &online::compare_command(&env, &request, &runtime, threads, progress)?.to_string(),
@@ -345,6 +346,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             gifs,
             gif_camera,
             trial_seeds,
+            rerender_robot,
         } => {
             let runtime = runtime()?;
             let env = config.env(task.unwrap_or(TaskKind::Place), Embodiment::Robot);
@@ -365,6 +367,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 gifs,
                 gif_camera,
                 first_seed: trial_seeds.first(trials)?,
+                rerender_robot,
             };
             let threads = std::thread::available_parallelism().map_or(2, |n| n.get());
             let table = policy::eval_command(&env, &request, &runtime, threads, progress)?;
@@ -440,6 +443,15 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 threads,
                 reference.as_deref(),
             )
+        }
+        Command::Bench {
+            action: BenchAction::Overlay { size, frames },
+        } => {
+            let threads = match config.runtime.threads {
+                0 => 2,
+                n => n,
+            };
+            bench::overlay(&config.segment, &config.translate, size, frames, threads)
         }
         Command::Bench {
             action: BenchAction::Bc { size, iters },
