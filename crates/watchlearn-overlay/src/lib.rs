@@ -297,6 +297,7 @@ const VISIBLE_MARGIN_M: f64 = 0.015;
 /// plate, and the
 /// robot is drawn again by the same renderer. A policy trained on overlaid frames then sees
 /// the rendered robot it learnt from, not the camera's.
+#[allow(clippy::too_many_arguments)]
 pub fn rerender_robot(
     painter: &mut RobotPainter,
     rgb: &[u8],
