@@ -110,7 +110,7 @@ fn a_persons_demonstrations_become_the_robots_and_score_close_to_its_own_frames(
     }
     // The translated frames, the paired truth and the plates are a valid episode's streams.
     let check = ok(&watchlearn(&["data", "check", s(&demos)]));
-    assert!(check.contains("0 errors"), "{check}");
+    assert!(check.contains("0 error(s)"), "{check}");
     let episode = Episode::open(&watchlearn_data::list_episodes(&demos).unwrap()[0]).unwrap();
     let info: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(episode.dir.join("front/translated/translated.json")).unwrap(),
