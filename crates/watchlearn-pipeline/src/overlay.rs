@@ -45,9 +45,12 @@ pub struct OverlayInfo {
     /// Mean time per frame of removal, posing, rendering and compositing (not segmentation), ms.
     pub overlay_ms_per_frame: f64,
     /// The correction of the tracked grasp found by aligning the hand model to the person's
-    /// measured surface (none when not aligned), m.
+    /// measured surface (none when not aligned, or when no frame allowed it), m.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub hand_offset_m: Option<[f64; 3]>,
+    /// Frame-and-camera estimates the correction is the median of.
+    #[serde(default)]
+    pub hand_offset_estimates: usize,
     /// Where the episode knows the true TCP (simulated): the posed TCP minus the true one,
     /// mean per world axis (the bias) and RMS of the distance, m.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -277,19 +280,16 @@ pub fn apply_command(
             }
             masks_by_view.push(masks);
         }
-        let hand_offset = if align {
-            Some(
-                watchlearn_overlay::align::median_offset(&offsets).with_context(|| {
-                    format!(
-                        "{}: the person was never seen near the tracked grasp in depth, so the \
-                     robot cannot be placed against it (--no-align draws it at the tracked grasp)",
-                        episode.dir.display()
-                    )
-                })?,
-            )
-        } else {
-            None
-        };
+        // Without a single estimate (the segmenter found the person nowhere near the grasp)
+        // the robot is drawn at the tracked grasp as it is, and translated.json says so.
+        let hand_offset = watchlearn_overlay::align::median_offset(&offsets);
+        if align && hand_offset.is_none() {
+            tracing::warn!(
+                "{}: the person was never seen near the tracked grasp in depth; the robot is \
+                 drawn at the tracked grasp without the correction",
+                episode.dir.display()
+            );
+        }
         let tcp: Vec<nalgebra::Isometry3<f64>> = tracked
             .iter()
             .map(|p| {
@@ -360,6 +360,7 @@ pub fn apply_command(
                         largest_joint_step_rad: worst_step,
                         overlay_ms_per_frame: seconds * 1000.0 / episode.len().max(1) as f64,
                         hand_offset_m: hand_offset.map(|o| [o.x, o.y, o.z]),
+                        hand_offset_estimates: offsets.len(),
                         tcp_bias_m: errors.map(|e| e.0),
                         tcp_rms_error_m: errors.map(|e| e.1),
                     },

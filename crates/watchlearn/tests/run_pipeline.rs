@@ -253,3 +253,48 @@ fn bad_profiles_are_refused_on_one_line() {
         assert!(line.contains(expected), "{line}");
     }
 }
+
+#[test]
+fn the_pipeline_with_the_robot_overlay_trains_a_segmenter_scores_the_frames_and_reports_them() {
+    let root = tempfile::tempdir().unwrap();
+    let profile = root.path().join("tiny-overlay.toml");
+    // The tiny profile with the overlay, paired robot frames, one BC seed and no SQIL.
+    let text = TINY_PROFILE
+        .replace("sqil_steps = 450", "sqil_steps = 0")
+        .replace("bc_seeds = [0, 1]", "bc_seeds = [0]")
+        .replace(
+            "[run]\n",
+            "[run]\ntranslator = \"overlay\"\nrobot_truth = true\n",
+        )
+        + "[segment.model]\nbackbone = \"small\"\n[segment.train]\nepochs = 1\nbatch_size = 8\n";
+    std::fs::write(&profile, text).unwrap();
+    let out = root.path().join("run");
+    let status = command(&profile, &out).output().unwrap();
+    assert!(
+        status.status.success(),
+        "{}",
+        String::from_utf8_lossy(&status.stderr)
+    );
+    let summary = json(&out.join("summary.json"));
+    let stages: Vec<String> = outcomes(&summary).into_iter().map(|(s, _)| s).collect();
+    for stage in ["segment-train", "overlay-apply", "bc-train-seed0", "eval"] {
+        assert!(
+            stages.iter().any(|s| s == stage),
+            "no {stage} in {stages:?}"
+        );
+    }
+    assert!(!stages.iter().any(|s| s == "translate-train"), "{stages:?}");
+    let place = &summary["tasks"]["place"];
+    assert_eq!(place["translator"], "overlay");
+    let scores = place["paired_scores"].as_array().unwrap();
+    assert_eq!(scores.len(), 2, "{scores:?}");
+    for score in scores {
+        let ssim = score["ssim"].as_f64().unwrap();
+        assert!(ssim > 0.0 && ssim <= 1.0, "{score}");
+    }
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("Image translation (robot overlay)"), "{md}");
+    assert!(md.contains("robot-overlay images"), "{md}");
+    assert!(out.join("place/translated-samples.png").is_file());
+    assert!(out.join("place/segment/segmenter.json").is_file());
+}
