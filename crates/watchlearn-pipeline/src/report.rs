@@ -405,7 +405,8 @@ impl Report {
         };
         if let Some(scores) = &paired_scores {
             blocks.push(Block::Text(format!(
-                "The demonstrations' translated frames against the robot's own frames of the                  same states ({translated}; recorded with `[run] robot_truth`):"
+                "The demonstrations' translated frames against the robot's own frames of the \
+                 same states ({translated}; recorded with `[run] robot_truth`):"
             )));
             blocks.push(Block::Table(
                 ["camera", "frames", "SSIM", "PSNR"]
