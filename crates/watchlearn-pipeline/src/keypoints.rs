@@ -95,6 +95,31 @@ pub fn labelled_items(dir: &Path) -> anyhow::Result<Vec<watchlearn_data::Labelle
     Ok(items)
 }
 
+/// Refuses an image of another size than the first (`size`, set by it), or a first one whose
+/// sides are not multiples of 32 (five stride-2 stages in the backbone).
+pub(crate) fn check_image_size(
+    size: &mut Option<(u32, u32)>,
+    path: &Path,
+    w: u32,
+    h: u32,
+) -> anyhow::Result<()> {
+    match *size {
+        None if !w.is_multiple_of(32) || !h.is_multiple_of(32) => bail!(
+            "{}: {w}×{h} images; the model needs sides that are multiples of 32",
+            path.display()
+        ),
+        None => *size = Some((w, h)),
+        Some(s) if s != (w, h) => bail!(
+            "{}: {w}×{h}, but earlier images are {}×{}",
+            path.display(),
+            s.0,
+            s.1
+        ),
+        Some(_) => {}
+    }
+    Ok(())
+}
+
 /// Loads every labelled image of `dirs` into one set, with each image's group (scene or
 /// episode, for the split); all images must share one size that is a multiple of 32 (five
 /// stride-2 stages in the backbone).
@@ -127,24 +152,7 @@ fn load_sets(dirs: &[PathBuf], keypoints: i64) -> anyhow::Result<(LabelledSet, V
             }
             let rgb = crate::images::load_image_rgb(&item.rgb)?;
             let (w, h) = rgb.dimensions();
-            match size {
-                None => {
-                    if w % 32 != 0 || h % 32 != 0 {
-                        bail!(
-                            "{}: {w}×{h} images; the model needs sides that are multiples of 32",
-                            item.rgb.display()
-                        );
-                    }
-                    size = Some((w, h));
-                }
-                Some(s) if s != (w, h) => bail!(
-                    "{}: {w}×{h}, but earlier images are {}×{}",
-                    item.rgb.display(),
-                    s.0,
-                    s.1
-                ),
-                Some(_) => {}
-            }
+            check_image_size(&mut size, &item.rgb, w, h)?;
             images.push(crate::images::rgb_tensor(&rgb));
             groups.push(item.group.clone());
             for k in &item.keypoints {
@@ -244,6 +252,33 @@ fn load_initial_model(
     Ok(())
 }
 
+/// A keypoint or segmentation run's weights and Adam state, for `--resume`.
+pub(crate) fn load_weights_and_optimizer(
+    run: &Path,
+    vs: &mut nn::VarStore,
+    optimizer: &mut watchlearn_nn::Adam,
+) -> anyhow::Result<()> {
+    let checkpoint = run.join(CHECKPOINT);
+    vs.load(&checkpoint)
+        .with_context(|| format!("cannot load {}", checkpoint.display()))?;
+    let path = run.join(OPTIMIZER);
+    optimizer
+        .load(&path)
+        .with_context(|| format!("cannot load the optimizer state {}", path.display()))
+}
+
+/// Saves what [`load_weights_and_optimizer`] reads, both files renamed into place together.
+pub(crate) fn save_weights_and_optimizer(
+    folder: &RunFolder,
+    vs: &nn::VarStore,
+    optimizer: &watchlearn_nn::Adam,
+) -> anyhow::Result<()> {
+    folder.save_files(&[
+        (CHECKPOINT, &|p: &Path| Ok(vs.save(p)?)),
+        (OPTIMIZER, &|p: &Path| Ok(optimizer.save(p)?)),
+    ])
+}
+
 /// `watchlearn keypoints train`.
 pub fn train_command(
     config: &KeypointsConfig,
@@ -335,12 +370,7 @@ pub fn train_command(
     let model = KeypointModel::new(&vs.root(), state.model.clone());
     let mut optimizer = watchlearn_nn::Adam::new(&vs, state.train.learning_rate);
     if request.resume {
-        vs.load(out.join(CHECKPOINT))
-            .with_context(|| format!("cannot load {}", out.join(CHECKPOINT).display()))?;
-        let path = out.join(OPTIMIZER);
-        optimizer
-            .load(&path)
-            .with_context(|| format!("cannot load the optimizer state {}", path.display()))?;
+        load_weights_and_optimizer(out, &mut vs, &mut optimizer)?;
     } else if let Some(run) = &request.init_model {
         load_initial_model(&mut vs, run, &state.model)?;
     } else if let Some(w) = &request.init_weights {
@@ -366,10 +396,7 @@ pub fn train_command(
         &train_config,
         first,
         |m, optimizer| -> anyhow::Result<()> {
-            folder.save_files(&[
-                (CHECKPOINT, &|p: &Path| Ok(vs.save(p)?)),
-                (OPTIMIZER, &|p: &Path| Ok(optimizer.save(p)?)),
-            ])?;
+            save_weights_and_optimizer(&folder, &vs, optimizer)?;
             metrics.append(&m.csv_row())?;
             plot_curves(metrics.path(), &out.join("curves.png"))?;
             state.epochs_done = m.epoch;

@@ -242,8 +242,9 @@ pub fn apply_command(
     let mut frames_done = 0;
     let mut timing = (0.0, 0usize);
     for (episode, camera, _task, tracked, opening) in &plans {
-        // The person's masks in every view, and the grasp corrected against their depth.
-        let mut masks_by_view = Vec::new();
+        // Every view's frames read once, the person's masks, and the grasp corrected against
+        // their depth; the frames stay in memory (one episode at a time) for drawing below.
+        let mut views = Vec::new();
         let mut aligner = watchlearn_overlay::align::HandAligner::new();
         let mut offsets = Vec::new();
         for view in episode.meta.views() {
@@ -251,23 +252,19 @@ pub fn apply_command(
                 intrinsics: view.intrinsics,
                 pose: view.pose(),
             };
+            let mut rgbs = Vec::with_capacity(episode.len());
+            let mut depths = Vec::with_capacity(episode.len());
             let mut masks = Vec::with_capacity(episode.len());
-            let mut i = 0;
-            while i < episode.len() {
-                let end = (i + 16).min(episode.len());
-                let batch = (i..end)
-                    .map(|t| {
-                        episode
-                            .rgb(&view.name, t)
-                            .map(|rgb| crate::images::rgb_tensor(&rgb))
-                    })
-                    .collect::<Result<Vec<_>, _>>()?;
+            for t in 0..episode.len() {
+                rgbs.push(episode.rgb(&view.name, t)?);
+                depths.push(episode.depth_mm(&view.name, t)?);
+            }
+            for batch in rgbs.chunks(16) {
+                let batch: Vec<Tensor> = batch.iter().map(crate::images::rgb_tensor).collect();
                 masks.extend(segmenter.masks(&Tensor::stack(&batch, 0)));
-                i = end;
             }
             if align {
-                for (t, mask) in masks.iter().enumerate() {
-                    let depth = episode.depth_mm(&view.name, t)?;
+                for (t, (mask, depth)) in masks.iter().zip(&depths).enumerate() {
                     let frame = PersonFrame {
                         width: view.intrinsics.width as usize,
                         height: view.intrinsics.height as usize,
@@ -278,7 +275,7 @@ pub fn apply_command(
                     offsets.extend(aligner.offset(&frame, &cam, &tracked[t], opening[t]));
                 }
             }
-            masks_by_view.push(masks);
+            views.push((view, cam, rgbs, depths, masks));
         }
         // Without a single estimate (the segmenter found the person nowhere near the grasp)
         // the robot is drawn at the tracked grasp as it is, and translated.json says so.
@@ -298,55 +295,41 @@ pub fn apply_command(
                 p
             })
             .collect();
-        let tcp = &tcp;
-        for (view, masks) in episode.meta.views().zip(&masks_by_view) {
+        let errors = tcp_errors(episode, &tcp);
+        for (view, cam, rgbs, depths, masks) in &views {
             let (plate_rgb, plate_depth) = episode.clean_plate(&view.name)?.expect("checked");
             let plate = CleanPlate::full(plate_rgb.into_raw(), plate_depth.into_raw());
-            let cam = Camera {
-                intrinsics: view.intrinsics,
-                pose: view.pose(),
-            };
             let bar = progress.bar(episode.len() as u64, &view.name);
-            let errors = tcp_errors(episode, tcp);
             let mut painter = RobotPainter::new();
             let (mut worst_ik, mut worst_step) = (0.0f64, 0.0f64);
             let mut seconds = 0.0;
             let dir = episode.dir.join(&view.name).join("translated");
             replace_dir(&dir, |temp| {
-                let mut i = 0;
-                while i < episode.len() {
-                    let end = (i + 16).min(episode.len());
-                    let rgbs = (i..end)
-                        .map(|t| episode.rgb(&view.name, t))
-                        .collect::<Result<Vec<_>, _>>()?;
-                    for ((t, rgb), mask) in (i..end).zip(&rgbs).zip(&masks[i..end]) {
-                        let depth = episode.depth_mm(&view.name, t)?;
-                        let started = Instant::now();
-                        let input = OverlayFrame {
-                            frame: PersonFrame {
-                                width: rgb.width() as usize,
-                                height: rgb.height() as usize,
-                                rgb: rgb.as_raw(),
-                                depth_mm: depth.as_raw(),
-                                person: mask,
-                            },
-                            plate: &plate,
-                            camera: &cam,
-                            tcp: tcp[t],
-                            opening: opening[t],
-                        };
-                        let (out, report) = overlay(&mut painter, &input)?;
-                        seconds += started.elapsed().as_secs_f64();
-                        worst_ik = worst_ik.max(report.position_error_m);
-                        worst_step = worst_step.max(report.largest_joint_step_rad);
-                        let file = temp.join(format!("{t:06}.png"));
-                        RgbImage::from_raw(rgb.width(), rgb.height(), out)
-                            .expect("the overlay keeps the frame's size")
-                            .save(&file)
-                            .with_context(|| format!("cannot write {}", file.display()))?;
-                        bar.inc(1);
-                    }
-                    i = end;
+                for (t, ((rgb, depth), mask)) in rgbs.iter().zip(depths).zip(masks).enumerate() {
+                    let started = Instant::now();
+                    let input = OverlayFrame {
+                        frame: PersonFrame {
+                            width: rgb.width() as usize,
+                            height: rgb.height() as usize,
+                            rgb: rgb.as_raw(),
+                            depth_mm: depth.as_raw(),
+                            person: mask,
+                        },
+                        plate: &plate,
+                        camera: cam,
+                        tcp: tcp[t],
+                        opening: opening[t],
+                    };
+                    let (out, report) = overlay(&mut painter, &input)?;
+                    seconds += started.elapsed().as_secs_f64();
+                    worst_ik = worst_ik.max(report.position_error_m);
+                    worst_step = worst_step.max(report.largest_joint_step_rad);
+                    let file = temp.join(format!("{t:06}.png"));
+                    RgbImage::from_raw(rgb.width(), rgb.height(), out)
+                        .expect("the overlay keeps the frame's size")
+                        .save(&file)
+                        .with_context(|| format!("cannot write {}", file.display()))?;
+                    bar.inc(1);
                 }
                 write_json(
                     &temp.join("translated.json"),

@@ -26,8 +26,8 @@ pub const SEGMENT_RUN: RunKind = RunKind {
     command: "segment train",
 };
 
+/// The same weight file names as a keypoint run's (the two share their resume code).
 const CHECKPOINT: &str = "checkpoint.safetensors";
-const OPTIMIZER: &str = "optimizer.safetensors";
 const METRICS: &str = "metrics.csv";
 
 /// What a segmentation run records about itself.
@@ -65,20 +65,7 @@ pub fn load_mask_sets(
             };
             let rgb = crate::images::load_image_rgb(&item.rgb)?;
             let (w, h) = rgb.dimensions();
-            match size {
-                None if w % 32 != 0 || h % 32 != 0 => bail!(
-                    "{}: {w}×{h} images; the model needs sides that are multiples of 32",
-                    item.rgb.display()
-                ),
-                None => size = Some((w, h)),
-                Some(s) if s != (w, h) => bail!(
-                    "{}: {w}×{h}, but earlier images are {}×{}",
-                    item.rgb.display(),
-                    s.0,
-                    s.1
-                ),
-                Some(_) => {}
-            }
+            crate::keypoints::check_image_size(&mut size, &item.rgb, w, h)?;
             let mask = image::open(mask_path)
                 .with_context(|| format!("cannot read mask {}", mask_path.display()))?
                 .to_luma8();
@@ -138,7 +125,7 @@ fn load_backbone(vs: &nn::VarStore, run: &Path, model: &KeypointModelConfig) -> 
             model.backbone
         );
     }
-    let checkpoint = run.join("checkpoint.safetensors");
+    let checkpoint = run.join(CHECKPOINT);
     let saved = Tensor::read_safetensors(&checkpoint)
         .with_context(|| format!("cannot load {}", checkpoint.display()))?;
     let mut variables = vs.variables();
@@ -247,12 +234,7 @@ pub fn train_command(
     let model = PersonSegmenter::new(&vs.root(), state.model.clone());
     let mut optimizer = watchlearn_nn::Adam::new(&vs, state.train.learning_rate);
     if request.resume {
-        vs.load(out.join(CHECKPOINT))
-            .with_context(|| format!("cannot load {}", out.join(CHECKPOINT).display()))?;
-        let path = out.join(OPTIMIZER);
-        optimizer
-            .load(&path)
-            .with_context(|| format!("cannot load the optimizer state {}", path.display()))?;
+        crate::keypoints::load_weights_and_optimizer(out, &mut vs, &mut optimizer)?;
     } else if let Some(run) = &request.init_model {
         load_backbone(&vs, run, &state.model)?;
     }
@@ -276,10 +258,7 @@ pub fn train_command(
         &train_config,
         first,
         |m, optimizer| -> anyhow::Result<()> {
-            folder.save_files(&[
-                (CHECKPOINT, &|p: &Path| Ok(vs.save(p)?)),
-                (OPTIMIZER, &|p: &Path| Ok(optimizer.save(p)?)),
-            ])?;
+            crate::keypoints::save_weights_and_optimizer(&folder, &vs, optimizer)?;
             metrics.append(&m.csv_row())?;
             plot_curves(metrics.path(), &out.join("curves.png"))?;
             state.epochs_done = m.epoch;
