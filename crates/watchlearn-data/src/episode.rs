@@ -409,6 +409,14 @@ pub struct Episode {
     pub frames: Vec<FrameRecord>,
 }
 
+/// What `keypoints track` writes to `actions_<camera>.json` that episodes read back.
+#[derive(Deserialize)]
+struct TrackedActions {
+    actions: Vec<Vec<f64>>,
+    #[serde(default)]
+    start_m: Option<[f64; 3]>,
+}
+
 impl Episode {
     /// Opens and checks an episode: the format and version, one record per frame in order,
     /// and every camera's first and last images present.
@@ -555,10 +563,22 @@ impl Episode {
     /// The actions `keypoints track` derived from `camera` (`actions_<camera>.json`), one per
     /// frame but the last.
     pub fn tracked_actions(&self, camera: &str) -> Result<Vec<Vec<f64>>, DataError> {
-        #[derive(Deserialize)]
-        struct Tracked {
-            actions: Vec<Vec<f64>>,
-        }
+        Ok(self.read_tracked(camera)?.actions)
+    }
+
+    /// Where `keypoints track` put the grasp at frame 0 in the robot frame, m (`start_m` of
+    /// `actions_<camera>.json`): with the tracked actions' running sum, the grasp's position
+    /// at every step.
+    pub fn tracked_start(&self, camera: &str) -> Result<[f64; 3], DataError> {
+        self.read_tracked(camera)?.start_m.ok_or_else(|| {
+            format_err(
+                &self.dir.join(format!("actions_{camera}.json")),
+                "no start_m (tracked by an older version): run `keypoints track` again",
+            )
+        })
+    }
+
+    fn read_tracked(&self, camera: &str) -> Result<TrackedActions, DataError> {
         let path = self.dir.join(format!("actions_{camera}.json"));
         let text = fs::read_to_string(&path).map_err(|cause| {
             if cause.kind() == std::io::ErrorKind::NotFound {
@@ -573,11 +593,12 @@ impl Episode {
                 }
             }
         })?;
-        let tracked: Tracked = serde_json::from_str(&text).map_err(|cause| DataError::Json {
-            path: path.clone(),
-            line: cause.line(),
-            cause,
-        })?;
+        let tracked: TrackedActions =
+            serde_json::from_str(&text).map_err(|cause| DataError::Json {
+                path: path.clone(),
+                line: cause.line(),
+                cause,
+            })?;
         if tracked.actions.len() + 1 != self.frames.len() {
             return Err(format_err(
                 &path,
@@ -588,7 +609,7 @@ impl Episode {
                 ),
             ));
         }
-        Ok(tracked.actions)
+        Ok(tracked)
     }
 
     /// The PNG file of frame `index` of `camera`'s `stream` (`rgb`, `depth`, `translated`, …).

@@ -135,6 +135,9 @@ pub struct BcController {
     /// For a policy that takes the displacement since the start (`BcConfig::odometry`): its
     /// normaliser, fitted on the demonstrations' running sums of actions.
     pub odometry: Option<ActionNormaliser>,
+    /// For a policy that takes its position (`BcConfig::position`): its normaliser, fitted on
+    /// the demonstrations' positions in the robot frame.
+    pub position: Option<ActionNormaliser>,
     /// Each environment's proprioception at step 0 (TCP x, y, z, gripper θ).
     pub starts: Vec<[f64; 4]>,
 }
@@ -164,30 +167,38 @@ impl Controller for BcController {
             .map(|&i| stack_views(obs, i, self.device))
             .collect();
         let dim = self.normaliser.dim();
-        let odometry = self.odometry.as_ref().map(|normaliser| {
-            if step == 0 || self.starts.len() != obs.len() {
-                self.starts = obs
-                    .iter()
-                    .map(|o| [o.proprio[0], o.proprio[1], o.proprio[2], o.proprio[3]])
-                    .collect();
-            }
-            // The actions' order: dx, dy, dz (, dθ) — the proprioception's first four.
+        if step == 0 || self.starts.len() != obs.len() {
+            self.starts = obs
+                .iter()
+                .map(|o| [o.proprio[0], o.proprio[1], o.proprio[2], o.proprio[3]])
+                .collect();
+        }
+        let normalised = |normaliser: &ActionNormaliser, flat: Vec<f64>| {
+            normaliser
+                .normalise(&Tensor::from_slice(&flat).view([obs.len() as i64, dim as i64]))
+                .to_kind(Kind::Float)
+        };
+        // The actions' order: dx, dy, dz (, dθ) — the proprioception's first four.
+        let mut inputs = Vec::new();
+        if let Some(normaliser) = &self.odometry {
             let flat: Vec<f64> = obs
                 .iter()
                 .zip(&self.starts)
                 .flat_map(|(o, s)| (0..dim).map(move |k| o.proprio[k] - s[k]))
                 .collect();
-            normaliser
-                .normalise(&Tensor::from_slice(&flat).view([obs.len() as i64, dim as i64]))
-                .to_kind(Kind::Float)
-                .to_device(self.device)
-        });
+            inputs.push(normalised(normaliser, flat));
+        }
+        if let Some(normaliser) = &self.position {
+            let flat: Vec<f64> = obs.iter().flat_map(|o| o.proprio[..dim].to_vec()).collect();
+            inputs.push(normalised(normaliser, flat));
+        }
+        let proprio = (!inputs.is_empty()).then(|| Tensor::cat(&inputs, 1).to_device(self.device));
         let actions = self
             .normaliser
             .denormalise(
                 &self
                     .policy
-                    .act(&views, odometry.as_ref())
+                    .act(&views, proprio.as_ref())
                     .to_kind(Kind::Double),
             )
             .to_device(Device::Cpu);

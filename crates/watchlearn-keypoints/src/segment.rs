@@ -122,6 +122,23 @@ impl PersonSegmenter {
         })
     }
 
+    /// As [`Self::probabilities`], with the network run at `size` (H, W): the images resized
+    /// to it (antialiased) and the probabilities back to the images' size. A segmenter sees
+    /// the person at the scale it learnt, and a frame twice its side costs a quarter.
+    pub fn probabilities_at(&self, images: &Tensor, size: [i64; 2], batch: i64) -> Tensor {
+        let shape = images.size();
+        let (h, w) = (shape[2], shape[3]);
+        if [h, w] == size {
+            return self.probabilities(images, batch);
+        }
+        let small =
+            tch::no_grad(|| images.internal_upsample_bilinear2d_aa(size, false, None, None));
+        tch::no_grad(|| {
+            self.probabilities(&small, batch)
+                .upsample_bilinear2d([h, w], false, None, None)
+        })
+    }
+
     /// Binary cross-entropy (mean over pixels) plus soft Dice loss (1 − Dice, per image,
     /// averaged) of logits against masks.
     pub fn loss(logits: &Tensor, person: &Tensor) -> (Tensor, Tensor) {
@@ -357,6 +374,15 @@ mod tests {
         .unwrap();
         let last = history.last().unwrap();
         assert!(last.test_iou > 0.8, "{history:?}");
+        // Frames twice the size it learnt from, segmented at its own size and the
+        // probabilities brought back: the squares are still found, at the frames' size.
+        let big = |t: &Tensor| t.upsample_nearest2d([64, 64], None, None);
+        let p = model.probabilities_at(&big(&test_set.images), [32, 32], 4);
+        assert_eq!(p.size(), vec![6, 1, 64, 64]);
+        let (inter, union) = iou_counts(&p.ge(0.5).to_kind(Kind::Float), &big(&test_set.person));
+        assert!(inter / union > 0.75, "IoU {} at 2× size", inter / union);
+        let same = model.probabilities_at(&test_set.images, [32, 32], 4);
+        assert!(same.equal(&model.probabilities(&test_set.images, 4)));
     }
 
     #[test]

@@ -998,6 +998,15 @@ pub fn track_and_write(
         1.0 / episode.meta.fps,
     )
     .with_context(|| format!("{}: camera {camera}", episode_dir.display()))?;
+    // Only `[bc] position` reads it: a track without it is still a track.
+    let start = grasp_start(&episode, meta, &track, &acts, config)
+        .inspect_err(|e| {
+            tracing::warn!(
+                "{}: camera {camera}: no grasp start written ({e:#})",
+                episode_dir.display()
+            )
+        })
+        .ok();
     let path = track_path(episode_dir, camera);
     let mut text = String::new();
     for (i, frame) in track.iter().enumerate() {
@@ -1013,6 +1022,7 @@ pub fn track_and_write(
         "smoother": config.actions.smoother,
         "action_names": episode.meta.action_names,
         "actions": acts,
+        "start_m": start,
     }))?;
     crate::io::write_atomically(&actions_path, |p| Ok(std::fs::write(p, &json)?))?;
     write_overlay_gif(
@@ -1033,6 +1043,37 @@ pub fn track_and_write(
         path.display(),
         actions_path.display()
     ))
+}
+
+/// Where the grasp was at frame 0 in the robot frame (the camera's recorded pose): the offset
+/// that best fits the actions' running sum to the absolute grasp track (its mean over all
+/// frames, so one noisy first frame does not decide it). Consistent with the actions by
+/// construction, which is what a policy fed "start + displacement" needs (`[bc] position`).
+fn grasp_start(
+    episode: &watchlearn_data::Episode,
+    camera: &watchlearn_data::CameraMeta,
+    track: &[Vec<watchlearn_keypoints::track::TrackedKeypoint>],
+    actions: &[Vec<f64>],
+    config: &KeypointsConfig,
+) -> anyhow::Result<[f64; 3]> {
+    let pose = camera.camera_to_world.to_isometry();
+    let world_from_camera = pose.rotation.to_rotation_matrix().into_inner();
+    let grasp = grasp_track(
+        track,
+        &world_from_camera,
+        task_geometry(episode)?,
+        &config.actions,
+    )?;
+    let mut sum = nalgebra::Vector3::zeros();
+    let mut travelled = nalgebra::Vector3::zeros();
+    for (t, g) in grasp.grasp.iter().enumerate() {
+        sum += pose.translation.vector + g - travelled;
+        if let Some(a) = actions.get(t) {
+            travelled += nalgebra::Vector3::new(a[0], a[1], a[2]);
+        }
+    }
+    let start = sum / grasp.grasp.len().max(1) as f64;
+    Ok([start.x, start.y, start.z])
 }
 
 /// Total wrist motion of one episode, cm per axis: (truth, naive, calibrated, levelled).

@@ -225,9 +225,10 @@ pub fn apply_command(
                 );
             }
             let k = &view.intrinsics;
-            if [i64::from(k.height), i64::from(k.width)] != segmenter.image_size {
+            if !segmenter.takes(k.width, k.height) {
                 bail!(
-                    "{}: camera {} is {}×{}, the segmenter learnt from {}×{} images",
+                    "{}: camera {} is {}×{}, the segmenter learnt from {}×{} images (another \
+                     aspect ratio)",
                     path.display(),
                     view.name,
                     k.width,
@@ -379,16 +380,27 @@ pub struct PairedScores {
 /// truth are resized to it first.
 pub fn score_command(episodes: &Path) -> anyhow::Result<Vec<PairedScores>> {
     let list = crate::translate::episode_list(episodes)?;
+    score_pairs(&list, &list)
+}
+
+/// The translated frames of `translated`'s episodes scored against the robot frames of
+/// `truth`'s, episode by episode (the same demonstrations, e.g. of two runs one of which
+/// recorded the robot's frames).
+pub(crate) fn score_pairs(
+    translated: &[PathBuf],
+    truth: &[PathBuf],
+) -> anyhow::Result<Vec<PairedScores>> {
     let mut per_camera: std::collections::BTreeMap<String, (Vec<Tensor>, Vec<Tensor>)> =
         Default::default();
-    for path in &list {
-        let episode = watchlearn_data::Episode::open(path)?;
+    for (path, truth_path) in translated.iter().zip(truth) {
+        let translated_episode = watchlearn_data::Episode::open(path)?;
+        let episode = watchlearn_data::Episode::open(truth_path)?;
         for view in episode.meta.views() {
             if !episode.has_robot_truth(&view.name) {
                 bail!(
                     "{}: camera {} has no robot_truth frames (record with `demos record \
                      --robot-truth`)",
-                    path.display(),
+                    truth_path.display(),
                     view.name
                 );
             }
@@ -402,7 +414,7 @@ pub fn score_command(episodes: &Path) -> anyhow::Result<Vec<PairedScores>> {
             let entry = per_camera.entry(view.name.clone()).or_default();
             for t in 0..episode.len() {
                 let truth = episode.robot_truth(&view.name, t)?;
-                let file = episode.frame_path(&view.name, "translated", t);
+                let file = translated_episode.frame_path(&view.name, "translated", t);
                 let mut translated = crate::images::load_image_rgb(&file)?;
                 if translated.dimensions() != truth.dimensions() {
                     translated = image::imageops::resize(

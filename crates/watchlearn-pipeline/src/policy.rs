@@ -51,6 +51,10 @@ struct PolicyRun {
     /// demonstrations' running sums of actions.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     odometry: Option<ActionNormaliser>,
+    /// With `[bc] position`: the position input's scaling, fitted on the demonstrations'
+    /// positions (start plus running sum of actions).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    position: Option<ActionNormaliser>,
 }
 
 /// Per step of one demonstration, the displacement since its start: the running sum of the
@@ -88,6 +92,22 @@ fn fit_odometry(rows: &[Vec<f64>]) -> ActionNormaliser {
     ActionNormaliser { min, max }
 }
 
+/// The head's non-image input (`BcConfig::proprio_width`): each present input's rows
+/// normalised, side by side in the config's order; `None` when the policy takes none.
+fn proprio_tensor(inputs: &[(Option<&ActionNormaliser>, &[Vec<f64>])]) -> Option<Tensor> {
+    let columns: Vec<Tensor> = inputs
+        .iter()
+        .filter_map(|(normaliser, rows)| {
+            normaliser.map(|n| {
+                let flat: Vec<f64> = rows.iter().flatten().copied().collect();
+                n.normalise(&Tensor::from_slice(&flat).view([rows.len() as i64, n.dim() as i64]))
+                    .to_kind(Kind::Float)
+            })
+        })
+        .collect();
+    (!columns.is_empty()).then(|| Tensor::cat(&columns, 1))
+}
+
 /// Demonstrations loaded from episodes.
 struct LoadedDemos {
     task: TaskKind,
@@ -95,6 +115,53 @@ struct LoadedDemos {
     views: Vec<Tensor>,
     /// Per episode, its actions in order.
     actions: Vec<Vec<Vec<f64>>>,
+    /// Per episode (as `actions`), where the grasp was at step 0 in the robot frame (and, for
+    /// pouring, its tilt 0), when asked for.
+    starts: Vec<Vec<f64>>,
+}
+
+/// Where an episode's grasp began in the robot frame, as wide as its actions: the recorded TCP
+/// for the true actions; for tracked ones the track's start (`keypoints track`) moved by the
+/// overlay's hand correction when the episode was overlaid, since that correction is what
+/// put the drawn robot where the person's hand was.
+fn episode_start(
+    episode: &Episode,
+    source: ActionStream,
+    camera: &str,
+    dim: usize,
+) -> anyhow::Result<Vec<f64>> {
+    let position = match source {
+        ActionStream::Truth => episode
+            .frames
+            .first()
+            .and_then(|f| f.ee)
+            .map(|ee| ee.pos)
+            .with_context(|| {
+                format!(
+                    "{}: frame 0 has no recorded TCP; [bc] position needs it with true actions",
+                    episode.dir.display()
+                )
+            })?,
+        ActionStream::Keypoints => {
+            let mut start = episode.tracked_start(camera)?;
+            let info = episode.dir.join(camera).join("translated/translated.json");
+            if info.is_file() {
+                let text = std::fs::read_to_string(&info)
+                    .with_context(|| format!("cannot read {}", info.display()))?;
+                let json: serde_json::Value = serde_json::from_str(&text)
+                    .with_context(|| format!("{}: not JSON", info.display()))?;
+                if let Some(offset) = json.get("hand_offset_m").and_then(|v| v.as_array()) {
+                    for (s, o) in start.iter_mut().zip(offset) {
+                        *s += o.as_f64().unwrap_or(0.0);
+                    }
+                }
+            }
+            start
+        }
+    };
+    let mut start = position.to_vec();
+    start.resize(dim, 0.0);
+    Ok(start)
 }
 
 pub(crate) fn episode_dirs(dirs: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
@@ -160,11 +227,13 @@ fn load_demos(
     images: ImageStream,
     actions: ActionStream,
     action_camera: &str,
+    with_starts: bool,
 ) -> anyhow::Result<LoadedDemos> {
     let mut task = None;
     let mut cameras: Option<Vec<String>> = None;
     let mut per_view: Vec<Vec<Tensor>> = Vec::new();
     let mut all_actions = Vec::new();
+    let mut starts = Vec::new();
     for path in episode_dirs(dirs)? {
         let episode = Episode::open(&path)?;
         let kind: TaskKind = episode
@@ -201,6 +270,11 @@ fn load_demos(
             );
         }
         per_view.resize_with(names.len(), Vec::new);
+        let start = if with_starts {
+            episode_start(&episode, actions, action_camera, kind.action_dim())?
+        } else {
+            Vec::new()
+        };
         for &stream in images.streams() {
             for (v, camera) in names.iter().enumerate() {
                 for t in 0..steps {
@@ -209,6 +283,7 @@ fn load_demos(
                 }
             }
             all_actions.push(acts[..steps].to_vec());
+            starts.push(start.clone());
         }
     }
     let views = per_view
@@ -220,6 +295,7 @@ fn load_demos(
         cameras: cameras.expect("at least one episode"),
         views,
         actions: all_actions,
+        starts,
     })
 }
 
@@ -263,7 +339,8 @@ pub fn bc_train_command(
             request.action_camera.clone(),
         ),
     };
-    let loaded = load_demos(&demos, images, actions, &action_camera)?;
+    let with_position = run.as_ref().map_or(config.position, |r| r.config.position);
+    let loaded = load_demos(&demos, images, actions, &action_camera, with_position)?;
     let rows: Vec<Vec<f64>> = loaded.actions.iter().flatten().cloned().collect();
     // Each step's displacement since its episode began, for the odometry input's scaling and
     // its tensor (a few thousand rows: cheap enough to build whether or not the run uses it).
@@ -272,6 +349,22 @@ pub fn bc_train_command(
         .iter()
         .flat_map(|a| displacements(a))
         .collect();
+    // And where it was (`[bc] position`): each episode's start plus that displacement.
+    let positions: Vec<Vec<f64>> = if with_position {
+        loaded
+            .actions
+            .iter()
+            .zip(&loaded.starts)
+            .flat_map(|(a, start)| {
+                displacements(a)
+                    .into_iter()
+                    .map(|d| d.iter().zip(start).map(|(d, s)| d + s).collect())
+                    .collect::<Vec<Vec<f64>>>()
+            })
+            .collect()
+    } else {
+        Vec::new()
+    };
     let size = loaded.views[0].size();
     let mut state = match run.take() {
         Some(mut r) => {
@@ -280,6 +373,7 @@ pub fn bc_train_command(
         }
         None => PolicyRun {
             odometry: config.odometry.then(|| fit_odometry(&displaced)),
+            position: config.position.then(|| fit_odometry(&positions)),
             task: loaded.task,
             cameras: loaded.cameras.clone(),
             image_size: [size[2], size[3]],
@@ -307,20 +401,26 @@ pub fn bc_train_command(
             .normalise(&Tensor::from_slice(&flat).view([rows.len() as i64, dim]))
             .to_kind(Kind::Float)
             .to_device(runtime.device),
-        odometry: state.odometry.as_ref().map(|normaliser| {
-            let rows: Vec<f64> = displaced.iter().flatten().copied().collect();
-            normaliser
-                .normalise(&Tensor::from_slice(&rows).view([-1, dim]))
-                .to_kind(Kind::Float)
-                .to_device(runtime.device)
-        }),
+        proprio: proprio_tensor(&[
+            (state.odometry.as_ref(), &displaced),
+            (state.position.as_ref(), &positions),
+        ])
+        .map(|t| t.to_device(runtime.device)),
     };
-    if state.config.odometry != state.odometry.is_some() {
+    if state.config.odometry != state.odometry.is_some()
+        || state.config.position != state.position.is_some()
+    {
         bail!(
-            "{}: [bc] odometry = {} but the run has {} odometry scaling",
+            "{}: [bc] odometry = {}, position = {} but the run has scalings for {}",
             folder.record_path().display(),
             state.config.odometry,
-            if state.odometry.is_some() { "an" } else { "no" }
+            state.config.position,
+            match (state.odometry.is_some(), state.position.is_some()) {
+                (true, true) => "both",
+                (true, false) => "odometry only",
+                (false, true) => "position only",
+                (false, false) => "neither",
+            }
         );
     }
     // Seeded here, not only at start-up: inside `watchlearn run` earlier stages draw from the
@@ -473,7 +573,7 @@ pub fn adapt_command(dir: &Path, images: &Path, runtime: &Runtime) -> anyhow::Re
     let data = DemoTensors {
         views: views.iter().map(|v| v.narrow(0, 0, n)).collect(),
         actions: Tensor::zeros([n, dim], (Kind::Float, runtime.device)),
-        odometry: None,
+        proprio: None,
     };
     watchlearn_policy::bc::recalibrate_batch_norm(
         &policy,
@@ -687,6 +787,7 @@ fn bc_controller(
             device: runtime.device,
             label: format!("BC ({})", dir.display()),
             odometry: run.odometry.clone(),
+            position: run.position.clone(),
             starts: Vec::new(),
         }),
         shape,

@@ -33,7 +33,7 @@ pub struct Report {
 }
 
 /// A piece of the report, rendered both as Markdown and as HTML.
-enum Block {
+pub(crate) enum Block {
     Heading(usize, String),
     Text(String),
     /// Header row, then rows.
@@ -98,7 +98,7 @@ fn of_one_episode_each(c: &CellResult, runs: usize) -> bool {
     c.distinct_episodes == runs && c.trials > runs
 }
 
-fn cell_text(c: &CellResult) -> String {
+pub(crate) fn cell_text(c: &CellResult) -> String {
     if c.single_episode() {
         return format!("{:.0} % (n = 1)", 100.0 * c.success_rate);
     }
@@ -198,8 +198,8 @@ impl Report {
             stages: self.stages.clone(),
             tasks,
         };
-        let md = self.markdown(&blocks);
-        let html = self.html(&blocks)?;
+        let md = markdown(&blocks);
+        let html = html(&self.out, "watchlearn run", &blocks)?;
         let json = summary.to_json()?;
         for (name, text) in [
             ("summary.json", &json),
@@ -425,7 +425,9 @@ impl Report {
                     .collect(),
             ));
         }
-        if let Some(path) = self.translated_samples(dir)? {
+        if let Some(path) =
+            translated_samples(&dir.join("demos"), &dir.join("translated-samples.png"))?
+        {
             blocks.push(Block::Figure(
                 self.rel(&path),
                 "first demonstration: recorded, translated, and the robot's own frame".into(),
@@ -733,143 +735,145 @@ impl Report {
         }
         Ok(())
     }
+}
 
-    /// A strip of the first demonstration's frames (recorded | translated | robot truth) of
-    /// the action camera, written next to the demonstrations; none without translated frames.
-    fn translated_samples(&self, dir: &Path) -> anyhow::Result<Option<PathBuf>> {
-        let list = watchlearn_data::list_episodes(&dir.join("demos"))?;
-        let Some(first) = list.first() else {
-            return Ok(None);
-        };
-        let episode = watchlearn_data::Episode::open(first)?;
-        let Some(view) = episode.meta.views().next() else {
-            return Ok(None);
-        };
-        let camera = view.name.clone();
-        if !first.join(&camera).join("translated").is_dir() {
-            return Ok(None);
-        }
-        let truth = episode.has_robot_truth(&camera);
-        let n = episode.len();
-        let picks: Vec<usize> = (0..4).map(|i| i * (n - 1) / 3).collect();
-        let (w, h) = (view.intrinsics.width, view.intrinsics.height);
-        let rows = if truth { 3 } else { 2 };
-        let mut strip = image::RgbImage::new(w * picks.len() as u32, h * rows);
-        for (c, &t) in picks.iter().enumerate() {
-            let mut tiles = vec![
-                episode.rgb(&camera, t)?,
-                crate::images::load_image_rgb(&episode.frame_path(&camera, "translated", t))?,
-            ];
-            if truth {
-                tiles.push(episode.robot_truth(&camera, t)?);
-            }
-            for (r, tile) in tiles.into_iter().enumerate() {
-                let tile = if tile.dimensions() == (w, h) {
-                    tile
-                } else {
-                    image::imageops::resize(&tile, w, h, image::imageops::FilterType::Triangle)
-                };
-                image::imageops::replace(
-                    &mut strip,
-                    &tile,
-                    (c as u32 * w).into(),
-                    (r as u32 * h).into(),
-                );
-            }
-        }
-        let path = dir.join("translated-samples.png");
-        strip
-            .save(&path)
-            .with_context(|| format!("cannot write {}", path.display()))?;
-        Ok(Some(path))
+/// A strip of the first demonstration's frames (recorded | translated | robot truth) of
+/// the action camera, written next to the demonstrations; none without translated frames.
+pub(crate) fn translated_samples(demos: &Path, path: &Path) -> anyhow::Result<Option<PathBuf>> {
+    let list = watchlearn_data::list_episodes(demos)?;
+    let Some(first) = list.first() else {
+        return Ok(None);
+    };
+    let episode = watchlearn_data::Episode::open(first)?;
+    let Some(view) = episode.meta.views().next() else {
+        return Ok(None);
+    };
+    let camera = view.name.clone();
+    if !first.join(&camera).join("translated").is_dir() {
+        return Ok(None);
     }
+    let truth = episode.has_robot_truth(&camera);
+    let n = episode.len();
+    let picks: Vec<usize> = (0..4).map(|i| i * (n - 1) / 3).collect();
+    let (w, h) = (view.intrinsics.width, view.intrinsics.height);
+    let rows = if truth { 3 } else { 2 };
+    let mut strip = image::RgbImage::new(w * picks.len() as u32, h * rows);
+    for (c, &t) in picks.iter().enumerate() {
+        let mut tiles = vec![
+            episode.rgb(&camera, t)?,
+            crate::images::load_image_rgb(&episode.frame_path(&camera, "translated", t))?,
+        ];
+        if truth {
+            tiles.push(episode.robot_truth(&camera, t)?);
+        }
+        for (r, tile) in tiles.into_iter().enumerate() {
+            let tile = if tile.dimensions() == (w, h) {
+                tile
+            } else {
+                image::imageops::resize(&tile, w, h, image::imageops::FilterType::Triangle)
+            };
+            image::imageops::replace(
+                &mut strip,
+                &tile,
+                (c as u32 * w).into(),
+                (r as u32 * h).into(),
+            );
+        }
+    }
+    strip
+        .save(path)
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(Some(path.to_path_buf()))
+}
 
-    fn markdown(&self, blocks: &[Block]) -> String {
-        let mut s = String::new();
-        for b in blocks {
-            match b {
-                Block::Heading(level, text) => {
-                    let _ = writeln!(s, "{} {text}\n", "#".repeat(*level));
+pub(crate) fn markdown(blocks: &[Block]) -> String {
+    let mut s = String::new();
+    for b in blocks {
+        match b {
+            Block::Heading(level, text) => {
+                let _ = writeln!(s, "{} {text}\n", "#".repeat(*level));
+            }
+            Block::Text(text) => {
+                let _ = writeln!(s, "{text}\n");
+            }
+            Block::Table(header, rows) => {
+                let _ = writeln!(s, "| {} |", header.join(" | "));
+                let _ = writeln!(s, "|{}", "---|".repeat(header.len()));
+                for r in rows {
+                    let _ = writeln!(s, "| {} |", r.join(" | "));
                 }
-                Block::Text(text) => {
-                    let _ = writeln!(s, "{text}\n");
-                }
-                Block::Table(header, rows) => {
-                    let _ = writeln!(s, "| {} |", header.join(" | "));
-                    let _ = writeln!(s, "|{}", "---|".repeat(header.len()));
-                    for r in rows {
-                        let _ = writeln!(s, "| {} |", r.join(" | "));
-                    }
-                    s.push('\n');
-                }
-                Block::Figure(path, caption) => {
-                    let _ = writeln!(s, "![{caption}]({path})\n");
-                }
-                Block::Code(text) => {
-                    let _ = writeln!(s, "```toml\n{}\n```\n", text.trim_end());
-                }
+                s.push('\n');
+            }
+            Block::Figure(path, caption) => {
+                let _ = writeln!(s, "![{caption}]({path})\n");
+            }
+            Block::Code(text) => {
+                let _ = writeln!(s, "```toml\n{}\n```\n", text.trim_end());
             }
         }
-        s
     }
+    s
+}
 
-    fn html(&self, blocks: &[Block]) -> anyhow::Result<String> {
-        let mut s = String::from(
-            "<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>watchlearn run</title>\
-             <style>body{font-family:sans-serif;max-width:60em;margin:2em auto;padding:0 1em}\
-             table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #bbb;\
-             padding:.25em .6em;text-align:right}td:first-child,th:first-child{text-align:left}\
-             figure{display:inline-block;margin:.5em}figcaption{font-size:.85em;color:#444}\
-             pre{background:#f4f4f4;padding:1em;overflow:auto}</style></head><body>\n",
-        );
-        for b in blocks {
-            match b {
-                Block::Heading(level, text) => {
-                    let _ = writeln!(s, "<h{level}>{}</h{level}>", escape(text));
+/// Self-contained HTML: figures (paths relative to `out`) embedded as data URIs.
+pub(crate) fn html(out: &Path, title: &str, blocks: &[Block]) -> anyhow::Result<String> {
+    let mut s = format!(
+        "<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>{}</title>{STYLE}",
+        escape(title)
+    );
+    const STYLE: &str = "\
+         <style>body{font-family:sans-serif;max-width:60em;margin:2em auto;padding:0 1em}\
+         table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #bbb;\
+         padding:.25em .6em;text-align:right}td:first-child,th:first-child{text-align:left}\
+         figure{display:inline-block;margin:.5em}figcaption{font-size:.85em;color:#444}\
+         pre{background:#f4f4f4;padding:1em;overflow:auto}</style></head><body>\n";
+    for b in blocks {
+        match b {
+            Block::Heading(level, text) => {
+                let _ = writeln!(s, "<h{level}>{}</h{level}>", escape(text));
+            }
+            Block::Text(text) => {
+                let _ = writeln!(s, "<p>{}</p>", escape(text));
+            }
+            Block::Table(header, rows) => {
+                s += "<table><tr>";
+                for h in header {
+                    let _ = write!(s, "<th>{}</th>", escape(h));
                 }
-                Block::Text(text) => {
-                    let _ = writeln!(s, "<p>{}</p>", escape(text));
-                }
-                Block::Table(header, rows) => {
-                    s += "<table><tr>";
-                    for h in header {
-                        let _ = write!(s, "<th>{}</th>", escape(h));
+                s += "</tr>\n";
+                for r in rows {
+                    s += "<tr>";
+                    for c in r {
+                        let _ = write!(s, "<td>{}</td>", escape(c));
                     }
                     s += "</tr>\n";
-                    for r in rows {
-                        s += "<tr>";
-                        for c in r {
-                            let _ = write!(s, "<td>{}</td>", escape(c));
-                        }
-                        s += "</tr>\n";
-                    }
-                    s += "</table>\n";
                 }
-                Block::Figure(path, caption) => {
-                    let file = self.out.join(path);
-                    let bytes = std::fs::read(&file)
-                        .with_context(|| format!("cannot read {}", file.display()))?;
-                    let mime = if path.ends_with(".gif") {
-                        "image/gif"
-                    } else {
-                        "image/png"
-                    };
-                    let _ = writeln!(
-                        s,
-                        "<figure><img src=\"data:{mime};base64,{}\" alt=\"{}\"><figcaption>{}</figcaption></figure>",
-                        base64::engine::general_purpose::STANDARD.encode(&bytes),
-                        escape(caption),
-                        escape(caption)
-                    );
-                }
-                Block::Code(text) => {
-                    let _ = writeln!(s, "<pre>{}</pre>", escape(text));
-                }
+                s += "</table>\n";
+            }
+            Block::Figure(path, caption) => {
+                let file = out.join(path);
+                let bytes = std::fs::read(&file)
+                    .with_context(|| format!("cannot read {}", file.display()))?;
+                let mime = if path.ends_with(".gif") {
+                    "image/gif"
+                } else {
+                    "image/png"
+                };
+                let _ = writeln!(
+                    s,
+                    "<figure><img src=\"data:{mime};base64,{}\" alt=\"{}\"><figcaption>{}</figcaption></figure>",
+                    base64::engine::general_purpose::STANDARD.encode(&bytes),
+                    escape(caption),
+                    escape(caption)
+                );
+            }
+            Block::Code(text) => {
+                let _ = writeln!(s, "<pre>{}</pre>", escape(text));
             }
         }
-        s += "</body></html>\n";
-        Ok(s)
     }
+    s += "</body></html>\n";
+    Ok(s)
 }
 
 fn escape(text: &str) -> String {

@@ -321,11 +321,25 @@ impl Segmenter {
         })
     }
 
-    /// Person probability N×1×H×W (CPU) for images N×3×H×W in [0, 1].
+    /// Person probability N×1×H×W (CPU) for images N×3×H×W in [0, 1]. Frames of another
+    /// size than the segmenter learnt from are segmented at its size (antialiased resize) and
+    /// the probabilities resized back: the network sees the person at the scale it learnt,
+    /// and a frame 2× its size costs a quarter of what segmenting it whole would (the robot
+    /// overlay at 256² with a 128² segmenter, `watchlearn bench overlay`).
     pub fn probabilities(&self, images: &Tensor) -> Tensor {
+        let x = images.to_device(self.device).to_kind(Kind::Float);
         self.model
-            .probabilities(&images.to_device(self.device), 16)
+            .probabilities_at(&x, self.image_size, 16)
             .to_device(tch::Device::Cpu)
+    }
+
+    /// Whether frames of `width`×`height` can be segmented: the segmenter's aspect ratio
+    /// (within 1 %), so that resizing to its size does not stretch the person.
+    pub fn takes(&self, width: u32, height: u32) -> bool {
+        let [sh, sw] = self.image_size;
+        let frame = f64::from(width) / f64::from(height);
+        let own = sw as f64 / sh as f64;
+        (frame / own - 1.0).abs() < 0.01
     }
 
     /// One boolean mask per image (probability ≥ 0.5), row-major.

@@ -36,6 +36,23 @@ pub struct BcConfig {
     /// so it needs no camera-to-robot calibration.
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub odometry: bool,
+    /// Also feed the head where the grasp is in the robot frame (its TCP position and, for
+    /// pouring, its tilt; demonstrations: the tracked start plus the running sum of the
+    /// actions; the robot: its measured TCP and gripper angle). Why: the start offsets move
+    /// the robot, not the target, so "how far have I come" (`odometry`) cannot tell a policy
+    /// where the target is from an offset start, and 64² images barely can; the position
+    /// can. Needs the camera's pose in the robot frame (the overlay's, or a calibration) for
+    /// human demonstrations. Not the paper's; off by default.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub position: bool,
+}
+
+impl BcConfig {
+    /// Width of the head's non-image input for `action_dim` actions: the displacement since
+    /// the start (`odometry`), then the position (`position`), each `action_dim` wide.
+    pub fn proprio_width(&self, action_dim: i64) -> i64 {
+        action_dim * (i64::from(self.odometry) + i64::from(self.position))
+    }
 }
 
 impl Default for BcConfig {
@@ -50,6 +67,7 @@ impl Default for BcConfig {
             colour_jitter: 0.0,
             action_range_fraction: 1.0,
             odometry: false,
+            position: false,
         }
     }
 }
@@ -82,12 +100,13 @@ pub struct BcPolicy {
 }
 
 /// Demonstrations as tensors: per view N×3×H×W in [0, 1], N×A actions in (−1, 1), and with
-/// `BcConfig::odometry` the N×A normalised displacement since each episode's start.
+/// `BcConfig::odometry` or `position` the head's other input (`BcConfig::proprio_width`
+/// columns: the normalised displacement since each episode's start, then the position).
 #[derive(Debug)]
 pub struct DemoTensors {
     pub views: Vec<Tensor>,
     pub actions: Tensor,
-    pub odometry: Option<Tensor>,
+    pub proprio: Option<Tensor>,
 }
 
 impl DemoTensors {
@@ -111,7 +130,7 @@ impl BcPolicy {
             .iter()
             .map(|e| *e.channels.last().expect("stages"))
             .sum::<i64>()
-            + if config.odometry { action_dim } else { 0 };
+            + config.proprio_width(action_dim);
         let head = root / "head";
         let [h1, h2] = config.hidden;
         Self {
@@ -134,8 +153,9 @@ impl BcPolicy {
     }
 
     /// Normalised actions N×A in (−1, 1) for images N×3×H×W per view and, when the policy
-    /// takes it (`BcConfig::odometry`), the N×A normalised displacement since the start.
-    pub fn forward_t(&self, views: &[Tensor], odometry: Option<&Tensor>, train: bool) -> Tensor {
+    /// takes it (`BcConfig::proprio_width` > 0), its other input: the normalised displacement
+    /// since the start and/or position.
+    pub fn forward_t(&self, views: &[Tensor], proprio: Option<&Tensor>, train: bool) -> Tensor {
         assert_eq!(views.len(), self.views, "one image batch per view");
         let mut features: Vec<Tensor> = self
             .encoders
@@ -156,9 +176,9 @@ impl BcPolicy {
                     .mean_dim([2i64, 3].as_slice(), false, Kind::Float)
             })
             .collect();
-        if self.config.odometry {
-            let odometry = odometry.expect("this policy takes the displacement since the start");
-            features.push(odometry.to_kind(Kind::Float));
+        if self.config.proprio_width(self.action_dim) > 0 {
+            let proprio = proprio.expect("this policy takes its displacement or position");
+            features.push(proprio.to_kind(Kind::Float));
         }
         Tensor::cat(&features, 1)
             .apply(&self.fc1)
@@ -170,8 +190,8 @@ impl BcPolicy {
     }
 
     /// Evaluation-mode actions (normalised), without gradients.
-    pub fn act(&self, views: &[Tensor], odometry: Option<&Tensor>) -> Tensor {
-        tch::no_grad(|| self.forward_t(views, odometry, false))
+    pub fn act(&self, views: &[Tensor], proprio: Option<&Tensor>) -> Tensor {
+        tch::no_grad(|| self.forward_t(views, proprio, false))
     }
 
     /// MSE of the policy on `data` (normalised units), evaluation mode.
@@ -182,8 +202,8 @@ impl BcPolicy {
         while start < n {
             let len = self.config.batch_size.min(n - start);
             let views: Vec<Tensor> = data.views.iter().map(|v| v.narrow(0, start, len)).collect();
-            let odometry = data.odometry.as_ref().map(|o| o.narrow(0, start, len));
-            let pred = self.act(&views, odometry.as_ref());
+            let proprio = data.proprio.as_ref().map(|o| o.narrow(0, start, len));
+            let pred = self.act(&views, proprio.as_ref());
             sum += (pred - data.actions.narrow(0, start, len))
                 .square()
                 .sum(Kind::Double)
@@ -282,15 +302,16 @@ pub fn recalibrate_batch_norm(policy: &BcPolicy, data: &DemoTensors, passes: usi
                     data.views.iter().map(|v| v.index_select(0, &idx)).collect();
                 // Batch norm lives in the encoders only: the head's inputs do not change the
                 // statistics, so images without a displacement (`bc adapt`) get zeros.
-                let odometry = match &data.odometry {
+                let width = policy.config.proprio_width(policy.action_dim);
+                let proprio = match &data.proprio {
                     Some(o) => Some(o.index_select(0, &idx)),
-                    None if policy.config.odometry => Some(Tensor::zeros(
-                        [len, policy.action_dim],
+                    None if width > 0 => Some(Tensor::zeros(
+                        [len, width],
                         (Kind::Float, data.actions.device()),
                     )),
                     None => None,
                 };
-                let _ = policy.forward_t(&views, odometry.as_ref(), true);
+                let _ = policy.forward_t(&views, proprio.as_ref(), true);
                 i += len;
             }
         }
@@ -340,9 +361,9 @@ pub fn train<E>(
                 })
                 .collect();
             let target = data.actions.index_select(0, &idx);
-            let odometry = data.odometry.as_ref().map(|o| o.index_select(0, &idx));
+            let proprio = data.proprio.as_ref().map(|o| o.index_select(0, &idx));
             let loss = policy
-                .forward_t(&views, odometry.as_ref(), true)
+                .forward_t(&views, proprio.as_ref(), true)
                 .mse_loss(&target, tch::Reduction::Mean);
             optimizer.backward_step(&loss);
             sum += loss.double_value(&[]) * len as f64;
@@ -393,7 +414,7 @@ mod tests {
         let data = DemoTensors {
             views,
             actions,
-            odometry: None,
+            proprio: None,
         };
         let vs = nn::VarStore::new(Device::Cpu);
         let config = BcConfig {
@@ -499,7 +520,7 @@ mod tests {
         let data = DemoTensors {
             views,
             actions,
-            odometry: Some(odometry),
+            proprio: Some(odometry),
         };
         let config = BcConfig {
             batch_size: 8,
@@ -518,7 +539,7 @@ mod tests {
         // 0: MSE 0.64 · mean(m²) = 0.30.
         let loss = policy.loss_on(&data);
         assert!(loss < 0.05, "MSE {loss} with the displacement as input");
-        let predicted = policy.act(&data.views, data.odometry.as_ref());
+        let predicted = policy.act(&data.views, data.proprio.as_ref());
         let (early, late) = (
             predicted.double_value(&[7, 0]),
             predicted.double_value(&[15, 0]),

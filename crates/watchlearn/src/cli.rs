@@ -104,6 +104,17 @@ pub enum Command {
         #[arg(long, value_name = "FILE")]
         out: Option<PathBuf>,
     },
+    /// Finished runs of `watchlearn run` side by side in one report (report.md, report.html):
+    /// translations, paired scores and every policy's success per start offset. For runs on
+    /// the same demonstrations that differ in a setting, e.g. `[run] translator = "cyclegan"`
+    /// and `"overlay"`; runs whose demonstrations differ are refused.
+    Report {
+        /// Two or more run folders (each with summary.json).
+        #[arg(required = true, num_args = 2.., value_name = "RUN")]
+        runs: Vec<PathBuf>,
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+    },
     /// Versions of watchlearn and libtorch, CUDA availability and devices, threads.
     Info {
         /// Print JSON instead of text.
@@ -482,6 +493,10 @@ pub enum BenchAction {
     Overlay {
         #[arg(long, default_value_t = 256)]
         size: u32,
+        /// Also time the segmenter run at this side, the frame resized in and the mask out (a
+        /// segmenter trained at that size; default: half of --size).
+        #[arg(long)]
+        segmenter_size: Option<u32>,
         #[arg(long, default_value_t = 60)]
         frames: usize,
     },

@@ -119,11 +119,56 @@ fn bc_trains_resumes_and_is_evaluated_against_its_floor_and_the_oracle() {
     ])))
     .unwrap();
     assert_eq!(cells[0]["trials"], 2);
-    // A run without it keeps its old policy.json and config (no `odometry` key): older runs
-    // and their cache keys are unchanged.
+    // With the grasp's position in the robot frame as well (`[bc] position`): from the true
+    // actions its scaling covers where the recorded TCP went (the oracle carries the object
+    // from x ≈ 0.40 to 0.60 m), and `eval` feeds the robot's measured TCP.
+    let position_cfg = r.join("position.toml");
+    std::fs::write(
+        &position_cfg,
+        "[bc]\nbatch_size = 16\nhidden = [16, 16]\nodometry = true\nposition = true\n\
+         [place]\ntime_limit_s = 2.0\n",
+    )
+    .unwrap();
+    let with_position = r.join("run-position");
+    ok(&train_into(
+        &position_cfg,
+        &with_position,
+        &["--epochs", "1", "--actions", "truth"],
+    ));
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(with_position.join("policy.json")).unwrap())
+            .unwrap();
+    let (lo, hi) = (
+        meta["position"]["min"][0].as_f64().unwrap(),
+        meta["position"]["max"][0].as_f64().unwrap(),
+    );
+    assert!(
+        (0.35..0.45).contains(&lo) && (0.55..0.65).contains(&hi),
+        "x position range {lo}..{hi}"
+    );
+    let cells: serde_json::Value = serde_json::from_str(&ok(&watchlearn(&[
+        "-q",
+        "--config",
+        s(&position_cfg),
+        "eval",
+        "--policy",
+        s(&with_position),
+        "--offsets",
+        "3",
+        "--trials",
+        "2",
+        "--batch",
+        "2",
+        "--json",
+    ])))
+    .unwrap();
+    assert_eq!(cells[0]["trials"], 2);
+    // A run without them keeps its old policy.json and config (no `odometry` or `position`
+    // key): older runs and their cache keys are unchanged.
     let plain: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run.join("policy.json")).unwrap()).unwrap();
     assert!(plain.get("odometry").is_none() && plain["config"].get("odometry").is_none());
+    assert!(plain.get("position").is_none() && plain["config"].get("position").is_none());
     let table = r.join("table");
     let blind = format!("blind:{}", s(&run));
     // Two trials from the nominal start, as JSON cells.

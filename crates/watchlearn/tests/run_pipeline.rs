@@ -258,15 +258,15 @@ fn bad_profiles_are_refused_on_one_line() {
 fn the_pipeline_with_the_robot_overlay_trains_a_segmenter_scores_the_frames_and_reports_them() {
     let root = tempfile::tempdir().unwrap();
     let profile = root.path().join("tiny-overlay.toml");
-    // The tiny profile with the overlay, paired robot frames, one BC seed and no SQIL.
-    let text = TINY_PROFILE
+    // The tiny profile with paired robot frames, one BC seed and no SQIL; with the overlay and
+    // BC told where the grasp is (`[bc] position`), and the same with CycleGAN.
+    let base = TINY_PROFILE
         .replace("sqil_steps = 450", "sqil_steps = 0")
         .replace("bc_seeds = [0, 1]", "bc_seeds = [0]")
-        .replace(
-            "[run]\n",
-            "[run]\ntranslator = \"overlay\"\nrobot_truth = true\n",
-        )
-        + "[segment.model]\nbackbone = \"small\"\n[segment.train]\nepochs = 1\nbatch_size = 8\n";
+        .replace("[run]\n", "[run]\nrobot_truth = true\n");
+    let text = base.replace("[run]\n", "[run]\ntranslator = \"overlay\"\n")
+        + "[segment.model]\nbackbone = \"small\"\n[segment.train]\nepochs = 1\nbatch_size = 8\n\
+           [bc]\nposition = true\n";
     std::fs::write(&profile, text).unwrap();
     let out = root.path().join("run");
     let status = command(&profile, &out).output().unwrap();
@@ -297,4 +297,76 @@ fn the_pipeline_with_the_robot_overlay_trains_a_segmenter_scores_the_frames_and_
     assert!(md.contains("robot-overlay images"), "{md}");
     assert!(out.join("place/translated-samples.png").is_file());
     assert!(out.join("place/segment/segmenter.json").is_file());
+    // BC's position input: from each demonstration's tracked start moved by the overlay's hand
+    // correction, so its scaling spans where the person's grasp went (x ≈ 0.40 → 0.60 m).
+    let policy = json(&out.join("place/bc-seed0/policy.json"));
+    assert_eq!(policy["config"]["position"], true);
+    let (lo, hi) = (
+        policy["position"]["min"][0].as_f64().unwrap(),
+        policy["position"]["max"][0].as_f64().unwrap(),
+    );
+    assert!(
+        lo < 0.47 && hi > 0.53 && lo > 0.3 && hi < 0.7,
+        "x {lo}..{hi}"
+    );
+
+    // CycleGAN on the same seed, then both runs side by side in one report: the CycleGAN
+    // frames scored against the overlay run's robot frames of the same demonstrations.
+    let cyclegan_profile = root.path().join("tiny-cyclegan.toml");
+    std::fs::write(&cyclegan_profile, &base).unwrap();
+    let cyclegan = root.path().join("run-cyclegan");
+    let status = command(&cyclegan_profile, &cyclegan).output().unwrap();
+    assert!(
+        status.status.success(),
+        "{}",
+        String::from_utf8_lossy(&status.stderr)
+    );
+    let report = root.path().join("side-by-side");
+    let done = common::ok(&common::watchlearn(&[
+        "report",
+        s(&cyclegan),
+        s(&out),
+        "--out",
+        s(&report),
+    ]));
+    assert!(done.contains("2 runs side by side (place)"), "{done}");
+    let md = std::fs::read_to_string(report.join("report.md")).unwrap();
+    for label in ["cyclegan (run-cyclegan)", "overlay (run)"] {
+        let row = md
+            .lines()
+            .find(|l| l.starts_with(&format!("| {label} | ")) && l.contains("dB"))
+            .unwrap_or_else(|| panic!("no scored translation row for {label}: {md}"));
+        assert_eq!(row.matches(" dB").count(), 2, "{row}");
+        assert!(
+            md.lines()
+                .any(|l| l.starts_with("| BC seed 0") && l.contains(&format!("| {label} |"))),
+            "no BC row of {label}: {md}"
+        );
+    }
+    let html = std::fs::read_to_string(report.join("report.html")).unwrap();
+    assert_eq!(html.matches("<img src=\"data:image/png").count(), 2);
+    // Runs on other demonstrations are refused on one line, and nothing is written.
+    let altered = root.path().join("run-altered");
+    copy_dir(&out, &altered);
+    let episode = watchlearn_data::list_episodes(&altered.join("place/demos")).unwrap()[0].clone();
+    let frames = episode.join("frames.jsonl");
+    let text = std::fs::read_to_string(&frames).unwrap();
+    let mut lines: Vec<String> = text.lines().map(String::from).collect();
+    let mut first: serde_json::Value = serde_json::from_str(&lines[0]).unwrap();
+    first["action"][0] = serde_json::json!(first["action"][0].as_f64().unwrap() + 0.001);
+    lines[0] = first.to_string();
+    std::fs::write(&frames, lines.join("\n") + "\n").unwrap();
+    let refused = root.path().join("refused");
+    let line = common::stderr_line(&common::watchlearn(&[
+        "report",
+        s(&cyclegan),
+        s(&altered),
+        "--out",
+        s(&refused),
+    ]));
+    assert!(
+        line.contains("did not learn from the same demonstrations"),
+        "{line}"
+    );
+    assert!(!refused.exists(), "output from a refused report");
 }

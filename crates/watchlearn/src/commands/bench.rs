@@ -269,9 +269,9 @@ pub fn bc(
             .map(|_| Tensor::rand([batch, 3, size, size], (Kind::Float, device)))
             .collect();
         let target = Tensor::rand([batch, 4], (Kind::Float, device)) * 2.0 - 1.0;
-        let odometry = config
-            .odometry
-            .then(|| Tensor::rand([batch, 4], (Kind::Float, device)) * 2.0 - 1.0);
+        let width = config.proprio_width(4);
+        let proprio =
+            (width > 0).then(|| Tensor::rand([batch, width], (Kind::Float, device)) * 2.0 - 1.0);
         let pad = (config.shift_fraction * size as f64).round() as i64;
         mean_ms(2, iters, || {
             let views: Vec<Tensor> = images
@@ -279,7 +279,7 @@ pub fn bc(
                 .map(|v| colour_jitter(&random_shift(v, pad), config.colour_jitter))
                 .collect();
             let loss = policy
-                .forward_t(&views, odometry.as_ref(), true)
+                .forward_t(&views, proprio.as_ref(), true)
                 .mse_loss(&target, tch::Reduction::Mean);
             opt.backward_step(&loss);
         })
@@ -398,6 +398,7 @@ pub fn overlay(
     segment: &watchlearn_keypoints::segment::SegmentConfig,
     translate: &watchlearn_translate::CycleGanConfig,
     size: u32,
+    segmenter_size: u32,
     frames: usize,
     threads: usize,
 ) -> anyhow::Result<()> {
@@ -481,6 +482,12 @@ pub fn overlay(
     let segment_ms = mean_ms(2, 10, || {
         let _ = segmenter.probabilities(&image, 1);
     });
+    let small = i64::from(segmenter_size);
+    let segment_small_ms = mean_ms(2, 10, || {
+        let _ = segmenter
+            .probabilities_at(&image, [small, small], 1)
+            .ge(0.5);
+    });
     let gan_vs = nn::VarStore::new(tch::Device::Cpu);
     let n = &translate.network;
     let generator = watchlearn_translate::model::Generator::new(
@@ -504,10 +511,13 @@ pub fn overlay(
          | robot render | {:.2} |\n\
          | depth composite | {:.2} |\n\
          | **overlay, all of the above** | **{overlay_ms:.2}** |\n\
-         | person segmenter ({:?} backbone, batch 1) | {segment_ms:.2} |\n\
-         | **overlay + segmenter** | **{:.2}** |\n\
+         | person segmenter ({:?} backbone, batch 1) at {size}² | {segment_ms:.2} |\n\
+         | **overlay + segmenter at {size}²** | **{:.2}** |\n\
+         | person segmenter at {segmenter_size}², resized in and out | {segment_small_ms:.2} |\n\
+         | **overlay + segmenter at {segmenter_size}²** | **{:.2}** |\n\
          | CycleGAN generator ({} filters, {} blocks; the baseline) | {cyclegan_ms:.2} |\n\
-         | ratio CycleGAN / (overlay + segmenter) | {:.2} |\n",
+         | ratio CycleGAN / (overlay + segmenter at {size}²) | {:.2} |\n\
+         | ratio CycleGAN / (overlay + segmenter at {segmenter_size}²) | {:.2} |\n",
         per[0],
         per[1],
         per[2],
@@ -515,9 +525,11 @@ pub fn overlay(
         per[4],
         segment.model.backbone,
         overlay_ms + segment_ms,
+        overlay_ms + segment_small_ms,
         n.generator_filters,
         n.blocks_for(side),
         cyclegan_ms / (overlay_ms + segment_ms),
+        cyclegan_ms / (overlay_ms + segment_small_ms),
     );
     crate::output::print(&text)
 }

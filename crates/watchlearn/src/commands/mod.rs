@@ -97,6 +97,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 None => crate::output::print(&text),
             }
         }
+        Command::Report { runs, out } => crate::output::print(
+            &watchlearn_pipeline::compare_runs::compare_runs_command(&runs, &out)?,
+        ),
         Command::Smoke => smoke::run(&config.smoke, &runtime()?, progress),
         Command::Demos { action } => demos_command(action, &config, progress),
         Command::Sim { action } => sim_command(action, &config, progress),
@@ -445,13 +448,25 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             )
         }
         Command::Bench {
-            action: BenchAction::Overlay { size, frames },
+            action:
+                BenchAction::Overlay {
+                    size,
+                    segmenter_size,
+                    frames,
+                },
         } => {
             let threads = match config.runtime.threads {
                 0 => 2,
                 n => n,
             };
-            bench::overlay(&config.segment, &config.translate, size, frames, threads)
+            bench::overlay(
+                &config.segment,
+                &config.translate,
+                size,
+                segmenter_size.unwrap_or(size / 2).max(1),
+                frames,
+                threads,
+            )
         }
         Command::Bench {
             action: BenchAction::Bc { size, iters },
