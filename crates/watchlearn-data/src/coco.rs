@@ -27,7 +27,8 @@ pub struct CocoAnnotation {
     pub id: u64,
     pub image_id: u64,
     pub category_id: u64,
-    /// x, y, v per keypoint.
+    /// x, y, v per keypoint (none in a segmentation-only file).
+    #[serde(default)]
     pub keypoints: Vec<f64>,
     #[serde(default)]
     pub num_keypoints: usize,
@@ -37,6 +38,9 @@ pub struct CocoAnnotation {
     pub area: f64,
     #[serde(default)]
     pub iscrowd: u8,
+    /// The instance's mask: polygons or run-length encoded (`crate::coco_mask`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub segmentation: Option<crate::coco_mask::CocoSegmentation>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -45,6 +49,7 @@ pub struct CocoCategory {
     pub name: String,
     #[serde(default)]
     pub supercategory: String,
+    #[serde(default)]
     pub keypoints: Vec<String>,
     /// Pairs of 1-based keypoint indices.
     #[serde(default)]
@@ -90,6 +95,15 @@ pub fn read_coco_keypoints(path: &Path) -> Result<Vec<LabelledImage>, DataError>
                 format!("annotation {}: unknown category {}", a.id, a.category_id),
             ));
         };
+        if category.keypoints.is_empty() {
+            return Err(format_err(
+                path,
+                format!(
+                    "category {:?} has no keypoints (masks only? `segment train` reads those)",
+                    category.name
+                ),
+            ));
+        }
         if a.keypoints.len() != 3 * category.keypoints.len() {
             return Err(format_err(
                 path,
@@ -223,6 +237,7 @@ pub fn to_coco_keypoints(
             area: bbox[2] * bbox[3],
             bbox,
             iscrowd: 0,
+            segmentation: None,
         });
     }
     coco

@@ -7,11 +7,13 @@
 
 pub mod check;
 pub mod coco;
+pub mod coco_mask;
 pub mod episode;
 pub mod labelled;
 pub mod streams;
 
 pub use coco::{CocoKeypoints, read_coco_keypoints, to_coco_keypoints, write_coco_keypoints};
+pub use coco_mask::{CocoMask, read_coco_masks};
 pub use episode::{
     CameraMeta, DataError, Episode, EpisodeMeta, EpisodeWriter, FORMAT_NAME, FORMAT_VERSION,
     FULL_SIZE_SUFFIX, FrameRecord, KEYPOINT_NAMES, Keypoint2dRecord, PoseRecord,

@@ -284,7 +284,7 @@ pub fn compare_runs_command(runs: &[PathBuf], out: &Path) -> anyhow::Result<Stri
         }
         blocks.push(Block::Heading(
             3,
-            "Success per start offset (100 test trials per cell unless stated; Wilson 95 %)".into(),
+            "Success per start offset (the protocol's test trials; Wilson 95 % intervals)".into(),
         ));
         let mut labels: Vec<&String> = Vec::new();
         for run in &loaded {

@@ -45,8 +45,9 @@ struct SegmentRun {
     init: Option<PathBuf>,
 }
 
-/// Images and person masks of `dirs` (what `keypoints train` reads; every image needs a mask),
-/// with each image's group for the split. All images share one size, a multiple of 32.
+/// Images and person masks of `dirs` (what `keypoints train` reads; every image needs a mask:
+/// label images, or a COCO file's `segmentation`s), with each image's group for the split.
+/// All images share one size, a multiple of 32.
 pub fn load_mask_sets(
     dirs: &[PathBuf],
     person_label: u8,
@@ -55,6 +56,31 @@ pub fn load_mask_sets(
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut size = None;
     for dir in dirs {
+        if dir.is_file() && dir.extension().is_some_and(|e| e == "json") {
+            // Real recordings' masks (COCO polygons or RLE): the person is the foreground too,
+            // so background replacement keeps only the person.
+            for item in watchlearn_data::read_coco_masks(dir)? {
+                let rgb = crate::images::load_image_rgb(&item.rgb)?;
+                let (w, h) = rgb.dimensions();
+                if (w, h) != (item.width, item.height) {
+                    bail!(
+                        "{}: the image is {w}×{h}, {} says {}×{}",
+                        item.rgb.display(),
+                        dir.display(),
+                        item.width,
+                        item.height
+                    );
+                }
+                crate::keypoints::check_image_size(&mut size, &item.rgb, w, h)?;
+                let v: Vec<f32> = item.mask.iter().map(|&m| f32::from(u8::from(m))).collect();
+                let mask = Tensor::from_slice(&v).view([1, i64::from(h), i64::from(w)]);
+                foreground.push(mask.copy());
+                person.push(mask);
+                images.push(crate::images::rgb_tensor(&rgb));
+                groups.push(item.group);
+            }
+            continue;
+        }
         for item in crate::keypoints::labelled_items(dir)? {
             let Some(mask_path) = &item.mask else {
                 bail!(

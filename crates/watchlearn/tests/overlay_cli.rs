@@ -358,6 +358,75 @@ fn the_segmenter_trains_resumes_and_the_shipped_one_finds_the_person_in_unseen_s
         .and_then(|v| v.parse().ok())
         .unwrap_or_else(|| panic!("{said}"));
     assert!(iou > 0.7, "{said}");
+    // The same images with their masks as a COCO file, as a labelling tool writes them for a
+    // real recording: half run-length encoded as pycocotools compresses them, half as plain
+    // counts. The masks decode to the label images' person pixels exactly: the same IoU.
+    use watchlearn_data::coco_mask::{
+        CocoRle, CocoSegmentation, RleCounts, compress_counts, mask_counts,
+    };
+    let unseen = watchlearn_data::read_labelled_images(&r.join("unseen")).unwrap();
+    let mut coco = watchlearn_data::CocoKeypoints {
+        images: Vec::new(),
+        annotations: Vec::new(),
+        categories: vec![watchlearn_data::coco::CocoCategory {
+            id: 1,
+            name: "person".into(),
+            supercategory: String::new(),
+            keypoints: Vec::new(),
+            skeleton: Vec::new(),
+        }],
+    };
+    for (i, item) in unseen.iter().enumerate() {
+        let labels = image::open(item.mask.as_ref().unwrap()).unwrap().to_luma8();
+        let (w, h) = labels.dimensions();
+        let mask: Vec<bool> = labels
+            .as_raw()
+            .iter()
+            .map(|&l| u16::from(l) == watchlearn_sim::scene::labels::EFFECTOR)
+            .collect();
+        let counts = mask_counts(&mask, w, h);
+        let id = i as u64 + 1;
+        coco.images.push(watchlearn_data::coco::CocoImage {
+            id,
+            file_name: s(&item.rgb).to_string(),
+            width: w,
+            height: h,
+        });
+        coco.annotations
+            .push(watchlearn_data::coco::CocoAnnotation {
+                id,
+                image_id: id,
+                category_id: 1,
+                keypoints: Vec::new(),
+                num_keypoints: 0,
+                bbox: Vec::new(),
+                area: 0.0,
+                iscrowd: 0,
+                segmentation: Some(CocoSegmentation::Rle(CocoRle {
+                    size: [h, w],
+                    counts: if i % 2 == 0 {
+                        RleCounts::Compressed(compress_counts(&counts))
+                    } else {
+                        RleCounts::Uncompressed(counts)
+                    },
+                })),
+            });
+    }
+    let coco_file = r.join("unseen-masks.json");
+    std::fs::write(&coco_file, serde_json::to_string(&coco).unwrap()).unwrap();
+    let from_coco = ok(&watchlearn(&[
+        "segment",
+        "eval",
+        "--model",
+        s(&model("segment-small-64")),
+        "--data",
+        s(&coco_file),
+    ]));
+    assert_eq!(
+        from_coco.split_whitespace().nth(2),
+        said.split_whitespace().nth(2),
+        "{from_coco} against {said}"
+    );
     // Masks are what it learns from: images without them are refused on one line.
     let line = stderr_line(&watchlearn(&[
         "segment",

@@ -264,9 +264,10 @@ fn the_pipeline_with_the_robot_overlay_trains_a_segmenter_scores_the_frames_and_
         .replace("sqil_steps = 450", "sqil_steps = 0")
         .replace("bc_seeds = [0, 1]", "bc_seeds = [0]")
         .replace("[run]\n", "[run]\nrobot_truth = true\n");
-    let text = base.replace("[run]\n", "[run]\ntranslator = \"overlay\"\n")
-        + "[segment.model]\nbackbone = \"small\"\n[segment.train]\nepochs = 1\nbatch_size = 8\n\
-           [bc]\nposition = true\n";
+    let text = base
+        .replace("[run]\n", "[run]\ntranslator = \"overlay\"\n")
+        .replace("[bc]\n", "[bc]\nposition = true\n")
+        + "[segment.model]\nbackbone = \"small\"\n[segment.train]\nepochs = 1\nbatch_size = 8\n";
     std::fs::write(&profile, text).unwrap();
     let out = root.path().join("run");
     let status = command(&profile, &out).output().unwrap();
@@ -339,7 +340,7 @@ fn the_pipeline_with_the_robot_overlay_trains_a_segmenter_scores_the_frames_and_
         assert_eq!(row.matches(" dB").count(), 2, "{row}");
         assert!(
             md.lines()
-                .any(|l| l.starts_with("| BC seed 0") && l.contains(&format!("| {label} |"))),
+                .any(|l| l.starts_with("| BC (handed on) |") && l.contains(&format!("| {label} |"))),
             "no BC row of {label}: {md}"
         );
     }
