@@ -144,16 +144,21 @@ fn episode_start(
             })?,
         ActionStream::Keypoints => {
             let mut start = episode.tracked_start(camera)?;
+            // CycleGAN's translated.json has no hand offset; the overlay's may have none
+            // either (no frame allowed the alignment).
+            #[derive(Deserialize)]
+            struct Translated {
+                #[serde(default)]
+                hand_offset_m: Option<[f64; 3]>,
+            }
             let info = episode.dir.join(camera).join("translated/translated.json");
             if info.is_file() {
-                let text = std::fs::read_to_string(&info)
-                    .with_context(|| format!("cannot read {}", info.display()))?;
-                let json: serde_json::Value = serde_json::from_str(&text)
-                    .with_context(|| format!("{}: not JSON", info.display()))?;
-                if let Some(offset) = json.get("hand_offset_m").and_then(|v| v.as_array()) {
-                    for (s, o) in start.iter_mut().zip(offset) {
-                        *s += o.as_f64().unwrap_or(0.0);
-                    }
+                let translated: Translated = crate::io::read_json(&info)?;
+                for (s, o) in start
+                    .iter_mut()
+                    .zip(translated.hand_offset_m.unwrap_or_default())
+                {
+                    *s += o;
                 }
             }
             start
