@@ -70,20 +70,25 @@ fn format_err(path: &Path, reason: impl Into<String>) -> DataError {
     }
 }
 
+/// A COCO document as it is on disk (keypoints, masks or both), errors naming the file.
+pub(crate) fn read_coco_file(path: &Path) -> Result<CocoKeypoints, DataError> {
+    let text = std::fs::read_to_string(path).map_err(|cause| DataError::Io {
+        path: path.to_path_buf(),
+        cause,
+    })?;
+    serde_json::from_str(&text).map_err(|cause| DataError::Json {
+        path: path.to_path_buf(),
+        line: cause.line(),
+        cause,
+    })
+}
+
 /// Reads a COCO keypoint file; image paths are taken relative to the file's folder (absolute
 /// ones as they are) and must exist. An image with several annotations (several hands) gives
 /// the one with the most labelled keypoints, since the model tracks one hand; images without
 /// any annotation are skipped.
 pub fn read_coco_keypoints(path: &Path) -> Result<Vec<LabelledImage>, DataError> {
-    let text = std::fs::read_to_string(path).map_err(|cause| DataError::Io {
-        path: path.to_path_buf(),
-        cause,
-    })?;
-    let coco: CocoKeypoints = serde_json::from_str(&text).map_err(|cause| DataError::Json {
-        path: path.to_path_buf(),
-        line: cause.line(),
-        cause,
-    })?;
+    let coco = read_coco_file(path)?;
     let root = path.parent().unwrap_or(Path::new("."));
     let categories: HashMap<u64, &CocoCategory> =
         coco.categories.iter().map(|c| (c.id, c)).collect();

@@ -16,7 +16,6 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::coco::CocoKeypoints;
 use crate::episode::DataError;
 
 /// An annotation's `segmentation`.
@@ -230,15 +229,7 @@ pub fn read_coco_masks(path: &Path) -> Result<Vec<CocoMask>, DataError> {
         path: path.to_path_buf(),
         reason,
     };
-    let text = std::fs::read_to_string(path).map_err(|cause| DataError::Io {
-        path: path.to_path_buf(),
-        cause,
-    })?;
-    let coco: CocoKeypoints = serde_json::from_str(&text).map_err(|cause| DataError::Json {
-        path: path.to_path_buf(),
-        line: cause.line(),
-        cause,
-    })?;
+    let coco = crate::coco::read_coco_file(path)?;
     let images: BTreeMap<u64, &crate::coco::CocoImage> =
         coco.images.iter().map(|i| (i.id, i)).collect();
     let mut masks: BTreeMap<u64, Vec<bool>> = BTreeMap::new();
