@@ -40,7 +40,7 @@ struct SegmentRun {
     image_size: [i64; 2],
     epochs_done: usize,
     data: Vec<PathBuf>,
-    /// The keypoint run whose backbone it started from.
+    /// The keypoint run whose backbone it started from, or the segmentation run it fine-tuned.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     init: Option<PathBuf>,
 }
@@ -134,8 +134,73 @@ pub struct TrainRequest {
     pub data: Vec<PathBuf>,
     pub out: PathBuf,
     pub resume: bool,
-    /// A `keypoints train` run whose backbone the segmenter starts from (its head is new).
+    /// A run to start from: a `keypoints train` run gives the backbone (the head is new); a
+    /// `segment train` run gives every weight (fine-tuning, e.g. at a larger image size: the
+    /// network is fully convolutional).
     pub init_model: Option<PathBuf>,
+}
+
+/// Starts `vs` from `run`: every weight of a segmentation run (same network), or the backbone
+/// of a keypoint run.
+fn load_init(vs: &nn::VarStore, run: &Path, model: &KeypointModelConfig) -> anyhow::Result<()> {
+    let Some(state) = init_segmenter(run, model)? else {
+        return load_backbone(vs, run, model);
+    };
+    let checkpoint = run.join(CHECKPOINT);
+    let saved = Tensor::read_safetensors(&checkpoint)
+        .with_context(|| format!("cannot load {}", checkpoint.display()))?;
+    let mut variables = vs.variables();
+    if saved.len() != variables.len() {
+        bail!(
+            "{}: {} tensors, the segmenter has {}",
+            checkpoint.display(),
+            saved.len(),
+            variables.len()
+        );
+    }
+    tch::no_grad(|| -> anyhow::Result<()> {
+        for (name, tensor) in &saved {
+            match variables.get_mut(name) {
+                Some(var) if var.size() == tensor.size() => {
+                    var.copy_(tensor);
+                }
+                _ => bail!(
+                    "{}: tensor {name} {:?} does not fit the segmenter",
+                    checkpoint.display(),
+                    tensor.size()
+                ),
+            }
+        }
+        Ok(())
+    })?;
+    tracing::info!(
+        "every weight ({} tensors) from the segmenter {} ({}×{})",
+        saved.len(),
+        run.display(),
+        state.image_size[1],
+        state.image_size[0]
+    );
+    Ok(())
+}
+
+/// The segmentation run `run` holds, if it is one (`None`: a keypoint run), refused unless its
+/// network is `model`. Checked before the new run's folder is made, so that a refusal leaves
+/// nothing behind.
+fn init_segmenter(run: &Path, model: &KeypointModelConfig) -> anyhow::Result<Option<SegmentRun>> {
+    if !run.join(SEGMENT_RUN.record).is_file() {
+        return Ok(None);
+    }
+    let state: SegmentRun = RunFolder::read(run, &SEGMENT_RUN)?;
+    if state.model != *model {
+        bail!(
+            "initial segmenter {}: its network ({:?} backbone) differs from the configured one \
+             ({:?}); set [segment.model] to the run's",
+            run.display(),
+            state.model.backbone,
+            model.backbone
+        );
+    }
+    Ok(Some(state))
 }
 
 /// Copies the backbone (`features.*`) of a keypoint run into `vs`.
@@ -225,6 +290,12 @@ pub fn train_command(
     progress: &dyn Progress,
 ) -> anyhow::Result<String> {
     let out = &request.out;
+    if !request.resume
+        && let Some(run) = &request.init_model
+    {
+        let model = watchlearn_keypoints::segment::segmenter_config(config.model.clone());
+        init_segmenter(run, &model)?;
+    }
     let (folder, resumed) = RunFolder::open::<SegmentRun>(out, &SEGMENT_RUN, request.resume)?;
     let mut state = match resumed {
         Some(state) => state,
@@ -262,7 +333,7 @@ pub fn train_command(
     if request.resume {
         crate::keypoints::load_weights_and_optimizer(out, &mut vs, &mut optimizer)?;
     } else if let Some(run) = &request.init_model {
-        load_backbone(&vs, run, &state.model)?;
+        load_init(&vs, run, &state.model)?;
     }
     let metrics = folder.log(
         METRICS,
@@ -387,20 +458,30 @@ pub fn eval_command(run: &Path, data: &[PathBuf], runtime: &Runtime) -> anyhow::
     let segmenter = Segmenter::load(run, runtime.device)?;
     let (set, _) = load_mask_sets(data, state.person_label)?;
     let size = set.images.size();
-    if [size[2], size[3]] != segmenter.image_size {
+    let (height, width) = (size[2], size[3]);
+    if !segmenter.takes(width as u32, height as u32) {
         bail!(
-            "{}: {}×{} images, the segmenter learnt from {}×{}",
+            "{}: {width}×{height} images, the segmenter learnt from {}×{} (another aspect ratio)",
             data[0].display(),
-            size[3],
-            size[2],
             segmenter.image_size[1],
             segmenter.image_size[0]
         );
     }
-    let (bce, iou) = evaluate(&segmenter.model, &set.to_device(runtime.device), 16);
+    // At another size the IoU is the overlay's (segmented at the learnt size, resized back);
+    // the BCE is the network's own, so it needs images of the learnt size.
+    let bce = if [height, width] == segmenter.image_size {
+        let (bce, _) = evaluate(&segmenter.model, &set.to_device(runtime.device), 16);
+        format!(", BCE {bce:.4}")
+    } else {
+        format!(
+            " (segmented at {}×{})",
+            segmenter.image_size[1], segmenter.image_size[0]
+        )
+    };
     let (inter, union) = iou_counts(&segmenter.probabilities(&set.images), &set.person);
     Ok(format!(
-        "person IoU {iou:.3} over {} images ({inter:.0} of {union:.0} pixels), BCE {bce:.4}",
+        "person IoU {:.3} over {} images of {width}×{height} ({inter:.0} of {union:.0} pixels){bce}",
+        inter / union.max(1.0),
         set.len()
     ))
 }

@@ -868,7 +868,8 @@ pub enum SegmentAction {
         /// Backbone: small, b0 … b7 (overrides [segment.model] backbone).
         #[arg(long)]
         backbone: Option<watchlearn_nn::efficientnet::EfficientNetVariant>,
-        /// Start the backbone from a `keypoints train` run (a task module's keypoint model).
+        /// Start from a run: a `keypoints train` run's backbone (a task module's keypoint
+        /// model), or every weight of a `segment train` run (fine-tune, e.g. at a larger size).
         #[arg(long, value_name = "RUN")]
         init_model: Option<PathBuf>,
     },

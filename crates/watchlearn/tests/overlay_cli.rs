@@ -437,4 +437,119 @@ fn the_segmenter_trains_resumes_and_the_shipped_one_finds_the_person_in_unseen_s
         s(&r.join("nothing")),
     ]));
     assert!(line.contains("nothing"), "{line}");
+
+    // Fine-tuning at twice the size starts from every weight of the shipped segmenter (it is
+    // fully convolutional): at a learning rate too small to move the weights, its first test
+    // IoU is the shipped network's run at 128², far above a new head's on the keypoint
+    // backbone.
+    let images = |out: &Path, seed: &str| {
+        ok(&watchlearn(&[
+            "-q",
+            "--seed",
+            seed,
+            "sim",
+            "images",
+            "--task",
+            "place",
+            "--count",
+            "6",
+            "--size",
+            "128",
+            "--variety",
+            "--camera-jitter",
+            "--out",
+            s(out),
+        ]))
+    };
+    images(&r.join("train-128"), "32");
+    images(&r.join("unseen-128"), "9301");
+    // The shipped segmenter on 128² frames, segmented at its 64² and resized back (what the
+    // overlay does with larger frames).
+    let said = ok(&watchlearn(&[
+        "segment",
+        "eval",
+        "--model",
+        s(&model("segment-small-64")),
+        "--data",
+        s(&r.join("unseen-128")),
+    ]));
+    assert!(
+        said.contains("128×128") && said.contains("segmented at 64×64"),
+        "{said}"
+    );
+    let resized: f64 = said
+        .split_whitespace()
+        .nth(2)
+        .and_then(|v| v.parse().ok())
+        .unwrap();
+    assert!(resized > 0.6, "{said}");
+    let fine = r.join("fine.toml");
+    std::fs::write(
+        &fine,
+        "[segment.model]\nbackbone = \"small\"\n[segment.train]\nepochs = 1\nbatch_size = 4\n\
+         learning_rate = 1e-7\n",
+    )
+    .unwrap();
+    let tune = |config: &Path, init: &Path, out: &Path| {
+        watchlearn(&[
+            "-q",
+            "--threads",
+            "1",
+            "--config",
+            s(config),
+            "segment",
+            "train",
+            "--data",
+            s(&r.join("train-128")),
+            "--out",
+            s(out),
+            "--init-model",
+            s(init),
+        ])
+    };
+    let first_test_iou = |out: &Path| -> f64 {
+        let metrics = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
+        let header: Vec<&str> = metrics.lines().next().unwrap().split(',').collect();
+        let row: Vec<&str> = metrics.lines().nth(1).unwrap().split(',').collect();
+        row[header.iter().position(|c| *c == "test_iou").unwrap()]
+            .parse()
+            .unwrap_or_else(|_| panic!("{metrics}"))
+    };
+    ok(&tune(&fine, &model("segment-small-64"), &r.join("seg-128")));
+    ok(&tune(
+        &fine,
+        &model("keypoints-small-64"),
+        &r.join("head-128"),
+    ));
+    let (tuned, new_head) = (
+        first_test_iou(&r.join("seg-128")),
+        first_test_iou(&r.join("head-128")),
+    );
+    // Seen: 0.51 against 0.07.
+    assert!(
+        tuned > 0.3 && tuned > new_head + 0.2,
+        "{tuned} against {new_head}"
+    );
+    let said = ok(&watchlearn(&[
+        "segment",
+        "eval",
+        "--model",
+        s(&r.join("seg-128")),
+        "--data",
+        s(&r.join("unseen-128")),
+    ]));
+    assert!(said.contains("BCE"), "{said}");
+    // Another network cannot take its weights: refused on one line, nothing written.
+    let other = r.join("other.toml");
+    std::fs::write(
+        &other,
+        "[segment.model]\nbackbone = \"b0\"\n[segment.train]\nepochs = 1\n",
+    )
+    .unwrap();
+    let line = stderr_line(&tune(&other, &model("segment-small-64"), &r.join("seg-b0")));
+    assert!(
+        line.contains("segment-small-64") && line.contains("B0"),
+        "{line}"
+    );
+    assert!(!r.join("seg-b0/checkpoint.safetensors").exists());
 }
