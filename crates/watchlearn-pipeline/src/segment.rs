@@ -452,8 +452,14 @@ impl Segmenter {
     }
 }
 
-/// `watchlearn segment eval`: person IoU of a segmenter on labelled images (all of them).
-pub fn eval_command(run: &Path, data: &[PathBuf], runtime: &Runtime) -> anyhow::Result<String> {
+/// `watchlearn segment eval`: person IoU of a segmenter on labelled images (all of them);
+/// with `errors` = (PNG, n), also the n images with the lowest IoU drawn into the PNG.
+pub fn eval_command(
+    run: &Path,
+    data: &[PathBuf],
+    errors: Option<(&Path, usize)>,
+    runtime: &Runtime,
+) -> anyhow::Result<String> {
     let state: SegmentRun = RunFolder::read(run, &SEGMENT_RUN)?;
     let segmenter = Segmenter::load(run, runtime.device)?;
     let (set, _) = load_mask_sets(data, state.person_label)?;
@@ -478,10 +484,78 @@ pub fn eval_command(run: &Path, data: &[PathBuf], runtime: &Runtime) -> anyhow::
             segmenter.image_size[1], segmenter.image_size[0]
         )
     };
-    let (inter, union) = iou_counts(&segmenter.probabilities(&set.images), &set.person);
+    let probabilities = segmenter.probabilities(&set.images);
+    let (inter, union) = iou_counts(&probabilities, &set.person);
+    let drawn = match errors {
+        Some((png, n)) => {
+            draw_worst(&set, &probabilities, n, png)?;
+            format!("; the {n} worst in {}", png.display())
+        }
+        None => String::new(),
+    };
     Ok(format!(
-        "person IoU {:.3} over {} images of {width}×{height} ({inter:.0} of {union:.0} pixels){bce}",
+        "person IoU {:.3} over {} images of {width}×{height} ({inter:.0} of {union:.0} pixels){bce}{drawn}",
         inter / union.max(1.0),
         set.len()
     ))
+}
+
+/// The `n` images of `set` with the lowest IoU, one row each: the image, then its errors over
+/// the dimmed image (green: person found, red: taken for the person wrongly, blue: missed),
+/// written atomically to `png`.
+fn draw_worst(set: &MaskSet, probabilities: &Tensor, n: usize, png: &Path) -> anyhow::Result<()> {
+    let predicted = probabilities.ge(0.5);
+    let truth = set.person.ge(0.5);
+    let inter =
+        predicted
+            .logical_and(&truth)
+            .sum_dim_intlist([1i64, 2, 3].as_slice(), false, Kind::Double);
+    let union =
+        predicted
+            .logical_or(&truth)
+            .sum_dim_intlist([1i64, 2, 3].as_slice(), false, Kind::Double);
+    let iou = Vec::<f64>::try_from(inter / union.clamp_min(1.0))?;
+    let mut order: Vec<usize> = (0..iou.len()).collect();
+    order.sort_by(|&a, &b| iou[a].total_cmp(&iou[b]));
+    order.truncate(n.max(1));
+    let size = set.images.size();
+    let (h, w) = (size[2] as u32, size[3] as u32);
+    let mut grid = image::RgbImage::new(2 * w, h * order.len() as u32);
+    for (row, &i) in order.iter().enumerate() {
+        let rgb = (set.images.get(i as i64).clamp(0.0, 1.0) * 255.0)
+            .round()
+            .to_kind(Kind::Uint8)
+            .permute([1, 2, 0])
+            .contiguous();
+        let rgb = Vec::<u8>::try_from(rgb.flatten(0, -1))?;
+        let flat = |t: &Tensor| -> anyhow::Result<Vec<bool>> {
+            Ok(
+                Vec::<u8>::try_from(t.get(i as i64).to_kind(Kind::Uint8).flatten(0, -1))?
+                    .into_iter()
+                    .map(|b| b != 0)
+                    .collect(),
+            )
+        };
+        let (p, t) = (flat(&predicted)?, flat(&truth)?);
+        for y in 0..h {
+            for x in 0..w {
+                let k = (y * w + x) as usize;
+                let px = [rgb[3 * k], rgb[3 * k + 1], rgb[3 * k + 2]];
+                let y0 = row as u32 * h + y;
+                grid.put_pixel(x, y0, image::Rgb(px));
+                let dim = px.map(|c| c / 3);
+                let error = match (p[k], t[k]) {
+                    (true, true) => [0, 200, 0],
+                    (true, false) => [230, 0, 0],
+                    (false, true) => [0, 80, 255],
+                    (false, false) => dim,
+                };
+                grid.put_pixel(w + x, y0, image::Rgb(error));
+            }
+        }
+    }
+    crate::io::write_atomically(png, |temp| {
+        grid.save_with_format(temp, image::ImageFormat::Png)
+            .with_context(|| format!("cannot write {}", png.display()))
+    })
 }

@@ -879,6 +879,13 @@ pub enum SegmentAction {
         model: PathBuf,
         #[arg(long, value_name = "PATH", required = true)]
         data: Vec<PathBuf>,
+        /// Also draw the images it segments worst (image | errors: green found, red taken
+        /// wrongly, blue missed) into this PNG.
+        #[arg(long, value_name = "FILE.png")]
+        errors: Option<PathBuf>,
+        /// How many images `--errors` shows.
+        #[arg(long, default_value_t = 12, requires = "errors")]
+        worst: usize,
     },
 }
 

@@ -465,6 +465,7 @@ fn the_segmenter_trains_resumes_and_the_shipped_one_finds_the_person_in_unseen_s
     images(&r.join("unseen-128"), "9301");
     // The shipped segmenter on 128² frames, segmented at its 64² and resized back (what the
     // overlay does with larger frames).
+    let errors = r.join("worst.png");
     let said = ok(&watchlearn(&[
         "segment",
         "eval",
@@ -472,7 +473,14 @@ fn the_segmenter_trains_resumes_and_the_shipped_one_finds_the_person_in_unseen_s
         s(&model("segment-small-64")),
         "--data",
         s(&r.join("unseen-128")),
+        "--errors",
+        s(&errors),
+        "--worst",
+        "3",
     ]));
+    // The 3 worst images, each beside its error map.
+    let drawn = image::open(&errors).unwrap();
+    assert_eq!((drawn.width(), drawn.height()), (256, 3 * 128));
     assert!(
         said.contains("128×128") && said.contains("segmented at 64×64"),
         "{said}"

@@ -213,10 +213,17 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             )?)
         }
         Command::Segment {
-            action: SegmentAction::Eval { model, data },
+            action:
+                SegmentAction::Eval {
+                    model,
+                    data,
+                    errors,
+                    worst,
+                },
         } => println(&watchlearn_pipeline::segment::eval_command(
             &model,
             &data,
+            errors.as_deref().map(|path| (path, worst)),
             &runtime()?,
         )?),
         Command::Bc {
