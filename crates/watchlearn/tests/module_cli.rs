@@ -25,7 +25,12 @@ fn with_modules(path: &Path, args: &[&str]) -> Output {
 #[test]
 fn the_shipped_modules_verify_and_a_changed_byte_is_named() {
     let models = repo().join("models");
-    for name in ["keypoints-small-64", "translate-place-64"] {
+    for name in [
+        "keypoints-small-64",
+        "translate-place-64",
+        "segment-small-64",
+        "segment-small-128",
+    ] {
         let text = ok(&with_modules(&models, &["module", "verify", name]));
         assert!(text.contains("files match module.toml"), "{text}");
     }

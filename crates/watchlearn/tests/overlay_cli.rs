@@ -491,6 +491,22 @@ fn the_segmenter_trains_resumes_and_the_shipped_one_finds_the_person_in_unseen_s
         .and_then(|v| v.parse().ok())
         .unwrap();
     assert!(resized > 0.6, "{said}");
+    // The shipped 128² segmenter (the 64² one fine-tuned at 128²) on the same frames.
+    let said = ok(&watchlearn(&[
+        "segment",
+        "eval",
+        "--model",
+        s(&model("segment-small-128")),
+        "--data",
+        s(&r.join("unseen-128")),
+    ]));
+    let native: f64 = said
+        .split_whitespace()
+        .nth(2)
+        .and_then(|v| v.parse().ok())
+        .unwrap();
+    // Seen: 0.897 against 0.802 resized (over 200 unseen scenes: 0.857 against 0.763).
+    assert!(native > 0.8 && native > resized, "{said} against {resized}");
     let fine = r.join("fine.toml");
     std::fs::write(
         &fine,
