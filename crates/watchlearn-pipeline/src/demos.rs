@@ -36,6 +36,10 @@ pub struct RecordRequest {
     /// Also write each frame as the robot would show it (`robot_truth/`): the paired ground
     /// truth the translators are scored against.
     pub robot_truth: bool,
+    /// The first this many episodes start from the nominal start whatever `env`'s start
+    /// offset (`[run] nominal_demos`): spread starts rarely come near the nominal one, which the
+    /// evaluation's 0 cm trials start from every time.
+    pub nominal_episodes: usize,
 }
 
 /// The demonstrator that normally drives an embodiment: the simulated person drives the hand,
@@ -268,11 +272,22 @@ pub fn record(request: &RecordRequest, progress: &dyn Progress) -> anyhow::Resul
     }
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let mut env = Env::new(request.env.clone())?;
+    let mut nominal_env = if request.nominal_episodes > 0 {
+        let mut config = request.env.clone();
+        config.tasks = config.tasks.with_offset_cm(0.0);
+        Some(Env::new(config)?)
+    } else {
+        None
+    };
     let bar = progress.bar(request.episodes as u64, "episodes");
     let (mut successes, mut frames) = (0, 0);
     for i in 0..request.episodes {
         let seed = request.first_seed + i as u64;
-        let (n, ok) = record_episode(&mut env, request, seed, &out.join(episode_name(i)))?;
+        let env = match &mut nominal_env {
+            Some(nominal) if i < request.nominal_episodes => nominal,
+            _ => &mut env,
+        };
+        let (n, ok) = record_episode(env, request, seed, &out.join(episode_name(i)))?;
         successes += usize::from(ok);
         frames += n;
         bar.inc(1);
@@ -419,4 +434,52 @@ pub fn stats_table(rows: &[StatsRow]) -> String {
         );
     }
     text
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn request(offset_cm: f64, episodes: usize, nominal: usize, out: PathBuf) -> RecordRequest {
+        let mut env = EnvConfig {
+            embodiment: Embodiment::Human,
+            ..EnvConfig::default()
+        };
+        env.cameras.size = 32;
+        env.cameras.views.truncate(1);
+        env.tasks = env.tasks.with_offset_cm(offset_cm);
+        RecordRequest {
+            env,
+            demonstrator: DemonstratorKind::Human,
+            motion: HumanMotionConfig::default(),
+            episodes,
+            first_seed: 40,
+            out,
+            translate_m: None,
+            robot_truth: false,
+            nominal_episodes: nominal,
+        }
+    }
+
+    fn frames(dir: &Path, episode: usize) -> String {
+        std::fs::read_to_string(dir.join(episode_name(episode)).join("frames.jsonl")).unwrap()
+    }
+
+    #[test]
+    fn the_first_nominal_episodes_are_those_of_the_nominal_start_the_rest_are_spread() {
+        let root = tempfile::tempdir().unwrap();
+        let (mixed, nominal, spread) = (
+            root.path().join("mixed"),
+            root.path().join("nominal"),
+            root.path().join("spread"),
+        );
+        let quiet = crate::progress::NoProgress;
+        record(&request(5.0, 2, 1, mixed.clone()), &quiet).unwrap();
+        record(&request(0.0, 1, 0, nominal.clone()), &quiet).unwrap();
+        record(&request(5.0, 2, 0, spread.clone()), &quiet).unwrap();
+        // Same seeds: episode 0 is the nominal start's, episode 1 the spread start's.
+        assert_eq!(frames(&mixed, 0), frames(&nominal, 0));
+        assert_ne!(frames(&mixed, 0), frames(&spread, 0));
+        assert_eq!(frames(&mixed, 1), frames(&spread, 1));
+    }
 }

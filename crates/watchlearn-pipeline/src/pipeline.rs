@@ -40,6 +40,9 @@ pub struct RunConfig {
     /// Start offsets of the demonstrations, U(±d, ±d, +d) cm (0 = all from the nominal start,
     /// as the paper's; the human's own variation still differs from demo to demo).
     pub demo_offset_cm: f64,
+    /// Of the demonstrations, the first this many start from the nominal start whatever
+    /// `demo_offset_cm` (the evaluation's 0 cm trials all start there).
+    pub nominal_demos: usize,
     /// Camera poses perturbed per episode, as if set up by eye (demonstrations and image sets).
     pub camera_jitter: bool,
     /// Labelled images per camera from the simulator for the keypoint model (scene variety on).
@@ -148,6 +151,7 @@ impl Default for RunConfig {
             place_demos: 20,
             pour_demos: 30,
             demo_offset_cm: 0.0,
+            nominal_demos: 0,
             camera_jitter: true,
             keypoint_images: 300,
             keypoint_episodes: 5,
@@ -541,7 +545,8 @@ fn run_task(
                   first_seed: u64,
                   out: PathBuf,
                   translate_m,
-                  robot_truth| {
+                  robot_truth,
+                  nominal_episodes| {
         super::demos::record(
             &super::demos::RecordRequest {
                 env,
@@ -552,6 +557,7 @@ fn run_task(
                 out,
                 translate_m,
                 robot_truth,
+                nominal_episodes,
             },
             progress,
         )
@@ -574,6 +580,7 @@ fn run_task(
             episodes: demos,
             seed: seed.demos,
             robot_truth: run.robot_truth,
+            nominal: run.nominal_demos,
         },
         |_| {
             fresh_dir(&demos_dir)?;
@@ -584,6 +591,7 @@ fn run_task(
                 demos_dir.clone(),
                 None,
                 run.robot_truth,
+                run.nominal_demos,
             ))
         },
     )?;
@@ -618,6 +626,7 @@ fn run_task(
                     kp_data.join("episodes"),
                     None,
                     false,
+                    0,
                 )?;
             }
             Ok(())
@@ -638,6 +647,7 @@ fn run_task(
                     episodes: run.table1_demos,
                     seed: seed.table1,
                     robot_truth: false,
+                    nominal: 0,
                 }),
                 |_| {
                     fresh_dir(dir)?;
@@ -648,6 +658,7 @@ fn run_task(
                         dir.clone(),
                         Some([0.2, 0.2, 0.0]),
                         false,
+                        0,
                     ))
                 },
             )?)

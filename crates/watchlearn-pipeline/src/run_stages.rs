@@ -67,6 +67,13 @@ pub struct Demos<'a> {
     /// runs made before it stay the same).
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub robot_truth: bool,
+    /// `[run] nominal_demos` (left out of the key when 0).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub nominal: usize,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 /// The first seeds of the keypoint model's labelled images and episodes.

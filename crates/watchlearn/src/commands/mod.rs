@@ -594,6 +594,7 @@ fn demos_command(action: DemosAction, config: &Config, progress: &Bars) -> anyho
                 out,
                 translate_m: translate_cm.map(|v| [v[0] / 100.0, v[1] / 100.0, v[2] / 100.0]),
                 robot_truth,
+                nominal_episodes: 0,
             };
             println(&demos::record(&request, progress)?)
         }
