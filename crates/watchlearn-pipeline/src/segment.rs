@@ -142,8 +142,14 @@ pub struct TrainRequest {
 
 /// Starts `vs` from `run`: every weight of a segmentation run (same network), or the backbone
 /// of a keypoint run.
-fn load_init(vs: &nn::VarStore, run: &Path, model: &KeypointModelConfig) -> anyhow::Result<()> {
-    let Some(state) = init_segmenter(run, model)? else {
+/// `segmenter` is what [`init_segmenter`] found in `run`.
+fn load_init(
+    vs: &nn::VarStore,
+    run: &Path,
+    segmenter: Option<&SegmentRun>,
+    model: &KeypointModelConfig,
+) -> anyhow::Result<()> {
+    let Some(state) = segmenter else {
         return load_backbone(vs, run, model);
     };
     let checkpoint = run.join(CHECKPOINT);
@@ -290,12 +296,13 @@ pub fn train_command(
     progress: &dyn Progress,
 ) -> anyhow::Result<String> {
     let out = &request.out;
-    if !request.resume
-        && let Some(run) = &request.init_model
-    {
-        let model = watchlearn_keypoints::segment::segmenter_config(config.model.clone());
-        init_segmenter(run, &model)?;
-    }
+    let init_run = match (&request.init_model, request.resume) {
+        (Some(run), false) => {
+            let model = watchlearn_keypoints::segment::segmenter_config(config.model.clone());
+            Some((run, init_segmenter(run, &model)?))
+        }
+        _ => None,
+    };
     let (folder, resumed) = RunFolder::open::<SegmentRun>(out, &SEGMENT_RUN, request.resume)?;
     let mut state = match resumed {
         Some(state) => state,
@@ -332,8 +339,8 @@ pub fn train_command(
     let mut optimizer = watchlearn_nn::Adam::new(&vs, state.train.learning_rate);
     if request.resume {
         crate::keypoints::load_weights_and_optimizer(out, &mut vs, &mut optimizer)?;
-    } else if let Some(run) = &request.init_model {
-        load_init(&vs, run, &state.model)?;
+    } else if let Some((run, segmenter)) = &init_run {
+        load_init(&vs, run, segmenter.as_ref(), &state.model)?;
     }
     let metrics = folder.log(
         METRICS,

@@ -282,6 +282,19 @@ fn a_recording_with_a_camera_pose_and_its_first_frames_as_the_plate_is_overlaid(
     assert!(!r.join("too-many").exists());
 }
 
+/// `segment eval --model MODEL --data DATA EXTRA…`: what it printed, and the IoU in it.
+fn segment_eval(model: &Path, data: &Path, extra: &[&str]) -> (String, f64) {
+    let mut args = vec!["segment", "eval", "--model", s(model), "--data", s(data)];
+    args.extend_from_slice(extra);
+    let said = ok(&watchlearn(&args));
+    let iou = said
+        .split_whitespace()
+        .nth(2)
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("{said}"));
+    (said, iou)
+}
+
 #[test]
 fn the_segmenter_trains_resumes_and_the_shipped_one_finds_the_person_in_unseen_scenes() {
     let root = tempfile::tempdir().unwrap();
@@ -344,19 +357,7 @@ fn the_segmenter_trains_resumes_and_the_shipped_one_finds_the_person_in_unseen_s
 
     // The shipped segmenter on scenes (backgrounds, colours, distractors, camera poses) it
     // never saw. Seen: IoU 0.80 over 200 such images per task.
-    let said = ok(&watchlearn(&[
-        "segment",
-        "eval",
-        "--model",
-        s(&model("segment-small-64")),
-        "--data",
-        s(&r.join("unseen")),
-    ]));
-    let iou: f64 = said
-        .split_whitespace()
-        .nth(2)
-        .and_then(|v| v.parse().ok())
-        .unwrap_or_else(|| panic!("{said}"));
+    let (said, iou) = segment_eval(&model("segment-small-64"), &r.join("unseen"), &[]);
     assert!(iou > 0.7, "{said}");
     // The same images with their masks as a COCO file, as a labelling tool writes them for a
     // real recording: half run-length encoded as pycocotools compresses them, half as plain
@@ -466,18 +467,11 @@ fn the_segmenter_trains_resumes_and_the_shipped_one_finds_the_person_in_unseen_s
     // The shipped segmenter on 128² frames, segmented at its 64² and resized back (what the
     // overlay does with larger frames).
     let errors = r.join("worst.png");
-    let said = ok(&watchlearn(&[
-        "segment",
-        "eval",
-        "--model",
-        s(&model("segment-small-64")),
-        "--data",
-        s(&r.join("unseen-128")),
-        "--errors",
-        s(&errors),
-        "--worst",
-        "3",
-    ]));
+    let (said, resized) = segment_eval(
+        &model("segment-small-64"),
+        &r.join("unseen-128"),
+        &["--errors", s(&errors), "--worst", "3"],
+    );
     // The 3 worst images, each beside its error map.
     let drawn = image::open(&errors).unwrap();
     assert_eq!((drawn.width(), drawn.height()), (256, 3 * 128));
@@ -485,26 +479,9 @@ fn the_segmenter_trains_resumes_and_the_shipped_one_finds_the_person_in_unseen_s
         said.contains("128×128") && said.contains("segmented at 64×64"),
         "{said}"
     );
-    let resized: f64 = said
-        .split_whitespace()
-        .nth(2)
-        .and_then(|v| v.parse().ok())
-        .unwrap();
     assert!(resized > 0.6, "{said}");
     // The shipped 128² segmenter (the 64² one fine-tuned at 128²) on the same frames.
-    let said = ok(&watchlearn(&[
-        "segment",
-        "eval",
-        "--model",
-        s(&model("segment-small-128")),
-        "--data",
-        s(&r.join("unseen-128")),
-    ]));
-    let native: f64 = said
-        .split_whitespace()
-        .nth(2)
-        .and_then(|v| v.parse().ok())
-        .unwrap();
+    let (said, native) = segment_eval(&model("segment-small-128"), &r.join("unseen-128"), &[]);
     // Seen: 0.897 against 0.802 resized (over 200 unseen scenes: 0.857 against 0.763).
     assert!(native > 0.8 && native > resized, "{said} against {resized}");
     let fine = r.join("fine.toml");
@@ -554,14 +531,7 @@ fn the_segmenter_trains_resumes_and_the_shipped_one_finds_the_person_in_unseen_s
         tuned > 0.3 && tuned > new_head + 0.2,
         "{tuned} against {new_head}"
     );
-    let said = ok(&watchlearn(&[
-        "segment",
-        "eval",
-        "--model",
-        s(&r.join("seg-128")),
-        "--data",
-        s(&r.join("unseen-128")),
-    ]));
+    let (said, _) = segment_eval(&r.join("seg-128"), &r.join("unseen-128"), &[]);
     assert!(said.contains("BCE"), "{said}");
     // Another network cannot take its weights: refused on one line, nothing written.
     let other = r.join("other.toml");
