@@ -22,6 +22,10 @@ pub struct LabelledImage {
     pub depth: Option<PathBuf>,
     /// Object ids (0 = background), when the folder has masks.
     pub mask: Option<PathBuf>,
+    /// The clean plate (the same view without the person), when the folder has one.
+    pub plate: Option<PathBuf>,
+    /// The clean plate's object ids.
+    pub plate_mask: Option<PathBuf>,
     pub camera: String,
     /// Images of one group (one scene seen by several cameras, one episode) are never split
     /// between training and test: near-duplicates on both sides would flatter the test score.
@@ -37,6 +41,10 @@ struct Line {
     depth: Option<String>,
     #[serde(default)]
     mask: Option<String>,
+    #[serde(default)]
+    plate: Option<String>,
+    #[serde(default)]
+    plate_mask: Option<String>,
     #[serde(default)]
     camera: String,
     /// The scene the image shows; absent, every line is its own group.
@@ -89,6 +97,8 @@ pub fn read_labelled_images(dir: &Path) -> Result<Vec<LabelledImage>, DataError>
             rgb: resolve(&l.rgb)?,
             depth: l.depth.as_deref().map(resolve).transpose()?,
             mask: l.mask.as_deref().map(resolve).transpose()?,
+            plate: l.plate.as_deref().map(resolve).transpose()?,
+            plate_mask: l.plate_mask.as_deref().map(resolve).transpose()?,
             camera: l.camera,
             group: match l.scene {
                 Some(scene) => format!("{}#scene{scene}", dir.display()),

@@ -197,9 +197,28 @@ impl KeypointModel {
     /// The head's output before the heat-map gain: unit-scale maps, N×K×H×W (the person
     /// segmenter reads them as logits).
     pub fn unit_maps_t(&self, images: &Tensor, train: bool) -> Tensor {
+        self.unit_maps_with_stem_addition_t(images, None, train)
+    }
+
+    /// Channels of the backbone's stem output (what [`Self::unit_maps_with_stem_addition_t`]
+    /// adds to, at half the input's resolution).
+    pub fn stem_channels(&self) -> i64 {
+        self.backbone.channels[0]
+    }
+
+    /// As [`Self::unit_maps_t`], with `addition` added to the backbone's stem output (see
+    /// `EfficientNet::features_with_stem_addition`).
+    pub fn unit_maps_with_stem_addition_t(
+        &self,
+        images: &Tensor,
+        addition: Option<&Tensor>,
+        train: bool,
+    ) -> Tensor {
         let size = images.size();
         let (h, w) = (size[2], size[3]);
-        let features = self.backbone.features(&imagenet_normalise(images), train);
+        let features =
+            self.backbone
+                .features_with_stem_addition(&imagenet_normalise(images), addition, train);
         let mut x = features[SKIPS[0]].shallow_clone();
         for block in &self.bottom {
             x = x.apply_t(block, train);

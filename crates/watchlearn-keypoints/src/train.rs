@@ -265,19 +265,41 @@ pub(crate) fn replace_background(
     foreground: &Tensor,
     config: &AugmentConfig,
 ) -> Tensor {
-    let size = images.size();
-    let (n, h, w) = (size[0], size[2], size[3]);
-    let device = images.device();
-    let replace = uniform(n, 0.0, 1.0, device)
-        .lt(config.background_probability)
-        .to_kind(Kind::Float)
-        .view([n, 1, 1, 1]);
-    let colour = Tensor::rand([n, 3, 1, 1], (Kind::Float, device));
-    let noise = Tensor::rand([n, 3, h / 8 + 1, w / 8 + 1], (Kind::Float, device))
-        .upsample_bilinear2d([h, w], false, None, None);
-    let background = (colour * 0.7 + noise * 0.3).clamp(0.0, 1.0);
-    let keep = (replace.neg() + 1.0 + foreground).clamp(0.0, 1.0);
-    images * &keep + background * (1.0 - keep)
+    RandomBackground::draw(images, config).behind(images, foreground)
+}
+
+/// One draw of [`replace_background`]'s random backgrounds, to put behind several images of
+/// the same scenes (the segmenter's frames and their clean plates get the same background).
+pub(crate) struct RandomBackground {
+    replace: Tensor,
+    background: Tensor,
+}
+
+impl RandomBackground {
+    /// Backgrounds of `like`'s batch size and image size.
+    pub(crate) fn draw(like: &Tensor, config: &AugmentConfig) -> Self {
+        let size = like.size();
+        let (n, h, w) = (size[0], size[2], size[3]);
+        let device = like.device();
+        let replace = uniform(n, 0.0, 1.0, device)
+            .lt(config.background_probability)
+            .to_kind(Kind::Float)
+            .view([n, 1, 1, 1]);
+        let colour = Tensor::rand([n, 3, 1, 1], (Kind::Float, device));
+        let noise = Tensor::rand([n, 3, h / 8 + 1, w / 8 + 1], (Kind::Float, device))
+            .upsample_bilinear2d([h, w], false, None, None);
+        let background = (colour * 0.7 + noise * 0.3).clamp(0.0, 1.0);
+        Self {
+            replace,
+            background,
+        }
+    }
+
+    /// `images` with this background where `foreground` is 0 (in the images drawn to replace).
+    pub(crate) fn behind(&self, images: &Tensor, foreground: &Tensor) -> Tensor {
+        let keep = (self.replace.neg() + 1.0 + foreground).clamp(0.0, 1.0);
+        images * &keep + &self.background * (1.0 - keep)
+    }
 }
 
 /// One random affine warp per image (rotation, scale, flip, shift), as the inverse map
@@ -329,22 +351,43 @@ impl Warp {
 
 /// Brightness, contrast and per-channel gain jitter, then a 3×3 box blur on some images.
 pub(crate) fn colour_and_blur(images: &Tensor, config: &AugmentConfig) -> Tensor {
-    let size = images.size();
-    let n = size[0];
-    let device = images.device();
-    let j = config.colour_jitter;
-    let gain = (Tensor::rand([n, 3, 1, 1], (Kind::Float, device)) * 2.0 - 1.0) * j + 1.0;
-    let brightness = (Tensor::rand([n, 1, 1, 1], (Kind::Float, device)) * 2.0 - 1.0) * j;
-    let contrast = (Tensor::rand([n, 1, 1, 1], (Kind::Float, device)) * 2.0 - 1.0) * j + 1.0;
-    let mean = images.mean_dim([1i64, 2, 3].as_slice(), true, Kind::Float);
-    let images = ((images - &mean) * contrast + mean + brightness) * gain;
-    // Blur some images with a 3×3 box filter.
-    let blur = uniform(n, 0.0, 1.0, device)
-        .lt(config.blur_probability)
-        .to_kind(Kind::Float)
-        .view([n, 1, 1, 1]);
-    let blurred = images.avg_pool2d([3, 3], [1, 1], [1, 1], false, false, None::<i64>);
-    (&images * (blur.neg() + 1.0) + blurred * &blur).clamp(0.0, 1.0)
+    Photometric::draw(images.size()[0], config, images.device()).apply(images)
+}
+
+/// One draw of [`colour_and_blur`]'s jitter and blur, to apply alike to several images of the
+/// same scenes (a frame and its clean plate are seen by one camera in one light).
+pub(crate) struct Photometric {
+    gain: Tensor,
+    brightness: Tensor,
+    contrast: Tensor,
+    blur: Tensor,
+}
+
+impl Photometric {
+    pub(crate) fn draw(n: i64, config: &AugmentConfig, device: Device) -> Self {
+        let j = config.colour_jitter;
+        let gain = (Tensor::rand([n, 3, 1, 1], (Kind::Float, device)) * 2.0 - 1.0) * j + 1.0;
+        let brightness = (Tensor::rand([n, 1, 1, 1], (Kind::Float, device)) * 2.0 - 1.0) * j;
+        let contrast = (Tensor::rand([n, 1, 1, 1], (Kind::Float, device)) * 2.0 - 1.0) * j + 1.0;
+        let blur = uniform(n, 0.0, 1.0, device)
+            .lt(config.blur_probability)
+            .to_kind(Kind::Float)
+            .view([n, 1, 1, 1]);
+        Self {
+            gain,
+            brightness,
+            contrast,
+            blur,
+        }
+    }
+
+    pub(crate) fn apply(&self, images: &Tensor) -> Tensor {
+        let mean = images.mean_dim([1i64, 2, 3].as_slice(), true, Kind::Float);
+        let images = ((images - &mean) * &self.contrast + mean + &self.brightness) * &self.gain;
+        // Blur some images with a 3×3 box filter.
+        let blurred = images.avg_pool2d([3, 3], [1, 1], [1, 1], false, false, None::<i64>);
+        (&images * (self.blur.neg() + 1.0) + blurred * &self.blur).clamp(0.0, 1.0)
+    }
 }
 
 /// Sums over a data set, evaluated without augmentation.

@@ -405,8 +405,25 @@ impl EfficientNet {
 
     /// The outputs of `features.0` … `features.8` for `xs` (N×3×H×W, ImageNet-normalised).
     pub fn features(&self, xs: &Tensor, train: bool) -> Vec<Tensor> {
+        self.features_with_stem_addition(xs, None, train)
+    }
+
+    /// As [`Self::features`], with `addition` (N×C×H/2×W/2, C the stem's channels) added to the
+    /// stem's output: a second input (the person segmenter's clean plate) enters the network
+    /// there without changing the stem, so weights learnt on colour alone still fit.
+    pub fn features_with_stem_addition(
+        &self,
+        xs: &Tensor,
+        addition: Option<&Tensor>,
+        train: bool,
+    ) -> Vec<Tensor> {
         let mut out = Vec::with_capacity(9);
-        let mut x = xs.apply_t(&self.stem, train);
+        let stem = xs.apply_t(&self.stem, train);
+        // Not in place: the stem's output may be needed by autograd as it is.
+        let mut x = match addition {
+            Some(addition) => stem + addition,
+            None => stem,
+        };
         out.push(x.shallow_clone());
         for stage in &self.stages {
             for block in stage {

@@ -62,6 +62,9 @@ pub fn labelled_items(dir: &Path) -> anyhow::Result<Vec<watchlearn_data::Labelle
         // A full-resolution twin is another size of the same frames: it is the refine pass's
         // input, not more labelled images of the camera's scale.
         for camera in ep.meta.views() {
+            let plate = path
+                .join(&camera.name)
+                .join(watchlearn_data::episode::CLEAN_PLATE_DIR);
             for (i, frame) in ep.frames.iter().enumerate().step_by(2) {
                 let Some(kps) = frame.keypoints_2d.get(&camera.name) else {
                     bail!(
@@ -77,6 +80,8 @@ pub fn labelled_items(dir: &Path) -> anyhow::Result<Vec<watchlearn_data::Labelle
                     mask: camera
                         .has_labels
                         .then(|| path.join(&camera.name).join("labels").join(&file)),
+                    plate: Some(plate.join("rgb.png")).filter(|p| p.is_file()),
+                    plate_mask: None,
                     camera: camera.name.clone(),
                     group: path.display().to_string(),
                     keypoint_names: ep.meta.keypoint_names.clone(),

@@ -260,9 +260,16 @@ pub fn apply_command(
                 rgbs.push(episode.rgb(&view.name, t)?);
                 depths.push(episode.depth_mm(&view.name, t)?);
             }
+            let (plate_rgb, plate_depth) = episode.clean_plate(&view.name)?.expect("checked");
+            let plate_tensor = segmenter
+                .takes_plate()
+                .then(|| crate::images::rgb_tensor(&plate_rgb).unsqueeze(0));
             for batch in rgbs.chunks(16) {
                 let batch: Vec<Tensor> = batch.iter().map(crate::images::rgb_tensor).collect();
-                masks.extend(segmenter.masks(&Tensor::stack(&batch, 0)));
+                let plates = plate_tensor
+                    .as_ref()
+                    .map(|p| p.expand([batch.len() as i64, -1, -1, -1], false));
+                masks.extend(segmenter.masks(&Tensor::stack(&batch, 0), plates.as_ref()));
             }
             if align {
                 for (t, (mask, depth)) in masks.iter().zip(&depths).enumerate() {
@@ -276,7 +283,8 @@ pub fn apply_command(
                     offsets.extend(aligner.offset(&frame, &cam, &tracked[t], opening[t]));
                 }
             }
-            views.push((view, cam, rgbs, depths, masks));
+            let plate = CleanPlate::full(plate_rgb.into_raw(), plate_depth.into_raw());
+            views.push((view, cam, rgbs, depths, masks, plate));
         }
         // Without a single estimate (the segmenter found the person nowhere near the grasp)
         // the robot is drawn at the tracked grasp as it is, and translated.json says so.
@@ -297,9 +305,7 @@ pub fn apply_command(
             })
             .collect();
         let errors = tcp_errors(episode, &tcp);
-        for (view, cam, rgbs, depths, masks) in &views {
-            let (plate_rgb, plate_depth) = episode.clean_plate(&view.name)?.expect("checked");
-            let plate = CleanPlate::full(plate_rgb.into_raw(), plate_depth.into_raw());
+        for (view, cam, rgbs, depths, masks, plate) in &views {
             let bar = progress.bar(episode.len() as u64, &view.name);
             let mut painter = RobotPainter::new();
             let (mut worst_ik, mut worst_step) = (0.0f64, 0.0f64);
@@ -316,7 +322,7 @@ pub fn apply_command(
                             depth_mm: depth.as_raw(),
                             person: mask,
                         },
-                        plate: &plate,
+                        plate,
                         camera: cam,
                         tcp: tcp[t],
                         opening: opening[t],

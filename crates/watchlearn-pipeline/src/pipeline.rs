@@ -597,6 +597,10 @@ fn run_task(
     )?;
     let kp_data = dirs.join("keypoint-data");
     let kp_env = human_env(config, task, true);
+    // The run's own segmenter learns from the keypoint images: with plates if it sees them.
+    let clean_plates = run.translator == Translator::Overlay
+        && config.segment.clean_plate
+        && models.segmenter.is_none();
     let kp_data_key = cache.run(
         name,
         &stage::KeypointData {
@@ -608,6 +612,7 @@ fn run_task(
                 images: seed.keypoint_images,
                 episodes: seed.keypoint_episodes,
             },
+            clean_plates,
         },
         |_| {
             fresh_dir(&kp_data)?;
@@ -615,6 +620,7 @@ fn run_task(
                 &kp_env,
                 run.keypoint_images,
                 seed.keypoint_images,
+                clean_plates,
                 &kp_data.join("images"),
                 progress,
             )?;
@@ -724,6 +730,7 @@ fn run_task(
                     &env,
                     refine.images,
                     seed.keypoint_images,
+                    false,
                     &data,
                     progress,
                 ))

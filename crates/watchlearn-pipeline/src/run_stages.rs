@@ -91,6 +91,10 @@ pub struct KeypointData<'a> {
     pub images: usize,
     pub episodes: usize,
     pub seeds: KeypointDataSeeds,
+    /// Clean plates rendered with the images (for a segmenter that sees them); left out of
+    /// the key when off, so earlier runs' caches hold.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub clean_plates: bool,
 }
 
 /// The paper's Table 1 demonstrations (the human moves the object 20 cm, 20 cm, 0): the same

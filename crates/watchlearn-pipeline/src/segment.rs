@@ -43,20 +43,35 @@ struct SegmentRun {
     /// The keypoint run whose backbone it started from, or the segmentation run it fine-tuned.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     init: Option<PathBuf>,
+    /// Whether the network sees each frame's clean plate (`[segment] clean_plate`).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    clean_plate: bool,
 }
 
 /// Images and person masks of `dirs` (what `keypoints train` reads; every image needs a mask:
 /// label images, or a COCO file's `segmentation`s), with each image's group for the split.
-/// All images share one size, a multiple of 32.
+/// All images share one size, a multiple of 32. With `clean_plate`, every image's clean
+/// plate too (`sim images --clean-plates` folders, episodes with plates); an image without
+/// one is refused by name.
 pub fn load_mask_sets(
     dirs: &[PathBuf],
     person_label: u8,
+    clean_plate: bool,
 ) -> anyhow::Result<(MaskSet, Vec<String>)> {
     let (mut images, mut person, mut foreground, mut groups) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut plates, mut plate_foreground) = (Vec::new(), Vec::new());
     let mut size = None;
     for dir in dirs {
         if dir.is_file() && dir.extension().is_some_and(|e| e == "json") {
+            if clean_plate {
+                bail!(
+                    "{}: COCO masks name no clean plate; a segmenter with [segment] \
+                     clean_plate = true learns from `sim images --clean-plates` folders or \
+                     episodes with clean plates",
+                    dir.display()
+                );
+            }
             // Real recordings' masks (COCO polygons or RLE): the person is the foreground too,
             // so background replacement keeps only the person.
             for item in watchlearn_data::read_coco_masks(dir)? {
@@ -109,8 +124,37 @@ pub fn load_mask_sets(
                 let v: Vec<f32> = ids.iter().map(|&l| f32::from(u8::from(f(l)))).collect();
                 Tensor::from_slice(&v).view(shape)
             };
+            let mut image_foreground = is(&|l| l != 0);
+            if clean_plate {
+                let Some(plate_path) = &item.plate else {
+                    bail!(
+                        "{}: no clean plate for this image ([segment] clean_plate = true; \
+                         `sim images --clean-plates` writes them)",
+                        item.rgb.display()
+                    );
+                };
+                let plate = crate::images::load_image_rgb(plate_path)?;
+                if plate.dimensions() != (w, h) {
+                    bail!(
+                        "{}: {}×{} clean plate for a {w}×{h} image",
+                        plate_path.display(),
+                        plate.width(),
+                        plate.height()
+                    );
+                }
+                plates.push(crate::images::rgb_tensor(&plate));
+                // Without the plate's labels the background cannot be replaced behind both
+                // alike: this image keeps its own (foreground everywhere).
+                match &item.plate_mask {
+                    Some(path) => plate_foreground.push(background_of(path, (w, h))?),
+                    None => {
+                        image_foreground = Tensor::ones(shape, (Kind::Float, tch::Device::Cpu));
+                        plate_foreground.push(image_foreground.copy());
+                    }
+                }
+            }
             person.push(is(&|l| l == person_label));
-            foreground.push(is(&|l| l != 0));
+            foreground.push(image_foreground);
             images.push(crate::images::rgb_tensor(&rgb));
             groups.push(item.group.clone());
         }
@@ -118,14 +162,38 @@ pub fn load_mask_sets(
     if images.is_empty() {
         bail!("no labelled images in {dirs:?}");
     }
+    let stack = |v: &[Tensor]| (!v.is_empty()).then(|| Tensor::stack(v, 0));
     Ok((
         MaskSet {
             images: Tensor::stack(&images, 0),
             person: Tensor::stack(&person, 0),
             foreground: Some(Tensor::stack(&foreground, 0)),
+            plates: stack(&plates),
+            plate_foreground: stack(&plate_foreground),
         },
         groups,
     ))
+}
+
+/// 1×H×W, 1 where the label image at `path` (of `size`) is not background.
+fn background_of(path: &Path, (w, h): (u32, u32)) -> anyhow::Result<Tensor> {
+    let mask = image::open(path)
+        .with_context(|| format!("cannot read mask {}", path.display()))?
+        .to_luma8();
+    if mask.dimensions() != (w, h) {
+        bail!(
+            "{}: {}×{} mask for a {w}×{h} image",
+            path.display(),
+            mask.width(),
+            mask.height()
+        );
+    }
+    let v: Vec<f32> = mask
+        .as_raw()
+        .iter()
+        .map(|&l| f32::from(u8::from(l != 0)))
+        .collect();
+    Ok(Tensor::from_slice(&v).view([1, i64::from(h), i64::from(w)]))
 }
 
 /// Options of `segment train` that are not in the config file.
@@ -156,7 +224,13 @@ fn load_init(
     let saved = Tensor::read_safetensors(&checkpoint)
         .with_context(|| format!("cannot load {}", checkpoint.display()))?;
     let mut variables = vs.variables();
-    if saved.len() != variables.len() {
+    // A segmenter that sees the plate may start from one that did not: its plate entry then
+    // starts at zero (the network as the initial one was).
+    let new_plate_entry = variables
+        .keys()
+        .filter(|name| name.starts_with("plate.") && !saved.iter().any(|(s, _)| s == *name))
+        .count();
+    if saved.len() + new_plate_entry != variables.len() {
         bail!(
             "{}: {} tensors, the segmenter has {}",
             checkpoint.display(),
@@ -180,11 +254,16 @@ fn load_init(
         Ok(())
     })?;
     tracing::info!(
-        "every weight ({} tensors) from the segmenter {} ({}×{})",
+        "every weight ({} tensors) from the segmenter {} ({}×{}){}",
         saved.len(),
         run.display(),
         state.image_size[1],
-        state.image_size[0]
+        state.image_size[0],
+        if new_plate_entry > 0 {
+            "; the clean plate's entry starts at zero"
+        } else {
+            ""
+        }
     );
     Ok(())
 }
@@ -192,11 +271,22 @@ fn load_init(
 /// The segmentation run `run` holds, if it is one (`None`: a keypoint run), refused unless its
 /// network is `model`. Checked before the new run's folder is made, so that a refusal leaves
 /// nothing behind.
-fn init_segmenter(run: &Path, model: &KeypointModelConfig) -> anyhow::Result<Option<SegmentRun>> {
+fn init_segmenter(
+    run: &Path,
+    model: &KeypointModelConfig,
+    clean_plate: bool,
+) -> anyhow::Result<Option<SegmentRun>> {
     if !run.join(SEGMENT_RUN.record).is_file() {
         return Ok(None);
     }
     let state: SegmentRun = RunFolder::read(run, &SEGMENT_RUN)?;
+    if state.clean_plate && !clean_plate {
+        bail!(
+            "initial segmenter {}: it sees the clean plate, the configured one does not; set \
+             [segment] clean_plate = true",
+            run.display()
+        );
+    }
     if state.model != *model {
         bail!(
             "initial segmenter {}: its network ({:?} backbone) differs from the configured one \
@@ -299,9 +389,20 @@ pub fn train_command(
     let init_run = match (&request.init_model, request.resume) {
         (Some(run), false) => {
             let model = watchlearn_keypoints::segment::segmenter_config(config.model.clone());
-            Some((run, init_segmenter(run, &model)?))
+            Some((run, init_segmenter(run, &model, config.clean_plate)?))
         }
         _ => None,
+    };
+    // A new run's data is read before its folder is made: images it cannot learn from (no
+    // mask, no plate, another size) leave nothing behind.
+    let fresh_data = if request.resume {
+        None
+    } else {
+        Some(load_mask_sets(
+            &request.data,
+            config.person_label,
+            config.clean_plate,
+        )?)
     };
     let (folder, resumed) = RunFolder::open::<SegmentRun>(out, &SEGMENT_RUN, request.resume)?;
     let mut state = match resumed {
@@ -314,10 +415,14 @@ pub fn train_command(
             epochs_done: 0,
             data: request.data.clone(),
             init: request.init_model.clone(),
+            clean_plate: config.clean_plate,
         },
     };
     state.train.epochs = config.train.epochs;
-    let (data, groups) = load_mask_sets(&state.data, state.person_label)?;
+    let (data, groups) = match fresh_data {
+        Some(loaded) => loaded,
+        None => load_mask_sets(&state.data, state.person_label, state.clean_plate)?,
+    };
     let size = data.images.size();
     state.image_size = [size[2], size[3]];
     let (train_idx, test_idx) = split_by_group(&groups, state.train.test_fraction, runtime.seed);
@@ -335,7 +440,7 @@ pub fn train_command(
     );
     tch::manual_seed(runtime.seed as i64 ^ state.epochs_done as i64);
     let mut vs = nn::VarStore::new(runtime.device);
-    let model = PersonSegmenter::new(&vs.root(), state.model.clone());
+    let model = PersonSegmenter::new(&vs.root(), state.model.clone(), state.clean_plate);
     let mut optimizer = watchlearn_nn::Adam::new(&vs, state.train.learning_rate);
     if request.resume {
         crate::keypoints::load_weights_and_optimizer(out, &mut vs, &mut optimizer)?;
@@ -413,7 +518,7 @@ impl Segmenter {
     pub fn load(run: &Path, device: tch::Device) -> anyhow::Result<Self> {
         let state: SegmentRun = RunFolder::read(run, &SEGMENT_RUN)?;
         let mut vs = nn::VarStore::new(device);
-        let model = PersonSegmenter::new(&vs.root(), state.model);
+        let model = PersonSegmenter::new(&vs.root(), state.model, state.clean_plate);
         let checkpoint = run.join(CHECKPOINT);
         vs.load(&checkpoint)
             .with_context(|| format!("cannot load {}", checkpoint.display()))?;
@@ -430,11 +535,20 @@ impl Segmenter {
     /// the probabilities resized back: the network sees the person at the scale it learnt,
     /// and a frame 2× its size costs a quarter of what segmenting it whole would (the robot
     /// overlay at 256² with a 128² segmenter, `watchlearn bench overlay`).
-    pub fn probabilities(&self, images: &Tensor) -> Tensor {
-        let x = images.to_device(self.device).to_kind(Kind::Float);
+    ///
+    /// `plates` (N×3×H×W, each image's clean plate) are read by a segmenter that
+    /// [`Self::takes_plate`]; it panics without them (callers check first).
+    pub fn probabilities(&self, images: &Tensor, plates: Option<&Tensor>) -> Tensor {
+        let on_device = |t: &Tensor| t.to_device(self.device).to_kind(Kind::Float);
+        let plates = plates.map(on_device);
         self.model
-            .probabilities_at(&x, self.image_size, 16)
+            .probabilities_at(&on_device(images), plates.as_ref(), self.image_size, 16)
             .to_device(tch::Device::Cpu)
+    }
+
+    /// Whether the segmenter sees each frame's clean plate.
+    pub fn takes_plate(&self) -> bool {
+        self.model.takes_plate()
     }
 
     /// Whether frames of `width`×`height` can be segmented: the segmenter's aspect ratio
@@ -447,8 +561,11 @@ impl Segmenter {
     }
 
     /// One boolean mask per image (probability ≥ 0.5), row-major.
-    pub fn masks(&self, images: &Tensor) -> Vec<Vec<bool>> {
-        let p = self.probabilities(images).ge(0.5).to_kind(Kind::Uint8);
+    pub fn masks(&self, images: &Tensor, plates: Option<&Tensor>) -> Vec<Vec<bool>> {
+        let p = self
+            .probabilities(images, plates)
+            .ge(0.5)
+            .to_kind(Kind::Uint8);
         let n = p.size()[0];
         (0..n)
             .map(|i| {
@@ -469,7 +586,7 @@ pub fn eval_command(
 ) -> anyhow::Result<String> {
     let state: SegmentRun = RunFolder::read(run, &SEGMENT_RUN)?;
     let segmenter = Segmenter::load(run, runtime.device)?;
-    let (set, _) = load_mask_sets(data, state.person_label)?;
+    let (set, _) = load_mask_sets(data, state.person_label, state.clean_plate)?;
     let size = set.images.size();
     let (height, width) = (size[2], size[3]);
     if !segmenter.takes(width as u32, height as u32) {
@@ -491,7 +608,7 @@ pub fn eval_command(
             segmenter.image_size[1], segmenter.image_size[0]
         )
     };
-    let probabilities = segmenter.probabilities(&set.images);
+    let probabilities = segmenter.probabilities(&set.images, set.plates.as_ref());
     let (inter, union) = iou_counts(&probabilities, &set.person);
     let drawn = match errors {
         Some((png, n)) => {

@@ -180,15 +180,23 @@ fn random_tcp_pose(task: TaskKind, rng: &mut impl Rng) -> Isometry3<f64> {
 }
 
 /// `watchlearn sim images`: `count` labelled images per camera with scene variety on and
-/// random wrist poses: `rgb/`, `depth/` and `labels.jsonl` (keypoints per image).
+/// random wrist poses: `rgb/`, `depth/`, `labels/` and `labels.jsonl` (keypoints per image);
+/// with `clean_plates`, also each view's clean plate (the scenery alone) in `plate/` and its
+/// label image in `plate_labels/`, for a segmenter that sees the plate.
 pub fn images(
     base: &EnvConfig,
     count: usize,
     seed: u64,
+    clean_plates: bool,
     out: &Path,
     progress: &dyn Progress,
 ) -> anyhow::Result<String> {
-    for sub in ["rgb", "depth", "labels"] {
+    let subs: &[&str] = if clean_plates {
+        &["rgb", "depth", "labels", "plate", "plate_labels"]
+    } else {
+        &["rgb", "depth", "labels"]
+    };
+    for sub in subs {
         let dir = out.join(sub);
         std::fs::create_dir_all(&dir)
             .with_context(|| format!("cannot create {}", dir.display()))?;
@@ -208,7 +216,14 @@ pub fn images(
         env.reset(seed.wrapping_add(i as u64));
         let pose = random_tcp_pose(base.task, &mut rng);
         let obs = env.pose_effector(pose);
-        for (view, rig) in obs.views.iter().zip(env.cameras()) {
+        // Rendered after the posed views, from its own noise stream: the images are the same
+        // with or without plates.
+        let plates = if clean_plates {
+            env.observe_clean_plate()
+        } else {
+            Vec::new()
+        };
+        for (c, (view, rig)) in obs.views.iter().zip(env.cameras()).enumerate() {
             let name = format!("{i:06}_{}.png", view.name.name());
             let rgb_path = out.join("rgb").join(&name);
             save(&rgb_path, |p| rgb_of(view).save(p))?;
@@ -217,15 +232,16 @@ pub fn images(
                     .expect("depth matches size");
             let depth_path = out.join("depth").join(&name);
             save(&depth_path, |p| depth.save(p))?;
-            let mask = GrayImage::from_raw(
-                view.width as u32,
-                view.height as u32,
-                view.labels.iter().map(|&l| l.min(255) as u8).collect(),
-            )
-            .expect("labels match size");
+            let mask = label_image(view);
             let mask_path = out.join("labels").join(&name);
             save(&mask_path, |p| mask.save(p))?;
-            let record = serde_json::json!({
+            if let Some(plate) = plates.get(c) {
+                save(&out.join("plate").join(&name), |p| rgb_of(plate).save(p))?;
+                save(&out.join("plate_labels").join(&name), |p| {
+                    label_image(plate).save(p)
+                })?;
+            }
+            let mut record = serde_json::json!({
                 "rgb": format!("rgb/{name}"),
                 "depth": format!("depth/{name}"),
                 "mask": format!("labels/{name}"),
@@ -241,6 +257,10 @@ pub fn images(
                 })).collect::<Vec<_>>(),
                 "keypoints_world": obs.keypoints_world.iter().map(|p| [p.x, p.y, p.z]).collect::<Vec<_>>(),
             });
+            if clean_plates {
+                record["plate"] = format!("plate/{name}").into();
+                record["plate_mask"] = format!("plate_labels/{name}").into();
+            }
             writeln!(labels, "{record}")
                 .with_context(|| format!("cannot write {}", temp.display()))?;
         }
@@ -259,6 +279,16 @@ pub fn images(
         count,
         out.display()
     ))
+}
+
+/// A view's object ids as an 8-bit image.
+fn label_image(view: &CameraView) -> GrayImage {
+    GrayImage::from_raw(
+        view.width as u32,
+        view.height as u32,
+        view.labels.iter().map(|&l| l.min(255) as u8).collect(),
+    )
+    .expect("labels match size")
 }
 
 /// `watchlearn sim pairs`: `count` random states (scene, cameras, effector pose), each rendered

@@ -435,6 +435,10 @@ pub enum SimAction {
         count: usize,
         #[arg(long, value_name = "DIR")]
         out: PathBuf,
+        /// Also each view's clean plate (the scenery alone) and its label image, for a
+        /// segmenter with `[segment] clean_plate = true`.
+        #[arg(long)]
+        clean_plates: bool,
         #[command(flatten)]
         render: RenderArgs,
     },

@@ -30,6 +30,7 @@ fn the_shipped_modules_verify_and_a_changed_byte_is_named() {
         "translate-place-64",
         "segment-small-64",
         "segment-small-128",
+        "segment-plate-128",
     ] {
         let text = ok(&with_modules(&models, &["module", "verify", name]));
         assert!(text.contains("files match module.toml"), "{text}");

@@ -1,6 +1,7 @@
 //! The robot-overlay translator end to end with the shipped modules (keypoints-small-64,
-//! segment-small-64) at 64²: simulated human demonstrations become the robot's frames, scored
-//! against the robot's own frames of the same states; an imported recording with a camera pose
+//! segment-small-64, segment-plate-128) at 64²: simulated human demonstrations become the
+//! robot's frames, scored against the robot's own frames of the same states; the segmenters
+//! against unseen scenes; an imported recording with a camera pose
 //! and a clean plate from its first frames goes the same way; what the overlay cannot work
 //! without (a clean plate, a camera pose, a segmenter) fails on one line with nothing written.
 
@@ -41,7 +42,11 @@ fn track(episode: &Path, camera: &str) {
 }
 
 fn overlay(episodes: &Path, extra: &[&str]) -> std::process::Output {
-    let (segmenter, profile) = (model("segment-small-64"), quick_profile());
+    overlay_with(episodes, &model("segment-small-64"), extra)
+}
+
+fn overlay_with(episodes: &Path, segmenter: &Path, extra: &[&str]) -> std::process::Output {
+    let profile = quick_profile();
     let mut args = vec![
         "-q",
         "--threads",
@@ -54,7 +59,7 @@ fn overlay(episodes: &Path, extra: &[&str]) -> std::process::Output {
         "--method",
         "overlay",
         "--segmenter",
-        s(&segmenter),
+        s(segmenter),
     ];
     args.extend_from_slice(extra);
     watchlearn(&args)
@@ -82,31 +87,36 @@ fn a_persons_demonstrations_become_the_robots_and_score_close_to_its_own_frames(
     for episode in watchlearn_data::list_episodes(&demos).unwrap() {
         track(&episode, "side");
     }
-    let said = ok(&overlay(&demos, &[]));
-    assert!(said.contains("overlaid"), "{said}");
-    let scores: Vec<Score> = serde_json::from_str(&ok(&watchlearn(&[
-        "translate",
-        "score",
-        s(&demos),
-        "--json",
-    ])))
-    .unwrap();
-    assert_eq!(scores.len(), 2);
-    for score in &scores {
-        assert!(
-            score.frames > 50,
-            "{}: {} frames",
-            score.camera,
-            score.frames
-        );
-        // Seen at 64² on 20 demonstrations: SSIM 0.926 (front), 0.950 (side); CycleGAN's
-        // shipped translator on the same frames 0.62 / 0.75.
-        assert!(
-            score.ssim > 0.88,
-            "{}: SSIM {:.3}",
-            score.camera,
-            score.ssim
-        );
+    // The colour segmenter at the frames' 64², then the one that sees the clean plate (its
+    // 128² network, frames resized in and the masks back): both overlays score alike.
+    for segmenter in ["segment-small-64", "segment-plate-128"] {
+        let said = ok(&overlay_with(&demos, &model(segmenter), &[]));
+        assert!(said.contains("overlaid"), "{said}");
+        let scores: Vec<Score> = serde_json::from_str(&ok(&watchlearn(&[
+            "translate",
+            "score",
+            s(&demos),
+            "--json",
+        ])))
+        .unwrap();
+        assert_eq!(scores.len(), 2);
+        for score in &scores {
+            assert!(
+                score.frames > 50,
+                "{segmenter} {}: {} frames",
+                score.camera,
+                score.frames
+            );
+            // Seen at 64² on 20 demonstrations: SSIM 0.926 (front), 0.950 (side); CycleGAN's
+            // shipped translator on the same frames 0.62 / 0.75. Here (2 demonstrations): 0.897
+            // / 0.938 with the colour segmenter, 0.895 / 0.941 with the plate one.
+            assert!(
+                score.ssim > 0.88,
+                "{segmenter} {}: SSIM {:.3}",
+                score.camera,
+                score.ssim
+            );
+        }
     }
     // The translated frames, the paired truth and the plates are a valid episode's streams.
     let check = ok(&watchlearn(&["data", "check", s(&demos)]));
@@ -546,4 +556,141 @@ fn the_segmenter_trains_resumes_and_the_shipped_one_finds_the_person_in_unseen_s
         "{line}"
     );
     assert!(!r.join("seg-b0/checkpoint.safetensors").exists());
+}
+
+#[test]
+fn a_segmenter_that_sees_the_clean_plate_starts_from_the_colour_one_and_finds_more_of_the_person() {
+    let root = tempfile::tempdir().unwrap();
+    let r = root.path();
+    let images = |out: &Path, seed: &str, size: &str, plates: bool| {
+        let mut args = vec![
+            "-q",
+            "--seed",
+            seed,
+            "sim",
+            "images",
+            "--task",
+            "place",
+            "--count",
+            "6",
+            "--size",
+            size,
+            "--variety",
+            "--camera-jitter",
+            "--out",
+            s(out),
+        ];
+        if plates {
+            args.push("--clean-plates");
+        }
+        ok(&watchlearn(&args))
+    };
+    // Plates come from their own noise stream: the images are the same with or without them.
+    images(&r.join("plated"), "33", "64", true);
+    images(&r.join("plain"), "33", "64", false);
+    for name in ["000002_front.png", "000004_side.png"] {
+        assert_eq!(
+            std::fs::read(r.join("plated/rgb").join(name)).unwrap(),
+            std::fs::read(r.join("plain/rgb").join(name)).unwrap(),
+            "{name}"
+        );
+        assert!(r.join("plated/plate").join(name).is_file());
+        assert!(r.join("plated/plate_labels").join(name).is_file());
+    }
+    let config = |name: &str, plate: bool| {
+        let path = r.join(name);
+        std::fs::write(
+            &path,
+            format!(
+                "[segment]\nclean_plate = {plate}\n[segment.model]\nbackbone = \"small\"\n\
+                 [segment.train]\nepochs = 1\nbatch_size = 4\nlearning_rate = 1e-7\n"
+            ),
+        )
+        .unwrap();
+        path
+    };
+    let (with_plate, colour) = (config("plate.toml", true), config("colour.toml", false));
+    let tune = |config: &Path, data: &Path, out: &Path, init: &Path| {
+        watchlearn(&[
+            "-q",
+            "--threads",
+            "1",
+            "--config",
+            s(config),
+            "segment",
+            "train",
+            "--data",
+            s(data),
+            "--out",
+            s(out),
+            "--init-model",
+            s(init),
+        ])
+    };
+    let colour_module = model("segment-small-64");
+    // Images without plates are refused on one line naming one, nothing written.
+    let line = stderr_line(&tune(
+        &with_plate,
+        &r.join("plain"),
+        &r.join("refused"),
+        &colour_module,
+    ));
+    assert!(
+        line.contains("no clean plate") && line.contains("plain/rgb/"),
+        "{line}"
+    );
+    assert!(!r.join("refused").exists());
+    // Its plate entry starts at zero and every other weight is the colour segmenter's: at a
+    // learning rate too small to move them, its first test IoU is the colour one's.
+    ok(&tune(
+        &with_plate,
+        &r.join("plated"),
+        &r.join("seg-plate"),
+        &colour_module,
+    ));
+    ok(&tune(
+        &colour,
+        &r.join("plated"),
+        &r.join("seg-colour"),
+        &colour_module,
+    ));
+    let first_test_iou = |out: &Path| -> f64 {
+        let metrics = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
+        let row: Vec<&str> = metrics.lines().nth(1).unwrap().split(',').collect();
+        row[4].parse().unwrap_or_else(|_| panic!("{metrics}"))
+    };
+    let (plate_iou, colour_iou) = (
+        first_test_iou(&r.join("seg-plate")),
+        first_test_iou(&r.join("seg-colour")),
+    );
+    // Seen: 0.745 against 0.743.
+    assert!(
+        colour_iou > 0.3 && (plate_iou - colour_iou).abs() < 0.01,
+        "{plate_iou} against {colour_iou}"
+    );
+    // A colour segmenter cannot start from a plate one (its plate entry would be dropped).
+    let line = stderr_line(&tune(
+        &colour,
+        &r.join("plated"),
+        &r.join("seg-back"),
+        &r.join("seg-plate"),
+    ));
+    assert!(line.contains("clean_plate"), "{line}");
+
+    // The shipped plate segmenter against the shipped colour one on unseen 128² scenes.
+    images(&r.join("unseen-128"), "9302", "128", true);
+    let (_, plate) = segment_eval(&model("segment-plate-128"), &r.join("unseen-128"), &[]);
+    let (_, colour) = segment_eval(&model("segment-small-128"), &r.join("unseen-128"), &[]);
+    // Seen: 0.940 against 0.909 (over 200 unseen scenes per task: 0.918 / 0.907 against
+    // 0.857 / 0.827).
+    assert!(plate > 0.85 && plate > colour, "{plate} against {colour}");
+    let line = stderr_line(&watchlearn(&[
+        "segment",
+        "eval",
+        "--model",
+        s(&model("segment-plate-128")),
+        "--data",
+        s(&r.join("plain")),
+    ]));
+    assert!(line.contains("no clean plate"), "{line}");
 }

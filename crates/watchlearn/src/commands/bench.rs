@@ -477,15 +477,21 @@ pub fn overlay(
     let side = i64::from(size);
     let image = Tensor::rand([1, 3, side, side], (Kind::Float, tch::Device::Cpu));
     let vs = nn::VarStore::new(tch::Device::Cpu);
-    let segmenter =
-        watchlearn_keypoints::segment::PersonSegmenter::new(&vs.root(), segment.model.clone());
+    let segmenter = watchlearn_keypoints::segment::PersonSegmenter::new(
+        &vs.root(),
+        segment.model.clone(),
+        segment.clean_plate,
+    );
+    // With `[segment] clean_plate` the plate's entry is timed too (on a stand-in of the
+    // plate's size: the time does not depend on what it shows).
+    let plate = segment.clean_plate.then(|| image.zeros_like());
     let segment_ms = mean_ms(2, 10, || {
-        let _ = segmenter.probabilities(&image, 1);
+        let _ = segmenter.probabilities(&image, plate.as_ref(), 1);
     });
     let small = i64::from(segmenter_size);
     let segment_small_ms = mean_ms(2, 10, || {
         let _ = segmenter
-            .probabilities_at(&image, [small, small], 1)
+            .probabilities_at(&image, plate.as_ref(), [small, small], 1)
             .ge(0.5);
     });
     let gan_vs = nn::VarStore::new(tch::Device::Cpu);

@@ -728,10 +728,18 @@ fn sim_command(action: SimAction, config: &Config, progress: &Bars) -> anyhow::R
             embodiment,
             count,
             out,
+            clean_plates,
             render,
         } => {
             let env = config.render_env(task, embodiment, &render.options());
-            println(&sim::images(&env, count, seed, &out, progress)?)
+            println(&sim::images(
+                &env,
+                count,
+                seed,
+                clean_plates,
+                &out,
+                progress,
+            )?)
         }
         SimAction::Pairs {
             task,
