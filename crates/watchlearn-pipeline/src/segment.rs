@@ -146,7 +146,7 @@ pub fn load_mask_sets(
                 // Without the plate's labels the background cannot be replaced behind both
                 // alike: this image keeps its own (foreground everywhere).
                 match &item.plate_mask {
-                    Some(path) => plate_foreground.push(background_of(path, (w, h))?),
+                    Some(path) => plate_foreground.push(foreground_of(path, (w, h))?),
                     None => {
                         image_foreground = Tensor::ones(shape, (Kind::Float, tch::Device::Cpu));
                         plate_foreground.push(image_foreground.copy());
@@ -176,7 +176,7 @@ pub fn load_mask_sets(
 }
 
 /// 1×H×W, 1 where the label image at `path` (of `size`) is not background.
-fn background_of(path: &Path, (w, h): (u32, u32)) -> anyhow::Result<Tensor> {
+fn foreground_of(path: &Path, (w, h): (u32, u32)) -> anyhow::Result<Tensor> {
     let mask = image::open(path)
         .with_context(|| format!("cannot read mask {}", path.display()))?
         .to_luma8();
