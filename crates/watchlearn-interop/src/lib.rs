@@ -8,6 +8,7 @@
 pub mod bag;
 pub mod folder;
 pub mod lerobot;
+pub mod lerobot_check;
 pub mod ros1;
 pub mod ros2;
 

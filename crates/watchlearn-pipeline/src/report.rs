@@ -33,7 +33,8 @@ pub struct Report {
 }
 
 /// A piece of the report, rendered both as Markdown and as HTML.
-pub(crate) enum Block {
+#[derive(Debug, Clone)]
+pub enum Block {
     Heading(usize, String),
     Text(String),
     /// Header row, then rows.
@@ -786,7 +787,7 @@ pub(crate) fn translated_samples(demos: &Path, path: &Path) -> anyhow::Result<Op
     Ok(Some(path.to_path_buf()))
 }
 
-pub(crate) fn markdown(blocks: &[Block]) -> String {
+pub fn markdown(blocks: &[Block]) -> String {
     let mut s = String::new();
     for b in blocks {
         match b {
@@ -816,7 +817,7 @@ pub(crate) fn markdown(blocks: &[Block]) -> String {
 }
 
 /// Self-contained HTML: figures (paths relative to `out`) embedded as data URIs.
-pub(crate) fn html(out: &Path, title: &str, blocks: &[Block]) -> anyhow::Result<String> {
+pub fn html(out: &Path, title: &str, blocks: &[Block]) -> anyhow::Result<String> {
     let mut s = format!(
         "<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>{}</title>{STYLE}",
         escape(title)

@@ -89,6 +89,38 @@ pub enum Command {
         #[arg(long = "module", value_name = "NAME")]
         modules: Vec<String>,
     },
+    /// The demonstration service (docs/service.md): an HTTP API and web page to upload
+    /// recordings, run jobs on them with a task module (convert, dataset, train, evaluate) and
+    /// download the results. One machine by default: SQLite and files under --data, an
+    /// in-process worker, 127.0.0.1.
+    Serve {
+        #[command(flatten)]
+        backing: BackingArgs,
+        /// Address to listen on (port 0: any free port; the bound one is printed).
+        #[arg(long, default_value = "127.0.0.1:8377")]
+        listen: std::net::SocketAddr,
+        /// Largest upload accepted, in MiB (larger ones get 413 and leave nothing on disk).
+        #[arg(long, default_value_t = 2048)]
+        max_upload_mb: u64,
+        /// Workers inside the server (0: jobs wait for `watchlearn worker` processes).
+        #[arg(long, default_value_t = 1)]
+        workers: usize,
+        #[command(flatten)]
+        lease: LeaseArgs,
+        #[command(subcommand)]
+        action: Option<ServeAction>,
+    },
+    /// A worker of the demonstration service: runs jobs from the shared queue (the same
+    /// --database and --store as the server) until stopped.
+    Worker {
+        #[command(flatten)]
+        backing: BackingArgs,
+        /// Its name in the jobs table (default host:pid).
+        #[arg(long)]
+        name: Option<String>,
+        #[command(flatten)]
+        lease: LeaseArgs,
+    },
     /// Task modules: pre-trained keypoint models and translators, verified by SHA-256.
     Module {
         #[command(subcommand)]
@@ -460,6 +492,20 @@ pub enum SimAction {
 
 #[derive(Debug, Subcommand)]
 pub enum BenchAction {
+    /// The demonstration service on loopback: CLIENTS threads uploading small recordings and
+    /// polling their status for SECONDS; request latencies (p50, p99), uploads/s, and every
+    /// upload accounted for.
+    Serve {
+        #[arg(long, default_value_t = 50)]
+        clients: usize,
+        #[arg(long, default_value_t = 60)]
+        seconds: u64,
+        /// Frames per uploaded recording (16×12 colour and depth PNGs in a tar).
+        #[arg(long, default_value_t = 4)]
+        frames: usize,
+        #[arg(long)]
+        json: bool,
+    },
     /// Env steps/s with two RGB-D renders per step on one thread, place and pour, with the
     /// PyBullet reference (bench/reference/pybullet_sim.py) run beside it.
     Sim {
@@ -1000,4 +1046,64 @@ impl TrialSeeds {
         };
         Ok(block.trials(trials)?.start)
     }
+}
+
+/// Where the service keeps its state.
+#[derive(Debug, clap::Args)]
+pub struct BackingArgs {
+    /// Data folder of the one-machine default: watchlearn.db, store/, work/.
+    #[arg(long, value_name = "DIR", default_value = "service")]
+    pub data: PathBuf,
+    /// Metadata and job queue: sqlite://PATH or postgres://USER:PASSWORD@HOST/DB
+    /// (default sqlite://DATA/watchlearn.db).
+    #[arg(long, value_name = "URL", env = "WATCHLEARN_DATABASE")]
+    pub database: Option<String>,
+    /// Files: a directory or s3://BUCKET/PREFIX (endpoint and keys from AWS_* variables;
+    /// default DATA/store).
+    #[arg(long, value_name = "URL", env = "WATCHLEARN_STORE")]
+    pub store: Option<String>,
+    /// Local scratch for uploads and jobs (default DATA/work).
+    #[arg(long, value_name = "DIR")]
+    pub work: Option<PathBuf>,
+}
+
+impl BackingArgs {
+    pub fn backing(&self) -> watchlearn_service::Backing {
+        let local = watchlearn_service::Backing::local(&self.data);
+        watchlearn_service::Backing {
+            database: self.database.clone().unwrap_or(local.database),
+            store: self.store.clone().unwrap_or(local.store),
+            work_dir: self.work.clone().unwrap_or(local.work_dir),
+        }
+    }
+}
+
+/// How long a worker's lease on a job lasts without a heartbeat.
+#[derive(Debug, clap::Args)]
+pub struct LeaseArgs {
+    /// Seconds; a killed worker's job is taken over this long after its last heartbeat.
+    #[arg(long, default_value_t = 30)]
+    pub lease_seconds: u64,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum ServeAction {
+    /// API tokens.
+    Token {
+        #[command(subcommand)]
+        action: TokenAction,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+pub enum TokenAction {
+    /// Make a token and print it (it is stored only as an argon2 hash: keep it).
+    Create {
+        /// uploader (its own recordings and jobs) or admin (everything, tokens).
+        #[arg(long)]
+        role: watchlearn_service::auth::Role,
+        /// Who it is for: the owner of what it uploads.
+        #[arg(long)]
+        name: String,
+    },
 }

@@ -253,6 +253,26 @@ fn simulated_episodes_round_trip_through_coco_and_lerobot() {
     assert!(dataset.join("data/chunk-000/file-000.parquet").is_file());
     let again = watchlearn(&["export", "lerobot", s(&demos), "--out", s(&dataset)]);
     assert!(stderr_line(&again).contains("already exists"));
+    // data check reads the dataset back: sound as exported, refused once info.json lies.
+    let checked = ok(&watchlearn(&["data", "check", s(&dataset)]));
+    assert!(
+        checked.contains(&format!("LeRobotDataset v3.0: 2 episodes, {frames} frames")),
+        "{checked}"
+    );
+    let broken = t.join("lerobot-broken");
+    common::copy_dir(&dataset, &broken);
+    let info_path = broken.join("meta/info.json");
+    let mut lied = info.clone();
+    lied["total_frames"] = serde_json::json!(frames + 1);
+    std::fs::write(&info_path, lied.to_string()).unwrap();
+    let refused = watchlearn(&["data", "check", s(&broken)]);
+    assert!(!refused.status.success());
+    let line = stderr_line(&refused);
+    assert!(
+        line.contains("meta/info.json: total_frames")
+            && line.contains(&format!("the data has {frames}")),
+        "{line}"
+    );
     // Pouring: 4-D actions (with the gripper rotation) and θ in the state.
     let pour_dataset = t.join("lerobot-pour");
     ok(&watchlearn(&[

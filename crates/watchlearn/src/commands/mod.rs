@@ -3,8 +3,10 @@
 //! commands without learning never initialise libtorch or a device.
 
 mod bench;
+mod bench_serve;
 mod info;
 mod robot;
+mod serve;
 mod smoke;
 
 use anyhow::bail;
@@ -44,6 +46,27 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         } => crate::output::print(&config.to_toml()),
         Command::StageChild { request } => side_by_side::run_child(&request),
         Command::Module { action } => module_command(action),
+        Command::Serve {
+            backing,
+            listen,
+            max_upload_mb,
+            workers,
+            lease,
+            action,
+        } => serve::serve(
+            cli.global.overrides().device,
+            &backing,
+            listen,
+            max_upload_mb,
+            workers,
+            &lease,
+            action,
+        ),
+        Command::Worker {
+            backing,
+            name,
+            lease,
+        } => serve::worker(cli.global.overrides().device, &backing, name, &lease),
         Command::Robot {
             action: RobotAction::Fk { joints },
         } => robot::fk(&joints),
@@ -427,11 +450,45 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         )?),
         Command::Data {
             action: DataAction::Check { dir, json },
+        } if watchlearn_interop::lerobot_check::is_lerobot_dataset(&dir) => {
+            let found = watchlearn_interop::lerobot_check::check_lerobot(&dir)?;
+            let text = format!(
+                "{}: LeRobotDataset v3.0: {} episodes, {} frames at {} fps in {} data file(s), \
+                 {} images decoded; metadata and data agree",
+                dir.display(),
+                found.episodes,
+                found.frames,
+                found.fps,
+                found.data_files,
+                found.images
+            );
+            let value = serde_json::json!({
+                "dir": dir,
+                "format": "lerobot-v3.0",
+                "episodes": found.episodes,
+                "frames": found.frames,
+                "fps": found.fps,
+                "data_files": found.data_files,
+                "images": found.images,
+            });
+            show(&text, &value, json)
+        }
+        Command::Data {
+            action: DataAction::Check { dir, json },
         } => {
             let report = data::check_dir(&dir)?;
             show(&report, &report.results, json)?;
             report.ensure_clean()
         }
+        Command::Bench {
+            action:
+                BenchAction::Serve {
+                    clients,
+                    seconds,
+                    frames,
+                    json,
+                },
+        } => bench_serve::serve(clients, seconds, frames, json),
         Command::Bench {
             action:
                 BenchAction::Translate {

@@ -1,0 +1,79 @@
+//! `watchlearn serve` and `watchlearn worker`: the service's processes, on a tokio runtime
+//! of their own (the rest of the command line has none).
+
+use std::time::Duration;
+
+use crate::cli::{BackingArgs, LeaseArgs, ServeAction, TokenAction};
+
+fn tokio_runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+    Ok(tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?)
+}
+
+fn worker_options(
+    name: Option<String>,
+    lease: &LeaseArgs,
+) -> anyhow::Result<watchlearn_service::worker::WorkerOptions> {
+    anyhow::ensure!(
+        lease.lease_seconds >= 3,
+        "--lease-seconds {}: at least 3 (a heartbeat goes every third of it)",
+        lease.lease_seconds
+    );
+    let mut options = watchlearn_service::worker::WorkerOptions::new(
+        name.unwrap_or_else(watchlearn_service::worker::default_name),
+    );
+    options.lease = Duration::from_secs(lease.lease_seconds);
+    Ok(options)
+}
+
+pub fn serve(
+    device: Option<watchlearn_nn::DeviceSpec>,
+    backing: &BackingArgs,
+    listen: std::net::SocketAddr,
+    max_upload_mb: u64,
+    workers: usize,
+    lease: &LeaseArgs,
+    action: Option<ServeAction>,
+) -> anyhow::Result<()> {
+    let backing = backing.backing();
+    let runtime = tokio_runtime()?;
+    match action {
+        Some(ServeAction::Token {
+            action: TokenAction::Create { role, name },
+        }) => {
+            let token =
+                runtime.block_on(watchlearn_service::create_token(&backing, role, &name))?;
+            crate::output::println(&token)
+        }
+        None => {
+            let options = watchlearn_service::ServeOptions {
+                backing,
+                listen,
+                max_upload_bytes: max_upload_mb.saturating_mul(1 << 20),
+                workers,
+                worker: worker_options(None, lease)?,
+                module_path: watchlearn_pipeline::modules::search_path(),
+                device,
+                announce: true,
+            };
+            runtime.block_on(watchlearn_service::serve(options))
+        }
+    }
+}
+
+pub fn worker(
+    device: Option<watchlearn_nn::DeviceSpec>,
+    backing: &BackingArgs,
+    name: Option<String>,
+    lease: &LeaseArgs,
+) -> anyhow::Result<()> {
+    let options = worker_options(name, lease)?;
+    tokio_runtime()?.block_on(watchlearn_service::run_worker(
+        backing.backing(),
+        options,
+        watchlearn_pipeline::modules::search_path(),
+        device,
+    ))
+}

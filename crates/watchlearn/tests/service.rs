@@ -1,0 +1,1136 @@
+//! The demonstration service end to end, as a user runs it: `watchlearn serve` on SQLite and a
+//! local store (a fresh data folder), tokens made with `serve token create`, simulated human
+//! placement demonstrations uploaded over HTTP — one written as a RealSense bag by the test
+//! bag writer, two as image-folder archives (zip, tar) — and a job with all four steps. The
+//! dataset it hands back passes `data check`; its report shows the evaluation. Bad input gets
+//! its status and one line, and the server keeps serving.
+
+#[path = "../../watchlearn-interop/tests/support/bag_writer.rs"]
+mod bag_writer;
+mod common;
+
+use std::io::{BufRead, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{ok, record_demos, s};
+use watchlearn_data::{Episode, list_episodes};
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+/// `watchlearn serve` on a data folder, stopped when dropped.
+struct Server {
+    child: Child,
+    base: String,
+}
+
+impl Server {
+    fn start(data: &Path, extra: &[&str]) -> Self {
+        Self::start_with(data, extra, &[])
+    }
+
+    fn start_with(data: &Path, extra: &[&str], envs: &[(String, String)]) -> Self {
+        let mut args = vec!["-q", "serve", "--data", s(data), "--listen", "127.0.0.1:0"];
+        args.extend_from_slice(extra);
+        let mut child = Command::new(env!("CARGO_BIN_EXE_watchlearn"))
+            .args(&args)
+            .env("WATCHLEARN_MODULE_PATH", repo().join("models"))
+            .envs(envs.iter().map(|(k, v)| (k.as_str(), v.as_str())))
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("watchlearn serve starts");
+        let stdout = child.stdout.take().unwrap();
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            for line in std::io::BufReader::new(stdout)
+                .lines()
+                .map_while(Result::ok)
+            {
+                let _ = tx.send(line);
+            }
+        });
+        let line = rx
+            .recv_timeout(Duration::from_secs(60))
+            .expect("serve prints where it listens within 60 s");
+        let base = line
+            .strip_prefix("listening on ")
+            .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
+            .to_string();
+        Self { child, base }
+    }
+
+    fn alive(&mut self) -> bool {
+        self.child.try_wait().unwrap().is_none()
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn token(data: &Path, role: &str, name: &str) -> String {
+    ok(&common::watchlearn(&[
+        "-q",
+        "serve",
+        "--data",
+        s(data),
+        "token",
+        "create",
+        "--role",
+        role,
+        "--name",
+        name,
+    ]))
+    .trim()
+    .to_string()
+}
+
+/// A small HTTP client: statuses are answers, not errors.
+struct Client {
+    agent: ureq::Agent,
+    base: String,
+    token: String,
+}
+
+struct Reply {
+    status: u16,
+    body: Vec<u8>,
+}
+
+impl Reply {
+    fn json(&self) -> serde_json::Value {
+        serde_json::from_slice(&self.body).unwrap_or_else(|_| {
+            panic!(
+                "HTTP {}: not JSON: {}",
+                self.status,
+                String::from_utf8_lossy(&self.body)
+            )
+        })
+    }
+
+    fn text(&self) -> String {
+        String::from_utf8_lossy(&self.body).into_owned()
+    }
+
+    /// The one-line error of an error reply.
+    fn error(&self) -> String {
+        let e = self.json()["error"].as_str().unwrap().to_string();
+        assert!(!e.contains('\n'), "{e}");
+        e
+    }
+}
+
+impl Client {
+    fn new(base: &str, token: &str) -> Self {
+        let agent: ureq::Agent = ureq::Agent::config_builder()
+            .http_status_as_error(false)
+            .timeout_global(Some(Duration::from_secs(120)))
+            .build()
+            .into();
+        Self {
+            agent,
+            base: base.to_string(),
+            token: token.to_string(),
+        }
+    }
+
+    fn reply(r: Result<ureq::http::Response<ureq::Body>, ureq::Error>) -> Reply {
+        let mut r = r.expect("the server answers");
+        let status = r.status().as_u16();
+        let body = r
+            .body_mut()
+            .with_config()
+            .limit(1 << 30)
+            .read_to_vec()
+            .unwrap();
+        Reply { status, body }
+    }
+
+    fn get(&self, path: &str) -> Reply {
+        Self::reply(
+            self.agent
+                .get(format!("{}{path}", self.base))
+                .header("Authorization", format!("Bearer {}", self.token))
+                .call(),
+        )
+    }
+
+    fn post(&self, path: &str, content_type: &str, body: &[u8]) -> Reply {
+        Self::reply(
+            self.agent
+                .post(format!("{}{path}", self.base))
+                .header("Authorization", format!("Bearer {}", self.token))
+                .header("Content-Type", content_type)
+                .send(body),
+        )
+    }
+
+    fn upload(&self, name: &str, bytes: &[u8]) -> Reply {
+        self.post(
+            &format!("/api/recordings?name={name}"),
+            "application/octet-stream",
+            bytes,
+        )
+    }
+
+    fn post_json(&self, path: &str, value: &serde_json::Value) -> Reply {
+        self.post(path, "application/json", value.to_string().as_bytes())
+    }
+
+    /// Polls the job until it has finished (bounded).
+    fn wait_job(&self, id: &str, limit: Duration) -> serde_json::Value {
+        let start = Instant::now();
+        loop {
+            let job = self.get(&format!("/api/jobs/{id}")).json();
+            let state = job["state"].as_str().unwrap().to_string();
+            if state == "succeeded" || state == "failed" {
+                return job;
+            }
+            assert!(
+                start.elapsed() < limit,
+                "job {id} still {state} after {limit:?}: {job}"
+            );
+            std::thread::sleep(Duration::from_millis(500));
+        }
+    }
+}
+
+/// The episode's `camera` stream as a RealSense v1 bag (colour rgb8, depth z16 in mm,
+/// OpenCV-convention intrinsics), at the episode's frame times.
+fn write_bag(episode: &Episode, camera: &str, path: &Path) {
+    use bag_writer::{Message, camera_info, float32, image, transform};
+    let meta = episode
+        .meta
+        .cameras
+        .iter()
+        .find(|c| c.name == camera)
+        .unwrap();
+    let k = &meta.intrinsics;
+    let (w, h) = (k.width, k.height);
+    let fk = [k.fx, k.fy, k.cx - 0.5, k.cy - 0.5];
+    let mut m = vec![
+        Message {
+            topic: "/device_0/sensor_0/option/Depth Units/value".into(),
+            datatype: "std_msgs/Float32",
+            time_ns: 0,
+            payload: float32(0.001),
+        },
+        Message {
+            topic: "/device_0/sensor_0/Depth_0/info/camera_info".into(),
+            datatype: "sensor_msgs/CameraInfo",
+            time_ns: 0,
+            payload: camera_info(w, h, fk, "plumb_bob", &[0.0; 5]),
+        },
+        Message {
+            topic: "/device_0/sensor_1/Color_0/info/camera_info".into(),
+            datatype: "sensor_msgs/CameraInfo",
+            time_ns: 0,
+            payload: camera_info(w, h, fk, "plumb_bob", &[0.0; 5]),
+        },
+        Message {
+            topic: "/device_0/sensor_0/Depth_0/tf/0".into(),
+            datatype: "geometry_msgs/Transform",
+            time_ns: 0,
+            payload: transform([0.0; 3], [0.0, 0.0, 0.0, 1.0]),
+        },
+        Message {
+            topic: "/device_0/sensor_1/Color_0/tf/0".into(),
+            datatype: "geometry_msgs/Transform",
+            time_ns: 0,
+            payload: transform([0.0; 3], [0.0, 0.0, 0.0, 1.0]),
+        },
+    ];
+    let period_ns = (1e9 / episode.meta.fps) as u64;
+    for t in 0..episode.len() {
+        let stamp = 1_000_000_000 + t as u64 * period_ns;
+        let rgb = episode.rgb(camera, t).unwrap().into_raw();
+        let depth: Vec<u8> = episode
+            .depth_mm(camera, t)
+            .unwrap()
+            .into_raw()
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
+        let seq = t as u32 + 1;
+        m.push(Message {
+            topic: "/device_0/sensor_1/Color_0/image/data".into(),
+            datatype: "sensor_msgs/Image",
+            time_ns: stamp,
+            payload: image(seq, stamp, w, h, "rgb8", w * 3, &rgb),
+        });
+        m.push(Message {
+            topic: "/device_0/sensor_0/Depth_0/image/data".into(),
+            datatype: "sensor_msgs/Image",
+            time_ns: stamp,
+            payload: image(seq, stamp + 1_000_000, w, h, "z16", w * 2, &depth),
+        });
+    }
+    bag_writer::write_bag(path, "lz4", &m, 16);
+}
+
+/// The episode's `camera` stream as an image folder (`import folder` layout) in `dir`.
+fn write_folder(episode: &Episode, camera: &str, dir: &Path) {
+    let meta = episode
+        .meta
+        .cameras
+        .iter()
+        .find(|c| c.name == camera)
+        .unwrap();
+    std::fs::create_dir_all(dir.join("rgb")).unwrap();
+    std::fs::create_dir_all(dir.join("depth")).unwrap();
+    for t in 0..episode.len() {
+        episode
+            .rgb(camera, t)
+            .unwrap()
+            .save(dir.join(format!("rgb/{t:06}.png")))
+            .unwrap();
+        episode
+            .depth_mm(camera, t)
+            .unwrap()
+            .save(dir.join(format!("depth/{t:06}.png")))
+            .unwrap();
+    }
+    let k = &meta.intrinsics;
+    let intrinsics = serde_json::json!({
+        "fx": k.fx, "fy": k.fy, "cx": k.cx - 0.5, "cy": k.cy - 0.5,
+        "width": k.width, "height": k.height, "depth_scale": 0.001,
+    });
+    std::fs::write(dir.join("intrinsics.json"), intrinsics.to_string()).unwrap();
+}
+
+fn files_under(dir: &Path, rel: &Path, out: &mut Vec<PathBuf>) {
+    for entry in std::fs::read_dir(dir.join(rel)).unwrap() {
+        let entry = entry.unwrap();
+        let name = rel.join(entry.file_name());
+        if entry.file_type().unwrap().is_dir() {
+            files_under(dir, &name, out);
+        } else {
+            out.push(name);
+        }
+    }
+}
+
+fn zip_folder(dir: &Path, out: &Path) {
+    let mut files = Vec::new();
+    files_under(dir, Path::new(""), &mut files);
+    files.sort();
+    let mut z = zip::ZipWriter::new(std::fs::File::create(out).unwrap());
+    let options = zip::write::SimpleFileOptions::default();
+    for f in files {
+        z.start_file(format!("recording/{}", f.display()), options)
+            .unwrap();
+        z.write_all(&std::fs::read(dir.join(&f)).unwrap()).unwrap();
+    }
+    z.finish().unwrap();
+}
+
+fn tar_folder(dir: &Path, out: &Path) {
+    let mut b = tar::Builder::new(std::fs::File::create(out).unwrap());
+    b.append_dir_all(".", dir).unwrap();
+    b.finish().unwrap();
+}
+
+fn untar(bytes: &[u8], out: &Path) {
+    tar::Archive::new(bytes).unpack(out).unwrap();
+}
+
+/// Three simulated human placement demonstrations: a bag, a zip and a tar of the side camera.
+fn demonstrations(t: &Path) -> (Vec<(String, Vec<u8>)>, serde_json::Value) {
+    let demos = t.join("demos");
+    record_demos(&demos, "place", "human", 3, 64, &["--no-depth-noise"]);
+    let episodes: Vec<Episode> = list_episodes(&demos)
+        .unwrap()
+        .iter()
+        .map(|d| Episode::open(d).unwrap())
+        .collect();
+    let camera = "side";
+    let pose = serde_json::to_value(
+        episodes[0]
+            .meta
+            .cameras
+            .iter()
+            .find(|c| c.name == camera)
+            .unwrap()
+            .camera_to_world,
+    )
+    .unwrap();
+    let bag = t.join("demo0.bag");
+    write_bag(&episodes[0], camera, &bag);
+    let folder1 = t.join("demo1");
+    write_folder(&episodes[1], camera, &folder1);
+    zip_folder(&folder1, &t.join("demo1.zip"));
+    let folder2 = t.join("demo2");
+    write_folder(&episodes[2], camera, &folder2);
+    tar_folder(&folder2, &t.join("demo2.tar"));
+    let files = ["demo0.bag", "demo1.zip", "demo2.tar"]
+        .iter()
+        .map(|n| (n.to_string(), std::fs::read(t.join(n)).unwrap()))
+        .collect();
+    (files, pose)
+}
+
+/// A job with all four steps on `ids`, the shipped modules, the side camera at `pose`.
+fn job_request(ids: &[String], pose: &serde_json::Value) -> serde_json::Value {
+    serde_json::json!({
+        "recordings": ids,
+        "task": "place",
+        "modules": ["keypoints-small-64", "translate-place-64"],
+        "steps": ["convert", "dataset", "train", "evaluate"],
+        "camera": "side",
+        "camera_pose": pose,
+        "config": JOB_CONFIG,
+    })
+}
+
+/// Each artefact's SHA-256 by name, as the job lists them.
+fn artefact_hashes(job: &serde_json::Value) -> std::collections::BTreeMap<String, String> {
+    job["artefacts"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| {
+            (
+                a["name"].as_str().unwrap().to_string(),
+                a["sha256"].as_str().unwrap().to_string(),
+            )
+        })
+        .collect()
+}
+
+const JOB_CONFIG: &str =
+    "[runtime]\nthreads = 1\n[bc]\nepochs = 1\n[run]\ntrials = 2\noffsets_cm = [0.0, 3.0]\n";
+
+#[test]
+fn a_job_on_uploaded_recordings_hands_back_a_checked_dataset_a_policy_and_a_report() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let data = t.join("service");
+    let alice = token(&data, "uploader", "alice");
+    let bob = token(&data, "uploader", "bob");
+    let (files, pose) = demonstrations(t);
+    let mut server = Server::start(&data, &["--workers", "1", "--lease-seconds", "6"]);
+    let client = Client::new(&server.base, &alice);
+
+    let mut ids = Vec::new();
+    for (name, bytes) in &files {
+        let r = client.upload(name, bytes);
+        assert_eq!(r.status, 201, "{name}: {}", r.text());
+        let rec = r.json();
+        assert_eq!(rec["owner"], "alice");
+        ids.push(rec["id"].as_str().unwrap().to_string());
+    }
+    // The same file again is the same recording.
+    let again = client.upload("copy.bag", &files[0].1);
+    assert_eq!(again.status, 200);
+    assert_eq!(again.json()["id"], ids[0].as_str());
+    assert_eq!(
+        client
+            .get("/api/recordings")
+            .json()
+            .as_array()
+            .unwrap()
+            .len(),
+        3
+    );
+    let modules = client.get("/api/modules").json();
+    assert!(
+        modules
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|m| m["name"] == "keypoints-small-64")
+    );
+
+    let created = client.post_json("/api/jobs", &job_request(&ids, &pose));
+    assert_eq!(created.status, 201, "{}", created.text());
+    let id = created.json()["id"].as_str().unwrap().to_string();
+
+    // Bob sees neither Alice's job nor her recordings.
+    let bob_client = Client::new(&server.base, &bob);
+    let hidden = bob_client.get(&format!("/api/jobs/{id}"));
+    assert_eq!(hidden.status, 404);
+    assert_eq!(hidden.error(), format!("job {id}: not found"));
+    assert_eq!(
+        bob_client
+            .get(&format!("/api/recordings/{}", ids[0]))
+            .status,
+        404
+    );
+    assert!(
+        bob_client
+            .get("/api/jobs")
+            .json()
+            .as_array()
+            .unwrap()
+            .is_empty()
+    );
+
+    let job = client.wait_job(&id, Duration::from_secs(900));
+    assert_eq!(job["state"], "succeeded", "{job}");
+    let stages: Vec<&str> = job["stages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["stage"].as_str().unwrap())
+        .collect();
+    assert_eq!(stages, ["convert", "dataset", "train", "evaluate"]);
+    let log = client.get(&format!("/api/jobs/{id}/log")).json();
+    let lines: Vec<&str> = log["lines"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|l| l["line"].as_str().unwrap())
+        .collect();
+    eprintln!("job log:\n  {}", lines.join("\n  "));
+    assert!(
+        lines.iter().any(|l| l.starts_with("evaluate: finished")),
+        "{lines:?}"
+    );
+
+    // The dataset comes back whole and passes data check.
+    let dataset = client.get(&format!("/api/jobs/{id}/artefacts/dataset.tar"));
+    assert_eq!(dataset.status, 200);
+    let unpacked = t.join("dataset");
+    untar(&dataset.body, &unpacked);
+    let checked = ok(&common::watchlearn(&["data", "check", s(&unpacked)]));
+    assert!(
+        checked.contains("LeRobotDataset v3.0: 3 episodes"),
+        "{checked}"
+    );
+    let policy = client.get(&format!("/api/jobs/{id}/artefacts/policy.tar"));
+    assert_eq!(policy.status, 200);
+    untar(&policy.body, &t.join("policy"));
+    assert!(
+        t.join("policy/record.json").is_file() || t.join("policy").read_dir().unwrap().count() > 0
+    );
+
+    let table = client.get(&format!("/api/jobs/{id}/artefacts/evaluation.md"));
+    assert_eq!(table.status, 200);
+    eprintln!("evaluation.md:\n{}", table.text());
+    // The report shows the evaluation table.
+    let report = client.get(&format!("/api/jobs/{id}/artefacts/report.html"));
+    assert_eq!(report.status, 200);
+    let html = report.text();
+    assert!(html.contains("Evaluation in the simulator"), "{html}");
+    assert!(html.contains("<table>") && html.contains("±0 cm"), "{html}");
+    assert!(html.contains("data:image/png;base64,"));
+
+    // Events of a finished job: its progress, then the end.
+    let events = client.get(&format!("/api/jobs/{id}/events")).text();
+    assert!(
+        events.contains("event: progress") && events.contains("event: end\ndata: succeeded"),
+        "{events}"
+    );
+    assert!(server.alive());
+
+    // A restart keeps every recording, job and artefact.
+    drop(server);
+    let server = Server::start(&data, &["--workers", "0"]);
+    let client = Client::new(&server.base, &alice);
+    assert_eq!(
+        client
+            .get("/api/recordings")
+            .json()
+            .as_array()
+            .unwrap()
+            .len(),
+        3
+    );
+    let job = client.get(&format!("/api/jobs/{id}")).json();
+    assert_eq!(job["state"], "succeeded");
+    let again = client.get(&format!("/api/jobs/{id}/artefacts/dataset.tar"));
+    assert_eq!(again.body, dataset.body);
+}
+
+#[test]
+fn bad_input_gets_its_status_and_one_line_and_the_server_keeps_serving() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let data = t.join("service");
+    let alice = token(&data, "uploader", "alice");
+    let admin = token(&data, "admin", "root");
+    let mut server = Server::start(&data, &["--workers", "0", "--max-upload-mb", "1"]);
+    let client = Client::new(&server.base, &alice);
+    let spool = data.join("work/spool");
+    let spool_is_empty = || std::fs::read_dir(&spool).unwrap().count() == 0;
+
+    // No token, a wrong one: 401.
+    let none = Client::new(&server.base, "");
+    assert_eq!(none.get("/api/recordings").status, 401);
+    let mut wrong = alice.clone();
+    wrong.pop();
+    wrong.push(if alice.ends_with('0') { '1' } else { '0' });
+    let r = Client::new(&server.base, &wrong).get("/api/jobs");
+    assert_eq!(r.status, 401);
+    assert!(
+        r.error().contains("a valid API token is needed"),
+        "{}",
+        r.error()
+    );
+
+    // A truncated bag: 422, naming the file, nothing kept.
+    let bag = t.join("small.bag");
+    let demos = t.join("demos");
+    record_demos(&demos, "place", "human", 1, 16, &["--no-depth-noise"]);
+    let episode = Episode::open(&list_episodes(&demos).unwrap()[0]).unwrap();
+    write_bag(&episode, "front", &bag);
+    let bytes = std::fs::read(&bag).unwrap();
+    let whole = client.upload("small.bag", &bytes);
+    assert_eq!(whole.status, 201, "{}", whole.text());
+    let cut = client.upload("cut.bag", &bytes[..bytes.len() * 2 / 3]);
+    assert_eq!(cut.status, 422, "{}", cut.text());
+    assert!(cut.error().starts_with("cut.bag: "), "{}", cut.error());
+    assert!(spool_is_empty());
+
+    // A zip-slip archive: 422 naming the entry; nothing written outside (or inside).
+    let evil = t.join("evil.zip");
+    {
+        let mut z = zip::ZipWriter::new(std::fs::File::create(&evil).unwrap());
+        let options = zip::write::SimpleFileOptions::default();
+        z.start_file("rgb/000000.png", options).unwrap();
+        z.write_all(b"x").unwrap();
+        z.start_file("../../../escaped.txt", options).unwrap();
+        z.write_all(b"evil").unwrap();
+        z.finish().unwrap();
+    }
+    let r = client.upload("evil.zip", &std::fs::read(&evil).unwrap());
+    assert_eq!(r.status, 422, "{}", r.text());
+    assert!(
+        r.error()
+            .contains("\"../../../escaped.txt\" refused: a '..' component"),
+        "{}",
+        r.error()
+    );
+    assert!(spool_is_empty());
+    assert!(!data.join("escaped.txt").exists() && !t.join("escaped.txt").exists());
+
+    // Not a recording at all: 422.
+    let r = client.upload("notes.txt", b"hello");
+    assert_eq!(r.status, 422);
+    assert!(
+        r.error().starts_with("notes.txt: not a recording"),
+        "{}",
+        r.error()
+    );
+
+    // Past the size limit: 413, nothing left on disk.
+    let big = vec![7u8; (1 << 20) + 1];
+    let r = client.upload("big.bag", &big);
+    assert_eq!(r.status, 413, "{}", r.text());
+    assert!(
+        r.error().contains("limit of 1048576 bytes"),
+        "{}",
+        r.error()
+    );
+    assert!(spool_is_empty());
+
+    // A job that cannot run: 422 with what is wrong; another user's recording: 404.
+    let rec = whole.json()["id"].as_str().unwrap().to_string();
+    let bad_job = serde_json::json!({
+        "recordings": [rec], "task": "place", "modules": ["keypoints-small-64"],
+        "steps": ["train"],
+    });
+    let r = client.post_json("/api/jobs", &bad_job);
+    assert_eq!(r.status, 422);
+    assert_eq!(r.error(), "steps: train needs convert in the same job");
+    let bob = Client::new(&server.base, &token(&data, "uploader", "bob"));
+    let mut theirs = bad_job.clone();
+    theirs["steps"] = serde_json::json!(["convert"]);
+    let r = bob.post_json("/api/jobs", &theirs);
+    assert_eq!(r.status, 404);
+    assert_eq!(r.error(), format!("recording {rec}: not found"));
+    for path in [
+        "/api/jobs/job-000000000000",
+        "/api/jobs/..%2F..%2Fetc",
+        "/api/recordings/x",
+    ] {
+        assert_eq!(bob.get(path).status, 404, "{path}");
+    }
+
+    // Only an admin makes tokens; the admin sees everyone's recordings.
+    let r = client.post_json(
+        "/api/tokens",
+        &serde_json::json!({"role": "admin", "name": "mallory"}),
+    );
+    assert_eq!(r.status, 403);
+    let root = Client::new(&server.base, &admin);
+    let made = root.post_json(
+        "/api/tokens",
+        &serde_json::json!({"role": "uploader", "name": "carol"}),
+    );
+    assert_eq!(made.status, 201, "{}", made.text());
+    let carol = Client::new(&server.base, made.json()["token"].as_str().unwrap());
+    assert_eq!(carol.get("/api/recordings").status, 200);
+    assert_eq!(
+        root.get("/api/recordings").json().as_array().unwrap().len(),
+        1
+    );
+
+    assert!(server.alive());
+    let health = client.get("/api/health");
+    assert_eq!(health.status, 200);
+    assert_eq!(health.json()["recordings"], 1);
+}
+
+/// A policy archive's files by name: bytes, but for `policy.json` whose provenance paths
+/// (`demos`, `encoder_init`) name the folders of whichever worker trained it.
+fn policy_files(tar: &[u8], dir: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
+    untar(tar, dir);
+    let mut files = Vec::new();
+    files_under(dir, Path::new(""), &mut files);
+    files
+        .into_iter()
+        .map(|rel| {
+            let bytes = std::fs::read(dir.join(&rel)).unwrap();
+            let name = rel.display().to_string();
+            if name == "policy.json" {
+                let mut record: serde_json::Value = serde_json::from_slice(&bytes).unwrap();
+                for key in ["demos", "encoder_init"] {
+                    record.as_object_mut().unwrap().remove(key);
+                }
+                (name, record.to_string().into_bytes())
+            } else {
+                (name, bytes)
+            }
+        })
+        .collect()
+}
+
+/// The scale-out backends `scripts/service-backends start` makes, or why the test cannot run.
+/// PostgreSQL URL, S3 URL, and the AWS_* variables of the S3 endpoint.
+type Backends = (String, String, Vec<(String, String)>);
+
+fn scale_backends() -> Option<Backends> {
+    match (
+        std::env::var("WATCHLEARN_TEST_POSTGRES"),
+        std::env::var("WATCHLEARN_TEST_S3"),
+        std::env::var("WATCHLEARN_TEST_S3_ENDPOINT"),
+    ) {
+        (Ok(pg), Ok(s3), Ok(endpoint)) => {
+            let aws = [
+                ("AWS_ENDPOINT", endpoint.as_str()),
+                ("AWS_ACCESS_KEY_ID", "test"),
+                ("AWS_SECRET_ACCESS_KEY", "test"),
+                ("AWS_REGION", "us-east-1"),
+                ("AWS_ALLOW_HTTP", "true"),
+            ];
+            let aws = aws
+                .iter()
+                .map(|(k, v)| (k.to_string(), v.to_string()))
+                .collect();
+            Some((pg, s3, aws))
+        }
+        _ if std::env::var("WATCHLEARN_SKIP_SERVICE_SCALE").as_deref() == Ok("1") => {
+            eprintln!("SKIPPED the Postgres + S3 scale-out test: WATCHLEARN_SKIP_SERVICE_SCALE=1");
+            None
+        }
+        _ => panic!(
+            "WATCHLEARN_TEST_POSTGRES, WATCHLEARN_TEST_S3 and WATCHLEARN_TEST_S3_ENDPOINT are not set: run the suite with \
+             scripts/test (it starts PostgreSQL and an S3 server through \
+             scripts/service-backends), or set WATCHLEARN_SKIP_SERVICE_SCALE=1 to skip this test"
+        ),
+    }
+}
+
+fn worker(name: &str, data: &Path, pg: &str, s3: &str, aws: &[(String, String)]) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_watchlearn"))
+        .args([
+            "-q",
+            "worker",
+            "--name",
+            name,
+            "--data",
+            s(data),
+            "--database",
+            pg,
+            "--store",
+            s3,
+            "--lease-seconds",
+            "4",
+        ])
+        .env("WATCHLEARN_MODULE_PATH", repo().join("models"))
+        .envs(aws.iter().map(|(k, v)| (k.as_str(), v.as_str())))
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("watchlearn worker starts")
+}
+
+#[test]
+fn two_workers_on_postgres_and_s3_one_killed_mid_job_give_the_single_machine_outputs() {
+    let Some((pg, s3_base, aws)) = scale_backends() else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let (files, pose) = demonstrations(t);
+
+    // The single-machine run: SQLite, a local store, the in-process worker.
+    let single = t.join("single");
+    let alice = token(&single, "uploader", "alice");
+    let reference = {
+        let server = Server::start(&single, &["--workers", "1"]);
+        let client = Client::new(&server.base, &alice);
+        let ids: Vec<String> = files
+            .iter()
+            .map(|(n, b)| {
+                client.upload(n, b).json()["id"]
+                    .as_str()
+                    .unwrap()
+                    .to_string()
+            })
+            .collect();
+        let id = client
+            .post_json("/api/jobs", &job_request(&ids, &pose))
+            .json()["id"]
+            .as_str()
+            .unwrap()
+            .to_string();
+        let job = client.wait_job(&id, Duration::from_secs(600));
+        assert_eq!(job["state"], "succeeded", "{job}");
+        let policy = client
+            .get(&format!("/api/jobs/{id}/artefacts/policy.tar"))
+            .body;
+        (
+            artefact_hashes(&job),
+            policy_files(&policy, &t.join("single-policy")),
+        )
+    };
+
+    // Many machines: PostgreSQL, S3, a server without workers and two worker processes.
+    let s3 = format!("{s3_base}/run-{}", std::process::id());
+    let shared = t.join("server");
+    let backing = ["--database", pg.as_str(), "--store", s3.as_str()];
+    let alice = ok(&common::watchlearn(
+        &[
+            &["-q", "serve", "--data", s(&shared)][..],
+            &backing,
+            &["token", "create", "--role", "uploader", "--name", "alice"],
+        ]
+        .concat(),
+    ))
+    .trim()
+    .to_string();
+    let server = Server::start_with(&shared, &[&["--workers", "0"][..], &backing].concat(), &aws);
+    let client = Client::new(&server.base, &alice);
+    let ids: Vec<String> = files
+        .iter()
+        .map(|(n, b)| {
+            let r = client.upload(n, b);
+            assert!(r.status == 201 || r.status == 200, "{}", r.text());
+            r.json()["id"].as_str().unwrap().to_string()
+        })
+        .collect();
+    let jobs: Vec<String> = (0..2)
+        .map(|_| {
+            let r = client.post_json("/api/jobs", &job_request(&ids, &pose));
+            assert_eq!(r.status, 201, "{}", r.text());
+            r.json()["id"].as_str().unwrap().to_string()
+        })
+        .collect();
+    let mut workers: std::collections::BTreeMap<String, Child> = ["w1", "w2"]
+        .iter()
+        .map(|n| (n.to_string(), worker(n, &t.join(n), &pg, &s3, &aws)))
+        .collect();
+
+    // Kill the worker of the first job once its first stage is in the store.
+    let start = Instant::now();
+    let killed = loop {
+        let job = client.get(&format!("/api/jobs/{}", jobs[0])).json();
+        if job["state"] == "running" && !job["stages"].as_array().unwrap().is_empty() {
+            let holder = job["worker"].as_str().unwrap().to_string();
+            let mut child = workers.remove(&holder).expect("one of ours holds it");
+            child.kill().unwrap(); // SIGKILL
+            child.wait().unwrap();
+            break holder;
+        }
+        assert!(
+            job["state"] != "succeeded",
+            "the job finished before it could be killed: {job}"
+        );
+        assert!(
+            start.elapsed() < Duration::from_secs(600),
+            "job never ran: {job}"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    for (n, id) in jobs.iter().enumerate() {
+        let job = client.wait_job(id, Duration::from_secs(900));
+        assert_eq!(job["state"], "succeeded", "{job}");
+        let hashes = artefact_hashes(&job);
+        // The dataset and the evaluation are the same bytes; the report names its job.
+        for name in ["dataset.tar", "evaluation.md"] {
+            assert_eq!(hashes[name], reference.0[name], "job {id}: {name} differs");
+        }
+        let policy = client
+            .get(&format!("/api/jobs/{id}/artefacts/policy.tar"))
+            .body;
+        let files = policy_files(&policy, &t.join(format!("policy-{n}")));
+        assert_eq!(files, reference.1, "job {id}: the policy differs");
+        if hashes["policy.tar"] != reference.0["policy.tar"] {
+            eprintln!(
+                "job {id}: policy.tar differs from the single-machine run's only in \
+                 policy.json's paths to each worker's own folders"
+            );
+        }
+    }
+    let first = client.get(&format!("/api/jobs/{}", jobs[0])).json();
+    assert_eq!(first["attempts"], 2, "{first}");
+    assert_ne!(first["worker"].as_str().unwrap(), killed);
+    let log = client.get(&format!("/api/jobs/{}/log", jobs[0])).json();
+    let lines: Vec<&str> = log["lines"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|l| l["line"].as_str().unwrap())
+        .collect();
+    eprintln!(
+        "killed {killed}; log of the resumed job:\n  {}",
+        lines.join("\n  ")
+    );
+    assert!(
+        lines
+            .iter()
+            .any(|l| l.starts_with("convert: restored from the store")),
+        "{lines:?}"
+    );
+    // Each stage finished once: one record per stage.
+    let stages: Vec<&str> = first["stages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["stage"].as_str().unwrap())
+        .collect();
+    assert_eq!(stages, ["convert", "dataset", "train", "evaluate"]);
+    for (_, mut w) in workers {
+        let _ = w.kill();
+        let _ = w.wait();
+    }
+}
+
+/// A free port on 127.0.0.1 (bound, read, released).
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// Whether a screenshot shows something: many colours, not one flat fill.
+fn distinct_colours(png: &[u8]) -> usize {
+    let image = image::load_from_memory(png).unwrap().to_rgb8();
+    let mut seen = std::collections::HashSet::new();
+    for p in image.pixels() {
+        seen.insert(p.0);
+    }
+    seen.len()
+}
+
+#[test]
+fn the_page_uploads_runs_a_job_and_shows_its_report_in_a_real_browser() {
+    use fantoccini::{ClientBuilder, Locator};
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let data = t.join("service");
+    let alice = token(&data, "uploader", "alice");
+    let (files, pose) = demonstrations(t);
+    let server = Server::start(&data, &["--workers", "1"]);
+    let port = free_port();
+    let mut driver = Command::new("chromedriver")
+        .arg(format!("--port={port}"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("chromedriver (Debian: chromium-driver; scripts/setup-service installs it)");
+    struct Kill<'a>(&'a mut Child);
+    impl Drop for Kill<'_> {
+        fn drop(&mut self) {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+    let _driver = Kill(&mut driver);
+    let shots = Path::new(env!("CARGO_TARGET_TMPDIR")).join("service-page");
+    std::fs::create_dir_all(&shots).unwrap();
+
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    runtime.block_on(async {
+        let start = Instant::now();
+        let mut capabilities = serde_json::Map::new();
+        capabilities.insert(
+            "goog:chromeOptions".into(),
+            serde_json::json!({"args": ["--headless=new", "--no-sandbox", "--disable-gpu",
+                                        "--disable-dev-shm-usage", "--window-size=1200,1400"]}),
+        );
+        let webdriver = format!("http://127.0.0.1:{port}");
+        let browser = loop {
+            match ClientBuilder::new(hyper_util::client::legacy::connect::HttpConnector::new())
+                .capabilities(capabilities.clone())
+                .connect(&webdriver)
+                .await
+            {
+                Ok(c) => break c,
+                Err(e) => {
+                    assert!(
+                        start.elapsed() < Duration::from_secs(60),
+                        "chromedriver: {e}"
+                    );
+                    tokio::time::sleep(Duration::from_millis(250)).await;
+                }
+            }
+        };
+        let wait = |secs| {
+            browser
+                .wait()
+                .at_most(Duration::from_secs(secs))
+                .every(Duration::from_millis(200))
+        };
+        browser.goto(&server.base).await.unwrap();
+        browser
+            .find(Locator::Id("token"))
+            .await
+            .unwrap()
+            .send_keys(&alice)
+            .await
+            .unwrap();
+        browser
+            .find(Locator::Id("login"))
+            .await
+            .unwrap()
+            .click()
+            .await
+            .unwrap();
+        wait(30).for_element(Locator::Id("upload")).await.unwrap();
+
+        for (name, _) in &files {
+            let path = t.join(name);
+            browser
+                .find(Locator::Id("file"))
+                .await
+                .unwrap()
+                .send_keys(s(&path))
+                .await
+                .unwrap();
+            browser
+                .find(Locator::Id("upload"))
+                .await
+                .unwrap()
+                .click()
+                .await
+                .unwrap();
+            let deadline = Instant::now() + Duration::from_secs(120);
+            loop {
+                let status = browser
+                    .find(Locator::Id("upload-status"))
+                    .await
+                    .unwrap()
+                    .text()
+                    .await
+                    .unwrap();
+                if status.starts_with("uploaded rec-") {
+                    break;
+                }
+                assert!(
+                    Instant::now() < deadline && !status.contains("error"),
+                    "{name}: upload status {status:?}"
+                );
+                tokio::time::sleep(Duration::from_millis(200)).await;
+            }
+        }
+        let picks = browser
+            .find_all(Locator::Css("#recordings .pick"))
+            .await
+            .unwrap();
+        assert_eq!(picks.len(), 3);
+
+        let camera = browser.find(Locator::Id("camera")).await.unwrap();
+        camera.clear().await.unwrap();
+        camera.send_keys("side").await.unwrap();
+        browser
+            .find(Locator::Id("camera-pose"))
+            .await
+            .unwrap()
+            .send_keys(&pose.to_string())
+            .await
+            .unwrap();
+        browser
+            .find(Locator::Css("details summary"))
+            .await
+            .unwrap()
+            .click()
+            .await
+            .unwrap();
+        browser
+            .find(Locator::Id("config"))
+            .await
+            .unwrap()
+            .send_keys(JOB_CONFIG)
+            .await
+            .unwrap();
+        browser
+            .find(Locator::Id("create-job"))
+            .await
+            .unwrap()
+            .click()
+            .await
+            .unwrap();
+        let deadline = Instant::now() + Duration::from_secs(600);
+        loop {
+            let state = match browser.find(Locator::Css("#jobs tbody .state")).await {
+                Ok(e) => e.text().await.unwrap(),
+                Err(_) => String::new(),
+            };
+            if state == "succeeded" {
+                break;
+            }
+            let status = browser
+                .find(Locator::Id("job-status"))
+                .await
+                .unwrap()
+                .text()
+                .await
+                .unwrap();
+            assert!(
+                state != "failed" && Instant::now() < deadline,
+                "job {state:?} ({status})"
+            );
+            tokio::time::sleep(Duration::from_millis(500)).await;
+        }
+        let page = browser.screenshot().await.unwrap();
+        std::fs::write(shots.join("page.png"), &page).unwrap();
+
+        let report = wait(30)
+            .for_element(Locator::LinkText("report.html"))
+            .await
+            .unwrap();
+        report.click().await.unwrap();
+        wait(30)
+            .for_element(Locator::XPath("//h2[text()='Evaluation in the simulator']"))
+            .await
+            .unwrap();
+        let shot = browser.screenshot().await.unwrap();
+        std::fs::write(shots.join("report.png"), &shot).unwrap();
+        let colours = distinct_colours(&shot);
+        eprintln!(
+            "screenshots in {} ({} colours in the report's)",
+            shots.display(),
+            colours
+        );
+        assert!(
+            colours > 50,
+            "the report's screenshot looks blank: {colours} colours"
+        );
+        browser.close().await.unwrap();
+    });
+}
