@@ -245,10 +245,8 @@ pub async fn upload(
     let sha256 = format!("{:x}", hasher.finalize());
     if let Some(existing) = state
         .db
-        .recordings(Some(&principal.name))
+        .recording_by_sha256(&principal.name, &sha256)
         .await?
-        .into_iter()
-        .find(|r| r.sha256 == sha256)
     {
         return Ok((StatusCode::OK, Json(existing)).into_response());
     }

@@ -374,6 +374,20 @@ impl Db {
         rows.iter().map(recording_row).collect()
     }
 
+    /// The owner's recording with these bytes, if any (the upload's idempotence).
+    pub async fn recording_by_sha256(
+        &self,
+        owner: &str,
+        sha256: &str,
+    ) -> anyhow::Result<Option<RecordingRow>> {
+        let row = sqlx::query("SELECT * FROM recordings WHERE owner = $1 AND sha256 = $2")
+            .bind(owner)
+            .bind(sha256)
+            .fetch_optional(&self.pool)
+            .await?;
+        row.as_ref().map(recording_row).transpose()
+    }
+
     pub async fn recording(&self, id: &str) -> anyhow::Result<Option<RecordingRow>> {
         let row = sqlx::query("SELECT * FROM recordings WHERE id = $1")
             .bind(id)

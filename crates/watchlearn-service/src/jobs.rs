@@ -565,7 +565,8 @@ fn convert(s: &StageInputs) -> anyhow::Result<String> {
         }
         .with_context(|| format!("recording {}", recording.id))?;
         s.ctx.log(s.lease, &relative(&imported, s.work))?;
-        check_recording(&out, &recording.id)?;
+        check_recording(&out, &recording.id)
+            .map_err(|e| anyhow::anyhow!(relative(&format!("{e:#}"), s.work)))?;
         let track = watchlearn_pipeline::keypoints::track_command(
             &out,
             &s.component(ComponentKind::Keypoints)?

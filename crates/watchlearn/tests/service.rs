@@ -205,6 +205,12 @@ impl Client {
 /// The episode's `camera` stream as a RealSense v1 bag (colour rgb8, depth z16 in mm,
 /// OpenCV-convention intrinsics), at the episode's frame times.
 fn write_bag(episode: &Episode, camera: &str, path: &Path) {
+    write_bag_with(episode, camera, path, None)
+}
+
+/// [`write_bag`], with frame `repeat` (if any) stamped as the frame before it: the bag still
+/// imports, but its colour stamps no longer increase, which `data check` reports as an error.
+fn write_bag_with(episode: &Episode, camera: &str, path: &Path, repeat: Option<usize>) {
     use bag_writer::{Message, camera_info, float32, image, transform};
     let meta = episode
         .meta
@@ -249,7 +255,8 @@ fn write_bag(episode: &Episode, camera: &str, path: &Path) {
     ];
     let period_ns = (1e9 / episode.meta.fps) as u64;
     for t in 0..episode.len() {
-        let stamp = 1_000_000_000 + t as u64 * period_ns;
+        let frame = if repeat == Some(t) { t - 1 } else { t };
+        let stamp = 1_000_000_000 + frame as u64 * period_ns;
         let rgb = episode.rgb(camera, t).unwrap().into_raw();
         let depth: Vec<u8> = episode
             .depth_mm(camera, t)
@@ -556,7 +563,7 @@ fn bad_input_gets_its_status_and_one_line_and_the_server_keeps_serving() {
     let data = t.join("service");
     let alice = token(&data, "uploader", "alice");
     let admin = token(&data, "admin", "root");
-    let mut server = Server::start(&data, &["--workers", "0", "--max-upload-mb", "1"]);
+    let mut server = Server::start(&data, &["--workers", "1", "--max-upload-mb", "1"]);
     let client = Client::new(&server.base, &alice);
     let spool = data.join("work/spool");
     let spool_is_empty = || std::fs::read_dir(&spool).unwrap().count() == 0;
@@ -654,6 +661,31 @@ fn bad_input_gets_its_status_and_one_line_and_the_server_keeps_serving() {
         assert_eq!(bob.get(path).status, 404, "{path}");
     }
 
+    // A recording that imports but fails data check fails its job with the check's message.
+    let stuttering = t.join("stutter.bag");
+    write_bag_with(&episode, "front", &stuttering, Some(3));
+    let r = client.upload("stutter.bag", &std::fs::read(&stuttering).unwrap());
+    assert_eq!(r.status, 201, "{}", r.text());
+    let stutter = r.json()["id"].as_str().unwrap().to_string();
+    let job = serde_json::json!({
+        "recordings": [stutter], "task": "place",
+        "modules": ["keypoints-small-64", "translate-place-64"], "steps": ["convert"],
+        "config": JOB_CONFIG,
+    });
+    let r = client.post_json("/api/jobs", &job);
+    assert_eq!(r.status, 201, "{}", r.text());
+    let failed = client.wait_job(r.json()["id"].as_str().unwrap(), Duration::from_secs(300));
+    assert_eq!(failed["state"], "failed", "{failed}");
+    let error = failed["error"].as_str().unwrap();
+    assert!(
+        error.starts_with(&format!("recording {stutter}: data check found"))
+            && error.contains("episode_0000/frames.jsonl: time_s does not increase at frame 3")
+            && !error.contains("/work/")
+            && !error.contains('\n'),
+        "{error}"
+    );
+    assert!(failed["artefacts"].as_array().unwrap().is_empty());
+
     // Only an admin makes tokens; the admin sees everyone's recordings.
     let r = client.post_json(
         "/api/tokens",
@@ -670,13 +702,13 @@ fn bad_input_gets_its_status_and_one_line_and_the_server_keeps_serving() {
     assert_eq!(carol.get("/api/recordings").status, 200);
     assert_eq!(
         root.get("/api/recordings").json().as_array().unwrap().len(),
-        1
+        2
     );
 
     assert!(server.alive());
     let health = client.get("/api/health");
     assert_eq!(health.status, 200);
-    assert_eq!(health.json()["recordings"], 1);
+    assert_eq!(health.json()["recordings"], 2);
 }
 
 /// A policy archive's files by name: bytes, but for `policy.json` whose provenance paths
