@@ -94,8 +94,12 @@ fn token_of(parts: &Parts) -> Option<String> {
     {
         return Some(token.trim().to_string());
     }
-    parts
-        .headers
+    cookie_token(&parts.headers)
+}
+
+/// The page's token from the request's cookies.
+pub(crate) fn cookie_token(headers: &HeaderMap) -> Option<String> {
+    headers
         .get_all(header::COOKIE)
         .iter()
         .filter_map(|v| v.to_str().ok())

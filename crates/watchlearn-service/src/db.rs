@@ -542,21 +542,6 @@ impl Db {
         Ok(())
     }
 
-    /// Fails a queued job before any worker ran it (e.g. its spec no longer validates).
-    pub async fn fail_unleased(&self, id: &str, error: &str) -> anyhow::Result<()> {
-        let now = now_ms();
-        sqlx::query(
-            "UPDATE jobs SET state = 'failed', error = $1, updated_ms = $2, finished_ms = $2
-             WHERE id = $3 AND state = 'queued'",
-        )
-        .bind(error)
-        .bind(now)
-        .bind(id)
-        .execute(&self.pool)
-        .await?;
-        Ok(())
-    }
-
     // ---- stages, artefacts, log (fenced by the lease) ----
 
     async fn holds(&self, lease: &Lease) -> anyhow::Result<()> {

@@ -399,7 +399,7 @@ impl JobContext {
 }
 
 /// Runs every step of the leased job not yet finished, after restoring the finished ones from
-/// the store. Returns the summary lines of the stages it ran.
+/// the store; each stage's summary goes to the job's log.
 pub fn run_job(ctx: &JobContext, lease: &Lease, progress: &Arc<JobProgress>) -> anyhow::Result<()> {
     let spec: JobSpec =
         serde_json::from_value(lease.job.spec.clone()).context("the job's spec does not parse")?;
@@ -851,18 +851,12 @@ fn save_stage(
             let mut out = Vec::new();
             for name in ["report.html", "evaluation.md"] {
                 let file = dir.join(name);
-                let bytes = std::fs::read(&file)?;
                 let key = format!(
                     "jobs/{}/artefacts/attempt{}/{name}",
                     lease.job.id, lease.job.attempts
                 );
                 let size = ctx.block(ctx.store.put_file(&key, &file))?;
-                out.push((
-                    name.to_string(),
-                    key,
-                    size,
-                    watchlearn_pipeline::stages::sha256_hex(&bytes),
-                ));
+                out.push((name.to_string(), key, size, sha256_file(&file)?));
             }
             out
         }

@@ -9,7 +9,7 @@ use axum::http::{HeaderMap, StatusCode, header};
 use axum::response::{Html, IntoResponse, Redirect, Response};
 use serde::Deserialize;
 
-use crate::api::{COOKIE, Shared};
+use crate::api::{COOKIE, Shared, cookie_token};
 use crate::auth::Principal;
 
 fn escape(text: &str) -> String {
@@ -37,18 +37,6 @@ fn page(title: &str, body: &str) -> Html<String> {
          <body>{body}</body></html>\n",
         escape(title)
     ))
-}
-
-fn cookie_token(headers: &HeaderMap) -> Option<String> {
-    headers
-        .get_all(header::COOKIE)
-        .iter()
-        .filter_map(|v| v.to_str().ok())
-        .flat_map(|v| v.split(';'))
-        .find_map(|kv| {
-            let (k, v) = kv.trim().split_once('=')?;
-            (k == COOKIE).then(|| v.to_string())
-        })
 }
 
 async fn principal(state: &Shared, headers: &HeaderMap) -> Option<Principal> {
