@@ -34,7 +34,9 @@ use super::policy::{ActionStream, ImageStream, episode_actions, episode_dirs, fr
 use crate::images::load_image_rgb;
 use crate::io::write_atomically;
 use crate::progress::Progress;
-use crate::run_folder::{KeepRow, ONLINE_RUN, RunFolder, first_rows};
+use crate::run_folder::{
+    KeepRow, ONLINE_RUN, RecordPaths, RunFolder, first_rows, path_for_record, path_from_record,
+};
 
 const EPISODES_CSV: &str = "episodes.csv";
 const QUERIES_CSV: &str = "queries.csv";
@@ -84,6 +86,9 @@ pub(crate) struct OnlineRun {
     cameras: Vec<String>,
     image_size: u32,
     seed: u64,
+    /// How `demos` read (older records: as given).
+    #[serde(default)]
+    paths: RecordPaths,
     /// SQIL: the demonstrations and which frames and actions of them.
     demos: Vec<PathBuf>,
     images: ImageStream,
@@ -132,11 +137,12 @@ struct DemoSequence {
 /// (`translated+rgb`) every demonstration is one sequence per stream, with the same actions.
 fn load_demo_sequences(
     run: &OnlineRun,
+    demos: &[PathBuf],
     bounds: &[f64],
 ) -> anyhow::Result<(Vec<DemoSequence>, TaskKind, Vec<String>, u32)> {
     let mut out = Vec::new();
     let mut shape: Option<(TaskKind, Vec<String>, u32)> = None;
-    for path in episode_dirs(&run.demos)? {
+    for path in episode_dirs(demos)? {
         let episode = Episode::open(&path)?;
         let task: TaskKind = episode
             .meta
@@ -320,7 +326,12 @@ pub fn train_command(
                 .collect(),
             image_size: request.size.unwrap_or(base.cameras.size),
             seed: runtime.seed,
-            demos: request.demos.clone(),
+            paths: RecordPaths::RunFolder,
+            demos: request
+                .demos
+                .iter()
+                .map(|p| path_for_record(out, p))
+                .collect::<anyhow::Result<_>>()?,
             images: request.images,
             actions: request.actions,
             action_camera: request.action_camera.clone(),
@@ -341,7 +352,12 @@ pub fn train_command(
     };
     // SQIL learns at its demonstrations' task, cameras and size.
     let demos = if run.method == Method::Sqil {
-        let first = episode_dirs(&run.demos)?;
+        let demo_dirs: Vec<PathBuf> = run
+            .demos
+            .iter()
+            .map(|p| path_from_record(out, run.paths, p))
+            .collect();
+        let first = episode_dirs(&demo_dirs)?;
         let task: TaskKind = Episode::open(&first[0])?
             .meta
             .task
@@ -359,7 +375,7 @@ pub fn train_command(
         let bounds = Env::new(env_for(base, task, run.image_size))?
             .task()
             .action_bounds();
-        let (sequences, task, cameras, size) = load_demo_sequences(&run, &bounds)?;
+        let (sequences, task, cameras, size) = load_demo_sequences(&run, &demo_dirs, &bounds)?;
         run.task = task;
         run.cameras = cameras;
         run.image_size = size;

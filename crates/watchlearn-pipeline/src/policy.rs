@@ -20,7 +20,9 @@ use watchlearn_sim::task::TaskKind;
 use crate::images::{load_image_rgb, rgb_tensor};
 use crate::io::write_json;
 use crate::progress::Progress;
-use crate::run_folder::{BC_RUN, KeepRow, RunFolder, first_rows};
+use crate::run_folder::{
+    BC_RUN, KeepRow, RecordPaths, RunFolder, first_rows, path_for_record, path_from_record,
+};
 
 const WEIGHTS: &str = "policy.safetensors";
 const OPTIMIZER: &str = "optimizer.safetensors";
@@ -37,6 +39,9 @@ struct PolicyRun {
     images: ImageStream,
     actions: ActionStream,
     action_camera: String,
+    /// How `demos`, `adapted_to` and `encoder_init` read (older records: as given).
+    #[serde(default)]
+    paths: RecordPaths,
     demos: Vec<PathBuf>,
     normaliser: ActionNormaliser,
     config: BcConfig,
@@ -332,7 +337,10 @@ pub fn bc_train_command(
     let (folder, mut run) = RunFolder::open::<PolicyRun>(out, &BC_RUN, request.resume)?;
     let (demos, images, actions, action_camera) = match &run {
         Some(r) => (
-            r.demos.clone(),
+            r.demos
+                .iter()
+                .map(|p| path_from_record(out, r.paths, p))
+                .collect(),
             r.images,
             r.actions,
             r.action_camera.clone(),
@@ -385,12 +393,19 @@ pub fn bc_train_command(
             images,
             actions,
             action_camera,
-            demos,
+            paths: RecordPaths::RunFolder,
+            demos: demos
+                .iter()
+                .map(|p| path_for_record(out, p))
+                .collect::<anyhow::Result<_>>()?,
             normaliser: ActionNormaliser::fit_within(&rows, config.action_range_fraction),
             config: config.clone(),
             epochs_done: 0,
             adapted_to: None,
-            encoder_init: request.encoder_init.clone(),
+            encoder_init: match &request.encoder_init {
+                Some(p) => Some(path_for_record(out, p)?),
+                None => None,
+            },
         },
     };
     let flat: Vec<f64> = rows.iter().flatten().copied().collect();
@@ -438,7 +453,8 @@ pub fn bc_train_command(
     if state.epochs_done == 0
         && let Some(run) = &state.encoder_init
     {
-        init_encoders_from_keypoints(&vs, run, &state.config)?;
+        let run = path_from_record(out, state.paths, run);
+        init_encoders_from_keypoints(&vs, &run, &state.config)?;
     }
     let mut adam = Adam::new(&vs, state.config.learning_rate);
     if request.resume && state.epochs_done > 0 {
@@ -586,7 +602,10 @@ pub fn adapt_command(dir: &Path, images: &Path, runtime: &Runtime) -> anyhow::Re
         watchlearn_policy::bc::recalibration_passes(n, run.config.batch_size),
     );
     folder.save_files(&[(WEIGHTS, &|p: &Path| Ok(vs.save(p)?))])?;
-    run.adapted_to = Some(images.to_path_buf());
+    run.adapted_to = Some(match run.paths {
+        RecordPaths::RunFolder => path_for_record(dir, images)?,
+        RecordPaths::WorkingDirectory => images.to_path_buf(),
+    });
     folder.save_record(&run)?;
     Ok(format!(
         "re-estimated batch-norm statistics of {} on {n} images per camera from {}",
@@ -756,7 +775,12 @@ fn bc_controller(
     let run: PolicyRun = RunFolder::read(dir, &BC_RUN)?;
     let shape = Some((run.task, run.image_size));
     if blind {
-        let loaded_actions: Vec<Vec<Vec<f64>>> = episode_dirs(&run.demos)?
+        let demos: Vec<PathBuf> = run
+            .demos
+            .iter()
+            .map(|p| path_from_record(dir, run.paths, p))
+            .collect();
+        let loaded_actions: Vec<Vec<Vec<f64>>> = episode_dirs(&demos)?
             .iter()
             .map(|p| episode_actions(&Episode::open(p)?, run.actions, &run.action_camera))
             .collect::<anyhow::Result<_>>()?;

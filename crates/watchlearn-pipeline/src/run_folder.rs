@@ -18,8 +18,8 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use serde::Serialize;
 use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
 
 use crate::io::OccupiedRunFolder;
 
@@ -28,6 +28,56 @@ pub type KeepRow<'a> = &'a dyn Fn(usize, &str) -> bool;
 
 /// Writes one file at the path given (a temporary one, renamed into place after).
 pub type WriteFile<'a> = &'a dyn Fn(&Path) -> anyhow::Result<()>;
+
+/// How a record's paths read. Records written before this field named the paths they were given
+/// (relative to the working directory of the command that made them); newer ones name them
+/// relative to the run folder, so that a run folder read on another machine, or made by a
+/// service worker in its own work directory, says the same bytes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RecordPaths {
+    #[default]
+    WorkingDirectory,
+    RunFolder,
+}
+
+/// `path` as a record of the run in `run` names it (`RecordPaths::RunFolder`).
+pub fn path_for_record(run: &Path, path: &Path) -> anyhow::Result<PathBuf> {
+    let absolute = |p: &Path| {
+        std::path::absolute(p).with_context(|| format!("{}: no absolute form", p.display()))
+    };
+    let (run, path) = (absolute(run)?, absolute(path)?);
+    // Both absolute, so a relative path always exists; the fallback only keeps this total.
+    Ok(pathdiff::diff_paths(&path, &run).unwrap_or(path))
+}
+
+/// A path a record of the run in `run` names, as a path to open now.
+pub fn path_from_record(run: &Path, paths: RecordPaths, recorded: &Path) -> PathBuf {
+    match paths {
+        RecordPaths::WorkingDirectory => recorded.to_path_buf(),
+        RecordPaths::RunFolder => lexically_joined(run, recorded),
+    }
+}
+
+/// `base` joined with `rest`, each `..` taking back a name before it. Lexical on purpose
+/// (`std` has no such function, and `canonicalize` would resolve links and need the path to
+/// exist): it undoes `path_for_record`, which is lexical too.
+fn lexically_joined(base: &Path, rest: &Path) -> PathBuf {
+    use std::path::Component;
+    let mut out = PathBuf::new();
+    for part in base.join(rest).components() {
+        match part {
+            Component::ParentDir
+                if matches!(out.components().next_back(), Some(Component::Normal(_))) =>
+            {
+                out.pop();
+            }
+            Component::CurDir => {}
+            other => out.push(other),
+        }
+    }
+    out
+}
 
 /// One kind of run folder: its record file and how errors name it.
 #[derive(Debug)]
@@ -407,5 +457,42 @@ mod tests {
             folder.saved_dir("state", "progress.json"),
             Some(folder.file("state.old"))
         );
+    }
+
+    #[test]
+    fn recorded_paths_read_back_from_anywhere_the_run_folder_goes() {
+        let run = Path::new("/work/jobs/7/policy");
+        let demos = Path::new("/work/jobs/7/demos");
+        let recorded = path_for_record(run, demos).unwrap();
+        assert_eq!(recorded, Path::new("../demos"));
+        assert_eq!(
+            path_from_record(run, RecordPaths::RunFolder, &recorded),
+            demos
+        );
+        // The same run folder elsewhere names its neighbour there.
+        assert_eq!(
+            path_from_record(
+                Path::new("/other/policy"),
+                RecordPaths::RunFolder,
+                &recorded
+            ),
+            Path::new("/other/demos")
+        );
+        // A relative run folder: relative to where the command runs, both ways.
+        let recorded = path_for_record(Path::new("runs/a/bc"), Path::new("runs/a/demos")).unwrap();
+        assert_eq!(recorded, Path::new("../demos"));
+        assert_eq!(
+            path_from_record(Path::new("runs/a/bc"), RecordPaths::RunFolder, &recorded),
+            Path::new("runs/a/demos")
+        );
+        // Records from before keep their paths as they were given.
+        assert_eq!(
+            path_from_record(run, RecordPaths::WorkingDirectory, Path::new("runs/demos")),
+            Path::new("runs/demos")
+        );
+        let old: RecordPaths = serde_json::from_str::<Option<RecordPaths>>("null")
+            .unwrap()
+            .unwrap_or_default();
+        assert_eq!(old, RecordPaths::WorkingDirectory);
     }
 }

@@ -68,12 +68,26 @@ impl IntoResponse for ApiError {
     }
 }
 
+impl ApiError {
+    /// 507: nothing was kept of what the request would have written.
+    fn storage_full(what: &str) -> Self {
+        Self::new(
+            StatusCode::INSUFFICIENT_STORAGE,
+            format!("{what}: the server's storage is full (nothing was kept)"),
+        )
+    }
+}
+
 impl From<anyhow::Error> for ApiError {
     fn from(e: anyhow::Error) -> Self {
         if let Some(bad) = e.downcast_ref::<BadRequest>() {
             return Self::new(StatusCode::UNPROCESSABLE_ENTITY, bad.0.clone());
         }
         tracing::error!("request failed: {e:#}");
+        if crate::store::is_storage_full(&e) {
+            // The message would name the server's own paths; the log has it.
+            return Self::storage_full("request not completed");
+        }
         Self::new(StatusCode::INTERNAL_SERVER_ERROR, format!("{e:#}"))
     }
 }
@@ -180,6 +194,17 @@ async fn drain(stream: &mut axum::body::BodyDataStream) {
     }
 }
 
+/// An upload that could not be kept (the spooled file goes with its guard): 507 where the disk
+/// is full, else a server error naming the file.
+fn not_stored(file_name: &str, spooled: &std::path::Path, e: anyhow::Error) -> ApiError {
+    let e = e.context(format!("upload {file_name} ({})", spooled.display()));
+    if crate::store::is_storage_full(&e) {
+        tracing::error!("{e:#}");
+        return ApiError::storage_full(&format!("{file_name}: not stored"));
+    }
+    e.into()
+}
+
 /// `POST /api/recordings?name=FILE`: the body is the file, streamed to disk while hashed.
 pub async fn upload(
     State(state): State<Shared>,
@@ -231,11 +256,15 @@ pub async fn upload(
             head.extend_from_slice(&chunk[..take]);
         }
         hasher.update(&chunk);
-        out.write_all(&chunk).await.map_err(|e| {
-            anyhow::anyhow!("cannot write the upload to {}: {e}", spooled.0.display())
-        })?;
+        if let Err(e) = out.write_all(&chunk).await {
+            drop(out);
+            drain(&mut stream).await;
+            return Err(not_stored(&file_name, &spooled.0, e.into()));
+        }
     }
-    out.flush().await.map_err(anyhow::Error::from)?;
+    if let Err(e) = out.flush().await {
+        return Err(not_stored(&file_name, &spooled.0, e.into()));
+    }
     drop(out);
     let Some(kind) = RecordingKind::sniff(&head) else {
         return Err(ApiError::new(
@@ -247,19 +276,26 @@ pub async fn upload(
         ));
     };
     let sha256 = format!("{:x}", hasher.finalize());
-    if let Some(existing) = state
+    let existing = state
         .db
         .recording_by_sha256(&principal.name, &sha256)
-        .await?
+        .await?;
+    if let Some(existing) = &existing
+        && state.store.exists(&existing.store_key).await?
     {
-        return Ok((StatusCode::OK, Json(existing)).into_response());
+        return Ok((StatusCode::OK, Json(existing.clone())).into_response());
     }
+    // (A recording whose object the store lost is stored again below, under its old key.)
     // Whether it imports: a truncated bag or a zip-slip archive is refused here, whole.
     let probe_file = spooled.0.clone();
     let probed = tokio::task::spawn_blocking(move || crate::probe::probe(&probe_file, kind))
         .await
         .map_err(|e| anyhow::anyhow!("the probe panicked: {e}"))?;
     if let Err(e) = probed {
+        // Importing it needs room too: a full disk is the server's failure, not the file's.
+        if crate::store::is_storage_full(&e) {
+            return Err(not_stored(&file_name, &spooled.0, e));
+        }
         let message = format!("{e:#}").replace(&spooled.0.display().to_string(), &file_name);
         let message = if message.starts_with(&file_name) {
             message
@@ -269,8 +305,10 @@ pub async fn upload(
         return Err(ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, message));
     }
     let store_key = format!("recordings/{sha256}.{}", kind.name());
-    if !state.store.exists(&store_key).await? {
-        state.store.put_file(&store_key, &spooled.0).await?;
+    if !state.store.exists(&store_key).await?
+        && let Err(e) = state.store.put_file(&store_key, &spooled.0).await
+    {
+        return Err(not_stored(&file_name, &spooled.0, e));
     }
     let row = RecordingRow {
         id: new_id("rec"),
@@ -542,12 +580,7 @@ pub async fn create_token(
     Auth(p): Auth,
     body: Result<Json<TokenRequest>, axum::extract::rejection::JsonRejection>,
 ) -> ApiResult<Response> {
-    if p.role != Role::Admin {
-        return Err(ApiError::new(
-            StatusCode::FORBIDDEN,
-            "creating tokens needs an admin token",
-        ));
-    }
+    admin_only(&p, "creating tokens")?;
     let Json(request) =
         body.map_err(|e| ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, e.body_text()))?;
     let token = crate::auth::create_token(&state.db, request.role, &request.name)
@@ -558,6 +591,39 @@ pub async fn create_token(
         Json(serde_json::json!({ "token": token, "role": request.role, "name": request.name })),
     )
         .into_response())
+}
+
+fn admin_only(p: &Principal, what: &str) -> ApiResult<()> {
+    if p.role != Role::Admin {
+        return Err(ApiError::new(
+            StatusCode::FORBIDDEN,
+            format!("{what} needs an admin token"),
+        ));
+    }
+    Ok(())
+}
+
+/// `GET /api/tokens` (admin): every token's id, role, name and creation time.
+pub async fn list_tokens(
+    State(state): State<Shared>,
+    Auth(p): Auth,
+) -> ApiResult<Json<Vec<crate::db::TokenInfo>>> {
+    admin_only(&p, "listing tokens")?;
+    Ok(Json(state.db.tokens().await?))
+}
+
+/// `DELETE /api/tokens/{id}` (admin): the token stops working on its next request.
+pub async fn revoke_token(
+    State(state): State<Shared>,
+    Auth(p): Auth,
+    UrlPath(id): UrlPath<String>,
+) -> ApiResult<StatusCode> {
+    admin_only(&p, "revoking tokens")?;
+    let well_formed = id.len() == 12 && id.bytes().all(|b| b.is_ascii_hexdigit());
+    if !well_formed || !state.db.delete_token(&id).await? {
+        return Err(ApiError::not_found("token", &id));
+    }
+    Ok(StatusCode::NO_CONTENT)
 }
 
 pub async fn health(State(state): State<Shared>) -> ApiResult<Json<serde_json::Value>> {

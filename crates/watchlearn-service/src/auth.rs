@@ -3,7 +3,9 @@
 //! uploader sees and acts on its own recordings and jobs only; an admin on everything.
 //!
 //! Argon2 is slow on purpose (tens of milliseconds), so a process keeps the SHA-256 of each
-//! token it has verified: a client polling a job's status pays for argon2 once.
+//! token it has verified with the hash it matched: a client polling a job's status pays for
+//! argon2 once. The token's row is still read on every request, so a token revoked (its row
+//! deleted, by any process) fails at once.
 
 use std::collections::HashMap;
 use std::sync::Mutex;
@@ -99,16 +101,13 @@ pub async fn create_token(db: &Db, role: Role, name: &str) -> anyhow::Result<Str
 /// Verifies tokens against the database, remembering the ones it has checked.
 #[derive(Debug, Default)]
 pub struct Verifier {
-    known: Mutex<HashMap<String, Principal>>,
+    /// SHA-256 of a verified token → the stored hash it matched.
+    known: Mutex<HashMap<String, String>>,
 }
 
 impl Verifier {
     /// The principal of `token`, or `None` for anything that is not a valid token.
     pub async fn verify(&self, db: &Db, token: &str) -> anyhow::Result<Option<Principal>> {
-        let fingerprint = watchlearn_pipeline::stages::sha256_hex(token.as_bytes());
-        if let Some(p) = self.known.lock().expect("not poisoned").get(&fingerprint) {
-            return Ok(Some(p.clone()));
-        }
         let Some((id, secret)) = token
             .strip_prefix("wl_")
             .and_then(|rest| rest.split_once('_'))
@@ -121,34 +120,37 @@ impl Verifier {
         let Some(row) = db.token(id).await? else {
             return Ok(None);
         };
-        let secret = secret.to_string();
-        let hash = row.hash.clone();
-        let valid = tokio::task::spawn_blocking(move || {
-            PasswordHash::new(&hash)
-                .map(|parsed| {
-                    Argon2::default()
-                        .verify_password(secret.as_bytes(), &parsed)
-                        .is_ok()
-                })
-                .unwrap_or(false)
-        })
-        .await?;
-        if !valid {
-            return Ok(None);
+        let fingerprint = watchlearn_pipeline::stages::sha256_hex(token.as_bytes());
+        let known = self.known.lock().expect("not poisoned").get(&fingerprint) == Some(&row.hash);
+        if !known {
+            let secret = secret.to_string();
+            let hash = row.hash.clone();
+            let valid = tokio::task::spawn_blocking(move || {
+                PasswordHash::new(&hash)
+                    .map(|parsed| {
+                        Argon2::default()
+                            .verify_password(secret.as_bytes(), &parsed)
+                            .is_ok()
+                    })
+                    .unwrap_or(false)
+            })
+            .await?;
+            if !valid {
+                return Ok(None);
+            }
+            self.known
+                .lock()
+                .expect("not poisoned")
+                .insert(fingerprint, row.hash.clone());
         }
         let role = row
             .role
             .parse::<Role>()
             .map_err(|e| anyhow::anyhow!("tokens table: {e}"))?;
-        let principal = Principal {
+        Ok(Some(Principal {
             name: row.name,
             role,
-        };
-        self.known
-            .lock()
-            .expect("not poisoned")
-            .insert(fingerprint, principal.clone());
-        Ok(Some(principal))
+        }))
     }
 }
 
@@ -172,10 +174,7 @@ mod tests {
         let mut changed = token.clone();
         let last = changed.pop().unwrap();
         changed.push(if last == '0' { '1' } else { '0' });
-        assert_eq!(
-            Verifier::default().verify(&db, &changed).await.unwrap(),
-            None
-        );
+        assert_eq!(verifier.verify(&db, &changed).await.unwrap(), None);
         for bad in ["", "wl_", "wl_zz_zz", "Bearer x", "wl_000000000000_abc"] {
             assert_eq!(verifier.verify(&db, bad).await.unwrap(), None, "{bad}");
         }
@@ -184,5 +183,15 @@ mod tests {
         assert!(row.hash.starts_with("$argon2id$"));
         assert!(!row.hash.contains(&token[16..]));
         assert!(create_token(&db, Role::Admin, "../x").await.is_err());
+        // Revoked: refused at once, though this verifier had it cached.
+        let listed = db.tokens().await.unwrap();
+        assert_eq!(listed.len(), 1);
+        assert_eq!(
+            (listed[0].name.as_str(), listed[0].role.as_str()),
+            ("alice", "uploader")
+        );
+        assert!(db.delete_token(&listed[0].id).await.unwrap());
+        assert!(!db.delete_token(&listed[0].id).await.unwrap());
+        assert_eq!(verifier.verify(&db, &token).await.unwrap(), None);
     }
 }

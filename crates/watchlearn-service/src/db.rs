@@ -79,6 +79,16 @@ pub struct TokenRow {
     pub name: String,
 }
 
+/// A token as listings show it: who and what, not its hash.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct TokenInfo {
+    /// The 12 hex digits after `wl_`.
+    pub id: String,
+    pub role: String,
+    pub name: String,
+    pub created_ms: i64,
+}
+
 /// An uploaded recording.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct RecordingRow {
@@ -322,6 +332,33 @@ impl Db {
             })
         })
         .transpose()
+    }
+
+    /// Every token, oldest first (never their hashes).
+    pub async fn tokens(&self) -> anyhow::Result<Vec<TokenInfo>> {
+        let rows =
+            sqlx::query("SELECT id, role, name, created_ms FROM tokens ORDER BY created_ms, id")
+                .fetch_all(&self.pool)
+                .await?;
+        rows.iter()
+            .map(|r| {
+                Ok(TokenInfo {
+                    id: r.try_get("id")?,
+                    role: r.try_get("role")?,
+                    name: r.try_get("name")?,
+                    created_ms: r.try_get("created_ms")?,
+                })
+            })
+            .collect()
+    }
+
+    /// Revokes a token (its row goes); whether there was one.
+    pub async fn delete_token(&self, id: &str) -> anyhow::Result<bool> {
+        let done = sqlx::query("DELETE FROM tokens WHERE id = $1")
+            .bind(id)
+            .execute(&self.pool)
+            .await?;
+        Ok(done.rows_affected() > 0)
     }
 
     // ---- recordings ----

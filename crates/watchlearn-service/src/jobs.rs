@@ -93,6 +93,9 @@ pub struct JobRequest {
     /// The clean plate from each recording's first N frames (the robot overlay needs one).
     #[serde(default)]
     pub clean_plate_frames: Option<usize>,
+    /// Train SQIL after BC (`[run] sqil_steps` of the config: the quick profile's 3,000).
+    #[serde(default)]
+    pub sqil: bool,
     /// TOML laid over the quick profile (`[bc] epochs = 5`, `[run] trials = 20`, …).
     #[serde(default)]
     pub config: String,
@@ -201,6 +204,12 @@ impl JobRequest {
         let config = self
             .config()
             .map_err(|e| BadRequest(format!("config: {e:#}")))?;
+        if self.sqil && !self.steps.contains(&Step::Train) {
+            return bad("sqil: needs the train step".into());
+        }
+        if self.sqil && config.run.sqil_steps == 0 {
+            return bad("sqil: the config's [run] sqil_steps is 0".into());
+        }
         let mut pinned = Vec::new();
         let mut kinds = Vec::new();
         for name in &self.modules {
@@ -614,6 +623,19 @@ fn convert(s: &StageInputs) -> anyhow::Result<String> {
 
 /// Paths inside the work directory as relative ones, so that logs do not depend on where
 /// a worker keeps its jobs.
+/// A failed job's one-line error for its owner: paths inside the work directory named from
+/// there, the store not named by where it is, a full disk said first (the stage that hit it
+/// wrote nothing the job lists).
+pub fn failure_message(e: &anyhow::Error, work: &Path, store: &Store) -> String {
+    let text = relative(&crate::error_line(e), work)
+        .replace(&format!("store {}: ", store.url()), "the store: ");
+    if crate::store::is_storage_full(e) {
+        format!("out of disk space: {text}")
+    } else {
+        text
+    }
+}
+
 fn relative(text: &str, work: &Path) -> String {
     text.replace(&format!("{}/", work.display()), "")
         .replace(&work.display().to_string(), ".")
@@ -652,29 +674,84 @@ fn dataset(s: &StageInputs) -> anyhow::Result<String> {
     Ok(relative(&exported.to_string(), s.work))
 }
 
+/// The train stage's folders for BC, and for SQIL where the job asks for it.
+const BC_DIR: &str = "bc";
+const SQIL_DIR: &str = "sqil";
+
+/// BC on the converted demonstrations, then, where the job asks for it, SQIL on them for
+/// `[run] sqil_steps` (the settings `watchlearn run` takes: `[bc]`, `[sac]`, `[online]`,
+/// `[run] sqil_images`, `online_image_size`).
 fn train(s: &StageInputs) -> anyhow::Result<String> {
-    let encoder_init = match s.config.run.bc_encoder_init {
+    let run = &s.config.run;
+    let encoder_init = match run.bc_encoder_init {
         watchlearn_pipeline::pipeline::BcEncoderInit::Keypoints => {
             s.component(ComponentKind::Keypoints)?
         }
         watchlearn_pipeline::pipeline::BcEncoderInit::Random => None,
     };
+    let out = s.work.join(Step::Train.dir());
     let request = watchlearn_pipeline::policy::BcRequest {
         demos: vec![s.demos()],
-        out: s.work.join(Step::Train.dir()),
-        images: s.config.run.bc_images,
+        out: out.join(BC_DIR),
+        images: run.bc_images,
         actions: watchlearn_data::ActionStream::Keypoints,
         action_camera: s.spec.request.camera.clone(),
         encoder_init,
         resume: false,
     };
-    let said = watchlearn_pipeline::policy::bc_train_command(
-        &s.config.bc,
-        &request,
-        s.runtime,
-        s.progress,
-    )?;
-    Ok(relative(&said, s.work))
+    let mut said = vec![format!(
+        "BC: {}",
+        watchlearn_pipeline::policy::bc_train_command(
+            &s.config.bc,
+            &request,
+            s.runtime,
+            s.progress,
+        )?
+    )];
+    if s.spec.request.sqil {
+        let task = s.spec.request.task();
+        let mut online = s.config.online.clone();
+        online.steps = run.sqil_steps;
+        let request = watchlearn_pipeline::online::OnlineRequest {
+            method: watchlearn_pipeline::online::Method::Sqil,
+            task: Some(task),
+            demos: vec![s.demos()],
+            images: run.sqil_images,
+            actions: watchlearn_data::ActionStream::Keypoints,
+            action_camera: s.spec.request.camera.clone(),
+            size: Some(run.online_image_size.unwrap_or(run.image_size)),
+            positives: None,
+            out: out.join(SQIL_DIR),
+            resume: false,
+            checkpoint_every: 1000,
+            threads: s.config.threads(),
+        };
+        // It says "SQIL: …" itself.
+        said.push(watchlearn_pipeline::online::train_command(
+            &s.config.env(task, Embodiment::Robot),
+            &s.config.sac,
+            &online,
+            &s.config.raq,
+            &request,
+            s.runtime,
+            s.progress,
+        )?);
+    }
+    Ok(relative(&said.join("; "), s.work))
+}
+
+/// The policies the train stage left: BC, and SQIL where it ran.
+fn trained_policies(work: &Path) -> Vec<watchlearn_pipeline::policy::PolicySpec> {
+    let out = work.join(Step::Train.dir());
+    let mut policies = vec![watchlearn_pipeline::policy::PolicySpec::Bc(
+        out.join(BC_DIR),
+    )];
+    if out.join(SQIL_DIR).is_dir() {
+        policies.push(watchlearn_pipeline::policy::PolicySpec::Online(
+            out.join(SQIL_DIR),
+        ));
+    }
+    policies
 }
 
 fn evaluate(s: &StageInputs) -> anyhow::Result<String> {
@@ -684,9 +761,7 @@ fn evaluate(s: &StageInputs) -> anyhow::Result<String> {
     let env = s.config.env(task, Embodiment::Robot);
     let trials = s.config.run.trials;
     let request = watchlearn_pipeline::policy::EvalRequest {
-        policies: vec![watchlearn_pipeline::policy::PolicySpec::trained(
-            &s.work.join(Step::Train.dir()),
-        )],
+        policies: trained_policies(s.work),
         task: Some(task),
         offsets_cm: s.config.run.offsets_cm.clone(),
         trials,
@@ -993,6 +1068,7 @@ mod tests {
             fps: 20.0,
             camera_pose: None,
             clean_plate_frames: None,
+            sqil: false,
             config: String::new(),
         };
         let e = request.check(&[]).unwrap_err().to_string();
@@ -1009,5 +1085,23 @@ mod tests {
         };
         let e = request.check(&[]).unwrap_err().to_string();
         assert!(e.starts_with("config: ") && e.contains("epochz"), "{e}");
+        let request = JobRequest {
+            config: String::new(),
+            sqil: true,
+            ..request
+        };
+        assert_eq!(
+            request.check(&[]).unwrap_err().to_string(),
+            "sqil: needs the train step"
+        );
+        let request = JobRequest {
+            steps: vec![Step::Convert, Step::Train],
+            config: "[run]\nsqil_steps = 0\n".into(),
+            ..request
+        };
+        assert_eq!(
+            request.check(&[]).unwrap_err().to_string(),
+            "sqil: the config's [run] sqil_steps is 0"
+        );
     }
 }

@@ -30,12 +30,26 @@ use std::sync::Arc;
 use anyhow::Context;
 use axum::Router;
 use axum::http::{HeaderValue, header};
-use axum::routing::{get, post};
+use axum::routing::{delete, get, post};
 use tower_http::set_header::SetResponseHeaderLayer;
 use tower_http::trace::TraceLayer;
 
 pub use db::Db;
 pub use store::Store;
+
+/// An error as one line: its causes joined by ": ", each left out that the one before already
+/// says (object_store's errors print their sources in their own message).
+pub(crate) fn error_line(e: &anyhow::Error) -> String {
+    let mut parts: Vec<String> = Vec::new();
+    for cause in e.chain() {
+        let text = cause.to_string().replace('\n', " ");
+        if parts.last().is_some_and(|last| last.contains(&text)) {
+            continue;
+        }
+        parts.push(text);
+    }
+    parts.join(": ")
+}
 
 /// Where the service keeps its state, shared by `serve`, `worker` and `serve token`.
 #[derive(Debug, Clone)]
@@ -102,7 +116,8 @@ pub fn router(state: api::Shared) -> Router {
         .route("/api/jobs/{id}/log", get(api::job_log))
         .route("/api/jobs/{id}/events", get(api::job_events))
         .route("/api/jobs/{id}/artefacts/{name}", get(api::artefact))
-        .route("/api/tokens", post(api::create_token))
+        .route("/api/tokens", get(api::list_tokens).post(api::create_token))
+        .route("/api/tokens/{id}", delete(api::revoke_token))
         .layer(SetResponseHeaderLayer::overriding(
             header::X_CONTENT_TYPE_OPTIONS,
             HeaderValue::from_static("nosniff"),
@@ -239,4 +254,20 @@ pub async fn create_token(
 ) -> anyhow::Result<String> {
     let db = Db::open(&backing.database).await?;
     auth::create_token(&db, role, name).await
+}
+
+/// `watchlearn serve token list`: every token (never its hash).
+pub async fn list_tokens(backing: &Backing) -> anyhow::Result<Vec<db::TokenInfo>> {
+    Db::open(&backing.database).await?.tokens().await
+}
+
+/// `watchlearn serve token revoke ID`: the token fails from its next request on, on every
+/// server and worker sharing the database.
+pub async fn revoke_token(backing: &Backing, id: &str) -> anyhow::Result<()> {
+    let db = Db::open(&backing.database).await?;
+    anyhow::ensure!(
+        db.delete_token(id).await?,
+        "token {id}: not found (`watchlearn serve token list` shows the ids)"
+    );
+    Ok(())
 }

@@ -131,12 +131,14 @@ pub async fn index(State(state): State<Shared>, headers: HeaderMap) -> Response 
 <label><input type="radio" name="task" value="place" checked> place</label>
 <label><input type="radio" name="task" value="pour"> pour</label>
 camera <input id="camera" value="front" size="8">
-pose in the robot frame <input id="camera-pose" size="60" placeholder='{{"pos": [x, y, z], "quat_xyzw": [x, y, z, w]}}'></fieldset>
+pose in the robot frame <input id="camera-pose" size="60" placeholder='{{"pos": [x, y, z], "quat_xyzw": [x, y, z, w]}}'>
+<label title="the robot overlay's clean plate: the scene without the person, from each recording's first frames">clean plate from the first <input id="clean-plate-frames" type="number" min="1" size="4"> frames</label></fieldset>
 <fieldset><legend>Modules</legend>{modules}</fieldset>
 <fieldset><legend>Steps</legend>
 <label><input type="checkbox" name="step" value="convert" checked> convert</label>
 <label><input type="checkbox" name="step" value="dataset" checked> dataset</label>
 <label><input type="checkbox" name="step" value="train" checked> train</label>
+<label title="SQIL after BC, for the config's [run] sqil_steps"><input type="checkbox" id="sqil"> (and SQIL)</label>
 <label><input type="checkbox" name="step" value="evaluate" checked> evaluate</label></fieldset>
 <details><summary>Config (TOML over the quick profile)</summary><textarea id="config" rows="4" placeholder="[bc]&#10;epochs = 5"></textarea></details>
 <p><button id="create-job">Start job on the ticked recordings</button> <span id="job-status"></span></p>
@@ -234,9 +236,11 @@ $('create-job').onclick = async () => {
     steps: picked('input[name=step]'),
     camera: $('camera').value,
     config: $('config').value,
+    sqil: $('sqil').checked,
   };
   try {
     if ($('camera-pose').value.trim()) request.camera_pose = JSON.parse($('camera-pose').value);
+    if ($('clean-plate-frames').value) request.clean_plate_frames = parseInt($('clean-plate-frames').value, 10);
     const job = await api('/api/jobs', {method: 'POST', headers: {'Content-Type': 'application/json'}, body: JSON.stringify(request)});
     $('job-status').textContent = 'started ' + job.id;
     $('job-status').className = 'ok';

@@ -17,6 +17,38 @@ use object_store::path::Path as Key;
 use object_store::{ObjectStore, ObjectStoreExt, WriteMultipart};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
+/// Whether `e` comes, at bottom, from a disk (or quota) with no room left: the one failure a
+/// client should hear about as such (HTTP 507, a job's "out of disk space"), not as a bug.
+pub fn is_storage_full(e: &anyhow::Error) -> bool {
+    let full = |io: &std::io::Error| {
+        matches!(
+            io.kind(),
+            std::io::ErrorKind::StorageFull | std::io::ErrorKind::QuotaExceeded
+        )
+    };
+    let image_full =
+        |i: &image::ImageError| matches!(i, image::ImageError::IoError(io) if full(io));
+    // The episode format's errors hold their I/O cause as a field, not as a source (and the
+    // importers' errors wrap them transparently), so the chain alone does not reach it.
+    let data_full = |data: &watchlearn_data::DataError| match data {
+        watchlearn_data::DataError::Io { cause, .. } => full(cause),
+        watchlearn_data::DataError::Image { cause, .. } => image_full(cause),
+        _ => false,
+    };
+    e.chain().any(|cause| {
+        if let Some(data) = cause.downcast_ref::<watchlearn_data::DataError>() {
+            return data_full(data);
+        }
+        if let Some(watchlearn_interop::InteropError::Data(data)) = cause.downcast_ref() {
+            return data_full(data);
+        }
+        cause.downcast_ref::<std::io::Error>().is_some_and(full)
+            || cause
+                .downcast_ref::<image::ImageError>()
+                .is_some_and(image_full)
+    })
+}
+
 /// Multipart part size: S3's minimum is 5 MiB; 8 MiB keeps memory per upload small.
 const PART_BYTES: usize = 8 << 20;
 
@@ -196,5 +228,42 @@ mod tests {
         store.get_to_file("a/b.bin", &back).await.unwrap();
         assert_eq!(std::fs::read(&back).unwrap(), bytes);
         assert!(store.get_stream("a/missing").await.is_err());
+    }
+
+    #[test]
+    fn a_full_disk_is_told_from_other_failures_through_any_context() {
+        use std::io::Write;
+        // Linux's /dev/full answers every write with ENOSPC.
+        let mut full = std::fs::OpenOptions::new()
+            .write(true)
+            .open("/dev/full")
+            .unwrap();
+        let e = anyhow::Error::from(
+            full.write_all(b"x")
+                .and_then(|()| full.flush())
+                .unwrap_err(),
+        )
+        .context("cannot write x")
+        .context("store: writing y");
+        assert!(is_storage_full(&e), "{e:#}");
+        // The same, met while writing an episode (its error keeps the cause as a field).
+        let mut full = std::fs::OpenOptions::new()
+            .write(true)
+            .open("/dev/full")
+            .unwrap();
+        let data = watchlearn_data::DataError::Io {
+            path: "demos/episode_0000/frames.jsonl".into(),
+            cause: full
+                .write_all(b"x")
+                .and_then(|()| full.flush())
+                .unwrap_err(),
+        };
+        assert!(is_storage_full(
+            &anyhow::Error::from(data).context("import")
+        ));
+        let missing = std::fs::read("/nonexistent/file").unwrap_err();
+        assert!(!is_storage_full(
+            &anyhow::Error::from(missing).context("cannot read")
+        ));
     }
 }

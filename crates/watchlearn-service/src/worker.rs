@@ -127,7 +127,7 @@ async fn run_leased(ctx: &JobContext, lease: Lease, lease_length: Duration) {
             return;
         }
         Err(e) => {
-            let message = format!("{e:#}").replace('\n', " ");
+            let message = crate::jobs::failure_message(e, &ctx.work_dir.join(&id), &ctx.store);
             let _ = ctx.db.log(&lease, &format!("failed: {message}")).await;
             ctx.db
                 .finish_job(&lease, JobState::Failed, Some(&message), &snapshot)

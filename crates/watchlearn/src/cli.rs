@@ -1106,4 +1106,11 @@ pub enum TokenAction {
         #[arg(long)]
         name: String,
     },
+    /// Every token: id, role, name, when it was made (never the secret).
+    List {
+        #[arg(long)]
+        json: bool,
+    },
+    /// Revoke a token by its id (the 12 hex digits after `wl_`, as `token list` shows).
+    Revoke { id: String },
 }

@@ -33,16 +33,54 @@ impl Server {
     }
 
     fn start_with(data: &Path, extra: &[&str], envs: &[(String, String)]) -> Self {
-        let mut args = vec!["-q", "serve", "--data", s(data), "--listen", "127.0.0.1:0"];
-        args.extend_from_slice(extra);
-        let mut child = Command::new(env!("CARGO_BIN_EXE_watchlearn"))
-            .args(&args)
+        let mut command = Command::new(env!("CARGO_BIN_EXE_watchlearn"));
+        command
+            .args(serve_args(data, extra))
+            .envs(envs.iter().cloned());
+        Self::spawn(command)
+    }
+
+    /// The server in a mount namespace of its own (`unshare`: no privileges needed where user
+    /// namespaces are allowed) with a tmpfs of the size given (KiB) over each folder: disks
+    /// that fill. What it wrote there is under [`Server::view`].
+    fn start_on_small_disks(data: &Path, disks: &[(&Path, u64)], extra: &[&str]) -> Self {
+        let mut script = String::new();
+        for (dir, kib) in disks {
+            std::fs::create_dir_all(dir).unwrap();
+            script += &format!(
+                "mount -t tmpfs -o size={kib}k tmpfs '{}' && ",
+                dir.display()
+            );
+        }
+        script += "exec \"$@\"";
+        let mut command = Command::new("unshare");
+        command
+            .args([
+                "--user",
+                "--map-root-user",
+                "--mount",
+                "sh",
+                "-c",
+                &script,
+                "sh",
+            ])
+            .arg(env!("CARGO_BIN_EXE_watchlearn"))
+            .args(serve_args(data, extra));
+        Self::spawn(command)
+    }
+
+    /// `path` as the server sees it (inside its mount namespace, if it has one).
+    fn view(&self, path: &Path) -> PathBuf {
+        Path::new(&format!("/proc/{}/root", self.child.id())).join(path.strip_prefix("/").unwrap())
+    }
+
+    fn spawn(mut command: Command) -> Self {
+        let mut child = command
             .env("WATCHLEARN_MODULE_PATH", repo().join("models"))
-            .envs(envs.iter().map(|(k, v)| (k.as_str(), v.as_str())))
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
             .spawn()
-            .expect("watchlearn serve starts");
+            .expect("watchlearn serve (or unshare) starts");
         let stdout = child.stdout.take().unwrap();
         let (tx, rx) = std::sync::mpsc::channel();
         std::thread::spawn(move || {
@@ -55,7 +93,7 @@ impl Server {
         });
         let line = rx
             .recv_timeout(Duration::from_secs(60))
-            .expect("serve prints where it listens within 60 s");
+            .expect("serve prints where it listens within 60 s (its error is above)");
         let base = line
             .strip_prefix("listening on ")
             .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
@@ -66,6 +104,12 @@ impl Server {
     fn alive(&mut self) -> bool {
         self.child.try_wait().unwrap().is_none()
     }
+}
+
+fn serve_args<'a>(data: &'a Path, extra: &[&'a str]) -> Vec<&'a str> {
+    let mut args = vec!["-q", "serve", "--data", s(data), "--listen", "127.0.0.1:0"];
+    args.extend_from_slice(extra);
+    args
 }
 
 impl Drop for Server {
@@ -169,6 +213,15 @@ impl Client {
                 .header("Authorization", format!("Bearer {}", self.token))
                 .header("Content-Type", content_type)
                 .send(body),
+        )
+    }
+
+    fn delete(&self, path: &str) -> Reply {
+        Self::reply(
+            self.agent
+                .delete(format!("{}{path}", self.base))
+                .header("Authorization", format!("Bearer {}", self.token))
+                .call(),
         )
     }
 
@@ -414,6 +467,11 @@ fn artefact_hashes(job: &serde_json::Value) -> std::collections::BTreeMap<String
 const JOB_CONFIG: &str =
     "[runtime]\nthreads = 1\n[bc]\nepochs = 1\n[run]\ntrials = 2\noffsets_cm = [0.0, 3.0]\n";
 
+/// Laid after [`JOB_CONFIG`] (its `[run]` table open): SQIL after BC, small.
+const SQIL_CONFIG: &str = "sqil_steps = 40\nonline_image_size = 16\n[sac]\nhidden = 16\n\
+    batch_size = 8\n[sac.encoder]\nfilters = 8\nfeature_dim = 8\n[online]\nrandom_steps = 20\n\
+    updates_after = 20\nframe_stack = 2\nreplay_capacity = 500\n";
+
 #[test]
 fn a_job_on_uploaded_recordings_hands_back_a_checked_dataset_a_policy_and_a_report() {
     let tmp = tempfile::tempdir().unwrap();
@@ -455,7 +513,11 @@ fn a_job_on_uploaded_recordings_hands_back_a_checked_dataset_a_policy_and_a_repo
             .any(|m| m["name"] == "keypoints-small-64")
     );
 
-    let created = client.post_json("/api/jobs", &job_request(&ids, &pose));
+    // This one trains SQIL too (a few steps of a small agent on 16² frames).
+    let mut request = job_request(&ids, &pose);
+    request["config"] = format!("{JOB_CONFIG}{SQIL_CONFIG}").into();
+    request["sqil"] = true.into();
+    let created = client.post_json("/api/jobs", &request);
     assert_eq!(created.status, 201, "{}", created.text());
     let id = created.json()["id"].as_str().unwrap().to_string();
 
@@ -514,8 +576,21 @@ fn a_job_on_uploaded_recordings_hands_back_a_checked_dataset_a_policy_and_a_repo
     let policy = client.get(&format!("/api/jobs/{id}/artefacts/policy.tar"));
     assert_eq!(policy.status, 200);
     untar(&policy.body, &t.join("policy"));
-    assert!(
-        t.join("policy/record.json").is_file() || t.join("policy").read_dir().unwrap().count() > 0
+    // The policy names its demonstrations beside it, not in this worker's work directory.
+    let record: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(t.join("policy/bc/policy.json")).unwrap()).unwrap();
+    assert_eq!(record["paths"], "run_folder", "{record}");
+    assert_eq!(
+        record["demos"],
+        serde_json::json!(["../../demos"]),
+        "{record}"
+    );
+    let online: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(t.join("policy/sqil/online.json")).unwrap()).unwrap();
+    assert_eq!(
+        online["demos"],
+        serde_json::json!(["../../demos"]),
+        "{online}"
     );
 
     let table = client.get(&format!("/api/jobs/{id}/artefacts/evaluation.md"));
@@ -527,6 +602,7 @@ fn a_job_on_uploaded_recordings_hands_back_a_checked_dataset_a_policy_and_a_repo
     let html = report.text();
     assert!(html.contains("Evaluation in the simulator"), "{html}");
     assert!(html.contains("<table>") && html.contains("±0 cm"), "{html}");
+    assert!(table.text().contains("SQIL"), "{}", table.text());
     assert!(html.contains("data:image/png;base64,"));
 
     // Events of a finished job: its progress, then the end.
@@ -704,35 +780,65 @@ fn bad_input_gets_its_status_and_one_line_and_the_server_keeps_serving() {
         root.get("/api/recordings").json().as_array().unwrap().len(),
         2
     );
+    // Tokens are listed (never their secrets) and revoked by an admin, over HTTP or on the
+    // command line; a revoked one fails at once, though the server had verified it before.
+    assert_eq!(client.get("/api/tokens").status, 403);
+    let listed = root.get("/api/tokens").json();
+    let carol_id = listed
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|t| t["name"] == "carol")
+        .expect("carol's token listed")["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    assert!(!listed.to_string().contains("argon2"), "{listed}");
+    assert_eq!(
+        client.delete(&format!("/api/tokens/{carol_id}")).status,
+        403
+    );
+    assert_eq!(root.delete(&format!("/api/tokens/{carol_id}")).status, 204);
+    assert_eq!(carol.get("/api/recordings").status, 401);
+    assert_eq!(
+        root.delete(&format!("/api/tokens/{carol_id}")).error(),
+        format!("token {carol_id}: not found")
+    );
+    let listed = ok(&common::watchlearn(&[
+        "-q",
+        "serve",
+        "--data",
+        s(&data),
+        "token",
+        "list",
+    ]));
+    assert!(
+        listed.contains("root") && listed.contains("alice"),
+        "{listed}"
+    );
+    assert!(!listed.contains("carol"), "{listed}");
+    let bob_id = listed
+        .lines()
+        .find(|l| l.contains(" bob "))
+        .and_then(|l| l.split_whitespace().next())
+        .unwrap_or_else(|| panic!("bob in {listed}"))
+        .to_string();
+    assert_eq!(bob.get("/api/recordings").status, 200);
+    ok(&common::watchlearn(&[
+        "-q",
+        "serve",
+        "--data",
+        s(&data),
+        "token",
+        "revoke",
+        &bob_id,
+    ]));
+    assert_eq!(bob.get("/api/recordings").status, 401);
 
     assert!(server.alive());
     let health = client.get("/api/health");
     assert_eq!(health.status, 200);
     assert_eq!(health.json()["recordings"], 2);
-}
-
-/// A policy archive's files by name: bytes, but for `policy.json` whose provenance paths
-/// (`demos`, `encoder_init`) name the folders of whichever worker trained it.
-fn policy_files(tar: &[u8], dir: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
-    untar(tar, dir);
-    let mut files = Vec::new();
-    files_under(dir, Path::new(""), &mut files);
-    files
-        .into_iter()
-        .map(|rel| {
-            let bytes = std::fs::read(dir.join(&rel)).unwrap();
-            let name = rel.display().to_string();
-            if name == "policy.json" {
-                let mut record: serde_json::Value = serde_json::from_slice(&bytes).unwrap();
-                for key in ["demos", "encoder_init"] {
-                    record.as_object_mut().unwrap().remove(key);
-                }
-                (name, record.to_string().into_bytes())
-            } else {
-                (name, bytes)
-            }
-        })
-        .collect()
 }
 
 /// The scale-out backends `scripts/service-backends start` makes, or why the test cannot run.
@@ -827,13 +933,7 @@ fn two_workers_on_postgres_and_s3_one_killed_mid_job_give_the_single_machine_out
             .to_string();
         let job = client.wait_job(&id, Duration::from_secs(600));
         assert_eq!(job["state"], "succeeded", "{job}");
-        let policy = client
-            .get(&format!("/api/jobs/{id}/artefacts/policy.tar"))
-            .body;
-        (
-            artefact_hashes(&job),
-            policy_files(&policy, &t.join("single-policy")),
-        )
+        artefact_hashes(&job)
     };
 
     // Many machines: PostgreSQL, S3, a server without workers and two worker processes.
@@ -844,7 +944,16 @@ fn two_workers_on_postgres_and_s3_one_killed_mid_job_give_the_single_machine_out
         &[
             &["-q", "serve", "--data", s(&shared)][..],
             &backing,
-            &["token", "create", "--role", "uploader", "--name", "alice"],
+            // A name of this run's own: the database may outlive one run (a developer's
+            // backends), and its recordings must be this run's, in this run's store prefix.
+            &[
+                "token",
+                "create",
+                "--role",
+                "uploader",
+                "--name",
+                &format!("alice-{}", std::process::id()),
+            ],
         ]
         .concat(),
     ))
@@ -856,7 +965,7 @@ fn two_workers_on_postgres_and_s3_one_killed_mid_job_give_the_single_machine_out
         .iter()
         .map(|(n, b)| {
             let r = client.upload(n, b);
-            assert!(r.status == 201 || r.status == 200, "{}", r.text());
+            assert_eq!(r.status, 201, "{}", r.text());
             r.json()["id"].as_str().unwrap().to_string()
         })
         .collect();
@@ -884,8 +993,8 @@ fn two_workers_on_postgres_and_s3_one_killed_mid_job_give_the_single_machine_out
             break holder;
         }
         assert!(
-            job["state"] != "succeeded",
-            "the job finished before it could be killed: {job}"
+            job["state"] != "succeeded" && job["state"] != "failed",
+            "the job ended before it could be killed: {job}"
         );
         assert!(
             start.elapsed() < Duration::from_secs(600),
@@ -893,24 +1002,14 @@ fn two_workers_on_postgres_and_s3_one_killed_mid_job_give_the_single_machine_out
         );
         std::thread::sleep(Duration::from_millis(100));
     };
-    for (n, id) in jobs.iter().enumerate() {
+    for id in &jobs {
         let job = client.wait_job(id, Duration::from_secs(900));
         assert_eq!(job["state"], "succeeded", "{job}");
         let hashes = artefact_hashes(&job);
-        // The dataset and the evaluation are the same bytes; the report names its job.
-        for name in ["dataset.tar", "evaluation.md"] {
-            assert_eq!(hashes[name], reference.0[name], "job {id}: {name} differs");
-        }
-        let policy = client
-            .get(&format!("/api/jobs/{id}/artefacts/policy.tar"))
-            .body;
-        let files = policy_files(&policy, &t.join(format!("policy-{n}")));
-        assert_eq!(files, reference.1, "job {id}: the policy differs");
-        if hashes["policy.tar"] != reference.0["policy.tar"] {
-            eprintln!(
-                "job {id}: policy.tar differs from the single-machine run's only in \
-                 policy.json's paths to each worker's own folders"
-            );
+        // The dataset, the policy and the evaluation are the same bytes as on one machine,
+        // though each worker trained in its own work directory; the report names its job.
+        for name in ["dataset.tar", "policy.tar", "evaluation.md"] {
+            assert_eq!(hashes[name], reference[name], "job {id}: {name} differs");
         }
     }
     let first = client.get(&format!("/api/jobs/{}", jobs[0])).json();
@@ -969,6 +1068,10 @@ fn distinct_colours(png: &[u8]) -> usize {
 #[test]
 fn the_page_uploads_runs_a_job_and_shows_its_report_in_a_real_browser() {
     use fantoccini::{ClientBuilder, Locator};
+    if std::env::var("WATCHLEARN_SKIP_BROWSER").as_deref() == Ok("1") {
+        eprintln!("SKIPPED the page's test in Chromium: WATCHLEARN_SKIP_BROWSER=1");
+        return;
+    }
     let tmp = tempfile::tempdir().unwrap();
     let t = tmp.path();
     let data = t.join("service");
@@ -981,7 +1084,10 @@ fn the_page_uploads_runs_a_job_and_shows_its_report_in_a_real_browser() {
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
-        .expect("chromedriver (Debian: chromium-driver; scripts/setup-service installs it)");
+        .expect(
+            "chromedriver (Debian: chromium-driver; scripts/setup-service installs it; \
+             WATCHLEARN_SKIP_BROWSER=1 skips this test)",
+        );
     struct Kill<'a>(&'a mut Child);
     impl Drop for Kill<'_> {
         fn drop(&mut self) {
@@ -1165,4 +1271,163 @@ fn the_page_uploads_runs_a_job_and_shows_its_report_in_a_real_browser() {
         );
         browser.close().await.unwrap();
     });
+}
+
+/// Every file under `dir` (relative), none of them a store's staging file (`name#N`).
+fn whole_files(dir: &Path) -> Vec<String> {
+    let mut files = Vec::new();
+    files_under(dir, Path::new(""), &mut files);
+    let mut names: Vec<String> = files.iter().map(|f| f.display().to_string()).collect();
+    names.sort();
+    for name in &names {
+        assert!(!name.contains('#'), "a staging file was left: {name}");
+    }
+    names
+}
+
+/// A tmpfs's size for `bytes` of files, each rounded up to whole 4 KiB pages, in KiB.
+fn kib_for(files: &[&[u8]]) -> u64 {
+    files
+        .iter()
+        .map(|f| (f.len() as u64).div_ceil(4096) * 4)
+        .sum()
+}
+
+#[test]
+fn a_full_disk_fails_the_upload_or_the_job_on_one_line_and_lists_nothing_half_written() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let (files, pose) = demonstrations(t);
+    let sizes: Vec<usize> = files.iter().map(|(_, b)| b.len()).collect();
+    eprintln!("recordings of {sizes:?} bytes");
+    let margin_kib = 16;
+    assert!(
+        sizes[2] as u64 > margin_kib * 1024,
+        "the third recording must not fit in the margin"
+    );
+
+    // The store fills: room for two recordings and a little, not for the third or a stage.
+    let data = t.join("store-full");
+    let alice = token(&data, "uploader", "alice");
+    let store = data.join("store");
+    let room = kib_for(&[&files[0].1, &files[1].1]) + margin_kib;
+    let mut server = Server::start_on_small_disks(&data, &[(&store, room)], &["--workers", "1"]);
+    let client = Client::new(&server.base, &alice);
+    let ids: Vec<String> = files[..2]
+        .iter()
+        .map(|(name, bytes)| {
+            let r = client.upload(name, bytes);
+            assert_eq!(r.status, 201, "{name}: {}", r.text());
+            r.json()["id"].as_str().unwrap().to_string()
+        })
+        .collect();
+    let refused = client.upload(&files[2].0, &files[2].1);
+    assert_eq!(refused.status, 507, "{}", refused.text());
+    assert_eq!(
+        refused.error(),
+        format!(
+            "{}: not stored: the server's storage is full (nothing was kept)",
+            files[2].0
+        )
+    );
+    assert_eq!(
+        client
+            .get("/api/recordings")
+            .json()
+            .as_array()
+            .unwrap()
+            .len(),
+        2
+    );
+    let job = client
+        .post_json("/api/jobs", &job_request(&ids, &pose))
+        .json();
+    let id = job["id"].as_str().unwrap().to_string();
+    let job = client.wait_job(&id, Duration::from_secs(600));
+    eprintln!("store full: {}", job["error"]);
+    assert_eq!(job["state"], "failed", "{job}");
+    let error = job["error"].as_str().unwrap();
+    assert!(error.starts_with("out of disk space: "), "{error}");
+    assert!(error.contains("No space left on device"), "{error}");
+    assert!(
+        !error.contains(s(&data)),
+        "names the server's own paths: {error}"
+    );
+    assert_eq!(job["artefacts"], serde_json::json!([]), "{job}");
+    assert_eq!(job["stages"], serde_json::json!([]), "{job}");
+    // The store holds the two recordings, whole, and nothing of the job.
+    let kept = whole_files(&server.view(&store));
+    assert_eq!(kept.len(), 2, "{kept:?}");
+    assert!(
+        kept.iter().all(|f| f.starts_with("recordings/")),
+        "{kept:?}"
+    );
+    assert!(server.alive());
+    assert_eq!(client.get("/api/health").status, 200);
+    drop(server);
+
+    // The spool fills: room for an upload, not for the import that checks it.
+    let data = t.join("spool-full");
+    let alice = token(&data, "uploader", "alice");
+    let work = data.join("work");
+    let mut server = Server::start_on_small_disks(
+        &data,
+        &[(&work, kib_for(&[&files[0].1]) + margin_kib)],
+        &["--workers", "1"],
+    );
+    let client = Client::new(&server.base, &alice);
+    let refused = client.upload(&files[0].0, &files[0].1);
+    assert_eq!(refused.status, 507, "{}", refused.text());
+    assert_eq!(
+        refused.error(),
+        format!(
+            "{}: not stored: the server's storage is full (nothing was kept)",
+            files[0].0
+        )
+    );
+    assert_eq!(whole_files(&server.view(&work)), Vec::<String>::new());
+    assert!(whole_files(&data.join("store")).is_empty());
+    assert!(server.alive());
+    drop(server);
+
+    // The workers' disk fills: the uploads are kept, the job's work does not fit.
+    let data = t.join("work-full");
+    let alice = token(&data, "uploader", "alice");
+    let jobs = data.join("work/jobs");
+    let mut server =
+        Server::start_on_small_disks(&data, &[(&jobs, margin_kib * 16)], &["--workers", "1"]);
+    let client = Client::new(&server.base, &alice);
+    let ids: Vec<String> = files
+        .iter()
+        .map(|(name, bytes)| {
+            let r = client.upload(name, bytes);
+            assert_eq!(r.status, 201, "{name}: {}", r.text());
+            r.json()["id"].as_str().unwrap().to_string()
+        })
+        .collect();
+    let job = client
+        .post_json("/api/jobs", &job_request(&ids, &pose))
+        .json();
+    let id = job["id"].as_str().unwrap().to_string();
+    let job = client.wait_job(&id, Duration::from_secs(600));
+    eprintln!("work disk full: {}", job["error"]);
+    assert_eq!(job["state"], "failed", "{job}");
+    let error = job["error"].as_str().unwrap();
+    assert!(error.starts_with("out of disk space: "), "{error}");
+    assert!(error.contains("No space left on device"), "{error}");
+    assert!(
+        !error.contains(s(&data)),
+        "names the server's own paths: {error}"
+    );
+    assert_eq!(job["artefacts"], serde_json::json!([]), "{job}");
+    let kept = whole_files(&data.join("store"));
+    assert_eq!(kept.len(), 3, "{kept:?}");
+    assert!(
+        kept.iter().all(|f| f.starts_with("recordings/")),
+        "{kept:?}"
+    );
+    // The failed job's work directory is gone, so the disk is free for the next one.
+    assert_eq!(whole_files(&server.view(&jobs)), Vec::<String>::new());
+    assert!(server.alive());
+    assert_eq!(client.get("/api/health").status, 200);
 }

@@ -47,6 +47,34 @@ pub fn serve(
                 runtime.block_on(watchlearn_service::create_token(&backing, role, &name))?;
             crate::output::println(&token)
         }
+        Some(ServeAction::Token {
+            action: TokenAction::List { json },
+        }) => {
+            let tokens = runtime.block_on(watchlearn_service::list_tokens(&backing))?;
+            if json {
+                return crate::output::println(&serde_json::to_string_pretty(&tokens)?);
+            }
+            let mut text = format!("{:<12}  {:<8}  {:<20}  created (UTC)", "id", "role", "name");
+            for t in &tokens {
+                text += &format!(
+                    "\n{:<12}  {:<8}  {:<20}  {}",
+                    t.id,
+                    t.role,
+                    t.name,
+                    humantime::format_rfc3339_seconds(
+                        std::time::UNIX_EPOCH
+                            + std::time::Duration::from_millis(t.created_ms.max(0) as u64)
+                    )
+                );
+            }
+            crate::output::println(&text)
+        }
+        Some(ServeAction::Token {
+            action: TokenAction::Revoke { id },
+        }) => {
+            runtime.block_on(watchlearn_service::revoke_token(&backing, &id))?;
+            crate::output::println(&format!("token {id} revoked"))
+        }
         None => {
             let options = watchlearn_service::ServeOptions {
                 backing,
