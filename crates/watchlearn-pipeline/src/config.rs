@@ -148,6 +148,7 @@ impl Config {
             cameras: self.cameras.clone(),
             depth_noise: self.depth_noise.clone(),
             variety: false,
+            appearance: None,
         }
     }
 
@@ -167,6 +168,7 @@ impl Config {
             env.depth_noise.enabled = false;
         }
         env.variety = render.variety;
+        env.appearance = render.appearance;
         env
     }
 
@@ -194,6 +196,8 @@ pub struct RenderOptions {
     pub no_depth_noise: bool,
     /// Random scene styles: backgrounds, colours, lighting, skin, distractors.
     pub variety: bool,
+    /// The person's look (a named or given appearance, or `random` per episode).
+    pub appearance: Option<watchlearn_sim::embodiment::AppearanceChoice>,
 }
 
 /// Lays `overlay` over `base`: tables merge recursively, everything else is replaced.

@@ -601,11 +601,13 @@ pub fn adapt_command(dir: &Path, images: &Path, runtime: &Runtime) -> anyhow::Re
         &data,
         watchlearn_policy::bc::recalibration_passes(n, run.config.batch_size),
     );
-    folder.save_files(&[(WEIGHTS, &|p: &Path| Ok(vs.save(p)?))])?;
-    run.adapted_to = Some(match run.paths {
+    // Before the weights go in, so that nothing can fail between them and their record.
+    let adapted_to = match run.paths {
         RecordPaths::RunFolder => path_for_record(dir, images)?,
         RecordPaths::WorkingDirectory => images.to_path_buf(),
-    });
+    };
+    folder.save_files(&[(WEIGHTS, &|p: &Path| Ok(vs.save(p)?))])?;
+    run.adapted_to = Some(adapted_to);
     folder.save_record(&run)?;
     Ok(format!(
         "re-estimated batch-norm statistics of {} on {n} images per camera from {}",

@@ -41,13 +41,26 @@ pub enum RecordPaths {
     RunFolder,
 }
 
-/// `path` as a record of the run in `run` names it (`RecordPaths::RunFolder`).
+/// `path` as a record of the run in `run` names it (`RecordPaths::RunFolder`): relative to
+/// the run folder where the two share a folder below the root (the demonstrations beside a
+/// run, a module in the same checkout), else absolute (`/data/…` from `/home/…/runs/…`), so
+/// that moving the run folder with its neighbours keeps it whole and a far path stays put.
 pub fn path_for_record(run: &Path, path: &Path) -> anyhow::Result<PathBuf> {
     let absolute = |p: &Path| {
-        std::path::absolute(p).with_context(|| format!("{}: no absolute form", p.display()))
+        std::path::absolute(p)
+            .map(|a| lexically_normal(&a))
+            .with_context(|| format!("{}: no absolute form", p.display()))
     };
     let (run, path) = (absolute(run)?, absolute(path)?);
-    // Both absolute, so a relative path always exists; the fallback only keeps this total.
+    fn below_root(p: &Path) -> Option<std::path::Component<'_>> {
+        p.components()
+            .find(|c| matches!(c, std::path::Component::Normal(_)))
+    }
+    if below_root(&run) != below_root(&path) || below_root(&path).is_none() {
+        return Ok(path);
+    }
+    // Both absolute and normal, so a relative path always exists; the fallback keeps this
+    // total.
     Ok(pathdiff::diff_paths(&path, &run).unwrap_or(path))
 }
 
@@ -55,23 +68,25 @@ pub fn path_for_record(run: &Path, path: &Path) -> anyhow::Result<PathBuf> {
 pub fn path_from_record(run: &Path, paths: RecordPaths, recorded: &Path) -> PathBuf {
     match paths {
         RecordPaths::WorkingDirectory => recorded.to_path_buf(),
-        RecordPaths::RunFolder => lexically_joined(run, recorded),
+        RecordPaths::RunFolder => lexically_normal(&run.join(recorded)),
     }
 }
 
-/// `base` joined with `rest`, each `..` taking back a name before it. Lexical on purpose
+/// `path` with each `..` taking back a name before it and `.` left out. Lexical on purpose
 /// (`std` has no such function, and `canonicalize` would resolve links and need the path to
 /// exist): it undoes `path_for_record`, which is lexical too.
-fn lexically_joined(base: &Path, rest: &Path) -> PathBuf {
+fn lexically_normal(path: &Path) -> PathBuf {
     use std::path::Component;
     let mut out = PathBuf::new();
-    for part in base.join(rest).components() {
+    for part in path.components() {
         match part {
             Component::ParentDir
                 if matches!(out.components().next_back(), Some(Component::Normal(_))) =>
             {
                 out.pop();
             }
+            // `/..` is `/`.
+            Component::ParentDir if out.has_root() => {}
             Component::CurDir => {}
             other => out.push(other),
         }
@@ -484,6 +499,15 @@ mod tests {
         assert_eq!(
             path_from_record(Path::new("runs/a/bc"), RecordPaths::RunFolder, &recorded),
             Path::new("runs/a/demos")
+        );
+        // `..` in what was given, and a path far from the run: absolute.
+        assert_eq!(
+            path_for_record(Path::new("/w/a/../runs/bc"), Path::new("/w/demos")).unwrap(),
+            Path::new("../../demos")
+        );
+        assert_eq!(
+            path_for_record(run, Path::new("/data/x/../demos")).unwrap(),
+            Path::new("/data/demos")
         );
         // Records from before keep their paths as they were given.
         assert_eq!(

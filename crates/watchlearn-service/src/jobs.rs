@@ -621,8 +621,6 @@ fn convert(s: &StageInputs) -> anyhow::Result<String> {
     ))
 }
 
-/// Paths inside the work directory as relative ones, so that logs do not depend on where
-/// a worker keeps its jobs.
 /// A failed job's one-line error for its owner: paths inside the work directory named from
 /// there, the store not named by where it is, a full disk said first (the stage that hit it
 /// wrote nothing the job lists).
@@ -636,6 +634,8 @@ pub fn failure_message(e: &anyhow::Error, work: &Path, store: &Store) -> String 
     }
 }
 
+/// Paths inside the work directory as relative ones, so that logs do not depend on where
+/// a worker keeps its jobs.
 fn relative(text: &str, work: &Path) -> String {
     text.replace(&format!("{}/", work.display()), "")
         .replace(&work.display().to_string(), ".")
@@ -743,9 +743,13 @@ fn train(s: &StageInputs) -> anyhow::Result<String> {
 /// The policies the train stage left: BC, and SQIL where it ran.
 fn trained_policies(work: &Path) -> Vec<watchlearn_pipeline::policy::PolicySpec> {
     let out = work.join(Step::Train.dir());
-    let mut policies = vec![watchlearn_pipeline::policy::PolicySpec::Bc(
-        out.join(BC_DIR),
-    )];
+    // A train stage archived before SQIL was offered holds the BC run folder itself.
+    let bc = if out.join(BC_DIR).is_dir() {
+        out.join(BC_DIR)
+    } else {
+        out.clone()
+    };
+    let mut policies = vec![watchlearn_pipeline::policy::PolicySpec::Bc(bc)];
     if out.join(SQIL_DIR).is_dir() {
         policies.push(watchlearn_pipeline::policy::PolicySpec::Online(
             out.join(SQIL_DIR),

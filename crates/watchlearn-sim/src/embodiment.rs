@@ -51,20 +51,152 @@ pub const KEYPOINT_NAMES: [&str; 3] = ["wrist", "thumb_tip", "index_tip"];
 /// (flange side of the gripper) is 0.1034 m behind its TCP; the human wrist is put there too.
 pub const WRIST_BEHIND_TCP_M: f64 = 0.1034;
 
-/// How the human looks; drawn per demonstration for variety.
+/// How the human looks; drawn per demonstration for variety. Nothing here moves a keypoint:
+/// the wrist and the fingertips stay where the grasp puts them, so labels stay true.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct HumanAppearance {
+    /// The hand's and the bare forearm's colour (a glove's, for a gloved hand).
     pub skin_rgb: [f32; 3],
     pub sleeve_rgb: [f32; 3],
+    /// Where the sleeve begins, along the forearm from the wrist (m): 0.08 a long sleeve,
+    /// 0.2 a short one, from [`BARE_FOREARM_M`] on none in view.
+    pub sleeve_from_wrist_m: f64,
+    /// The hand's size against the default's: the palm, the wrist, the forearm and the
+    /// knuckle segments scaled about the pinch (the fingertips, which hold the object, not).
+    pub hand_scale: f64,
 }
+
+/// A sleeve starting this far up the forearm is out of every camera's view.
+pub const BARE_FOREARM_M: f64 = 0.42;
 
 impl Default for HumanAppearance {
     fn default() -> Self {
         Self {
             skin_rgb: SKIN_TONES[1],
             sleeve_rgb: [0.2, 0.3, 0.55],
+            sleeve_from_wrist_m: 0.08,
+            hand_scale: 1.0,
         }
+    }
+}
+
+/// The named appearances (`--appearance NAME`), for recordings of a look chosen on purpose.
+pub const APPEARANCE_NAMES: [&str; 7] = [
+    "default",
+    "light",
+    "dark",
+    "bare-forearm",
+    "blue-glove",
+    "large-hand",
+    "small-hand",
+];
+
+impl HumanAppearance {
+    /// A named appearance (see [`APPEARANCE_NAMES`]).
+    pub fn named(name: &str) -> Option<Self> {
+        let base = Self::default();
+        Some(match name {
+            "default" => base,
+            "light" => Self {
+                skin_rgb: SKIN_TONES[0],
+                ..base
+            },
+            "dark" => Self {
+                skin_rgb: SKIN_TONES[5],
+                ..base
+            },
+            "bare-forearm" => Self {
+                skin_rgb: SKIN_TONES[3],
+                sleeve_from_wrist_m: BARE_FOREARM_M,
+                ..base
+            },
+            // A nitrile glove to the wrist, a grey sleeve: no skin tone at all.
+            "blue-glove" => Self {
+                skin_rgb: [0.25, 0.45, 0.9],
+                sleeve_rgb: [0.5, 0.5, 0.5],
+                ..base
+            },
+            "large-hand" => Self {
+                hand_scale: 1.25,
+                ..base
+            },
+            "small-hand" => Self {
+                hand_scale: 0.8,
+                ..base
+            },
+            _ => return None,
+        })
+    }
+
+    /// A person drawn at random: any skin tone or a glove of any colour, any sleeve colour and
+    /// length (or none), a hand from small to large.
+    pub fn random(rng: &mut impl rand::Rng) -> Self {
+        let skin = if rng.random_bool(0.25) {
+            [rng.random(), rng.random(), rng.random()]
+        } else {
+            let tone = SKIN_TONES[rng.random_range(0..SKIN_TONES.len())];
+            tone.map(|c| (c + rng.random_range(-0.04..=0.04f32)).clamp(0.0, 1.0))
+        };
+        Self {
+            skin_rgb: skin,
+            sleeve_rgb: [rng.random(), rng.random(), rng.random()],
+            sleeve_from_wrist_m: rng.random_range(0.06..=BARE_FOREARM_M),
+            hand_scale: rng.random_range(0.8..=1.25),
+        }
+    }
+
+    /// Why it cannot be drawn, if it cannot.
+    pub fn check(&self) -> Result<(), String> {
+        let rgb_ok = |c: &[f32; 3]| c.iter().all(|v| (0.0..=1.0).contains(v));
+        if !rgb_ok(&self.skin_rgb) || !rgb_ok(&self.sleeve_rgb) {
+            return Err("skin_rgb and sleeve_rgb: each channel in [0, 1]".into());
+        }
+        if !(0.0..=1.0).contains(&self.sleeve_from_wrist_m) {
+            return Err(format!(
+                "sleeve_from_wrist_m = {}: must be in [0, 1] m",
+                self.sleeve_from_wrist_m
+            ));
+        }
+        if !(0.5..=1.5).contains(&self.hand_scale) {
+            return Err(format!(
+                "hand_scale = {}: must be in [0.5, 1.5]",
+                self.hand_scale
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// What `--appearance` takes: a name, `random` (drawn per episode) or a JSON object of
+/// [`HumanAppearance`]'s fields.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AppearanceChoice {
+    Fixed(HumanAppearance),
+    Random,
+}
+
+impl std::str::FromStr for AppearanceChoice {
+    type Err = String;
+    fn from_str(text: &str) -> Result<Self, String> {
+        let text = text.trim();
+        let choice = if text == "random" {
+            Self::Random
+        } else if text.starts_with('{') {
+            Self::Fixed(serde_json::from_str(text).map_err(|e| format!("appearance {text}: {e}"))?)
+        } else {
+            Self::Fixed(HumanAppearance::named(text).ok_or_else(|| {
+                format!(
+                    "appearance {text:?}: expected random, a JSON object or one of {}",
+                    APPEARANCE_NAMES.join(", ")
+                )
+            })?)
+        };
+        if let Self::Fixed(a) = &choice {
+            a.check().map_err(|e| format!("appearance: {e}"))?;
+        }
+        Ok(choice)
     }
 }
 
@@ -155,8 +287,11 @@ impl HumanHand {
     pub fn visual_parts(&self) -> Vec<VisualPart> {
         let skin = self.appearance.skin_rgb;
         let sleeve = self.appearance.sleeve_rgb;
-        let p = Point3::new;
-        let wrist = p(0.0, 0.0, -WRIST_BEHIND_TCP_M);
+        let k = self.appearance.hand_scale;
+        // Scaled about the pinch (the TCP): the palm reaches further back on a larger hand.
+        let p = |x: f64, y: f64, z: f64| Point3::new(x * k, y * k, z * k);
+        // The wrist keypoint stays at the robot's hand frame, whatever the hand's size.
+        let wrist = Point3::new(0.0, 0.0, -WRIST_BEHIND_TCP_M);
         let mut parts = Vec::new();
         let mut add = |part, (shape, origin): (ShapeKind, Isometry3<f64>), rgb| {
             parts.push(VisualPart {
@@ -171,40 +306,54 @@ impl HumanHand {
             0,
             (
                 ShapeKind::Cuboid {
-                    half_extents: [0.040, 0.014, 0.036],
+                    half_extents: [0.040 * k, 0.014 * k, 0.036 * k],
                 },
-                Isometry3::translation(0.014, 0.0, -0.068),
+                Isometry3::translation(0.014 * k, 0.0, -0.068 * k),
             ),
             skin,
         );
         add(
             0,
             (
-                ShapeKind::Sphere { radius: 0.026 },
+                ShapeKind::Sphere { radius: 0.026 * k },
                 Isometry3::translation(wrist.x, wrist.y, wrist.z),
             ),
             skin,
         );
         let elbow = wrist + self.forearm_axis * 0.26;
-        add(0, capsule_between(wrist, elbow, 0.027), skin);
-        let cuff = wrist + self.forearm_axis * 0.08;
-        add(
-            0,
-            capsule_between(cuff, wrist + self.forearm_axis * 0.42, 0.037),
-            sleeve,
-        );
+        add(0, capsule_between(wrist, elbow, 0.027 * k), skin);
+        let cuff = self.appearance.sleeve_from_wrist_m;
+        if cuff < BARE_FOREARM_M {
+            add(
+                0,
+                capsule_between(
+                    wrist + self.forearm_axis * cuff,
+                    wrist + self.forearm_axis * 0.42,
+                    0.037 * k,
+                ),
+                sleeve,
+            );
+        } else {
+            // No sleeve in view: the bare forearm runs on to the edge of the view.
+            add(
+                0,
+                capsule_between(elbow, wrist + self.forearm_axis * 0.42, 0.03 * k),
+                skin,
+            );
+        }
         // Middle, ring and little fingers curled under the palm, clear of the object.
         for x in [0.004, 0.022, 0.040] {
             add(
                 0,
-                capsule_between(p(x, -0.004, -0.034), p(x, -0.016, -0.020), 0.0078),
+                capsule_between(p(x, -0.004, -0.034), p(x, -0.016, -0.020), 0.0078 * k),
                 skin,
             );
         }
         // Thumb (part 1) and index (part 2): tips at the pads, knuckles on the palm. Their
         // frames are the TCP shifted by ±opening, so the knuckle ends ride with them: a few mm
         // of slide inside the palm, invisible at these sizes.
-        let thumb_tip = p(0.0, THUMB_RADIUS_M, 0.0);
+        // The tips (their keypoints) keep their size and place; the segments behind them scale.
+        let thumb_tip = Point3::new(0.0, THUMB_RADIUS_M, 0.0);
         let thumb_mid = p(-0.010, THUMB_RADIUS_M + 0.010, -0.030);
         let thumb_base = p(-0.006, 0.006, -0.062);
         add(
@@ -212,8 +361,8 @@ impl HumanHand {
             capsule_between(thumb_tip, thumb_mid, THUMB_RADIUS_M),
             skin,
         );
-        add(1, capsule_between(thumb_mid, thumb_base, 0.011), skin);
-        let index_tip = p(0.0, -INDEX_RADIUS_M, 0.0);
+        add(1, capsule_between(thumb_mid, thumb_base, 0.011 * k), skin);
+        let index_tip = Point3::new(0.0, -INDEX_RADIUS_M, 0.0);
         let index_mid = p(-0.016, -INDEX_RADIUS_M - 0.006, -0.022);
         let index_base = p(-0.020, -0.006, -0.040);
         add(
@@ -221,7 +370,7 @@ impl HumanHand {
             capsule_between(index_tip, index_mid, INDEX_RADIUS_M),
             skin,
         );
-        add(2, capsule_between(index_mid, index_base, 0.009), skin);
+        add(2, capsule_between(index_mid, index_base, 0.009 * k), skin);
         parts
     }
 }

@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use watchlearn_geometry::{CameraIntrinsics, DepthNoiseModel};
 
 use crate::cameras::{CameraConfig, CameraConfigError, CameraName, RigCamera, camera_rig};
-use crate::embodiment::{Effector, Embodiment};
+use crate::embodiment::{AppearanceChoice, Effector, Embodiment, HumanAppearance};
 use crate::place::TaskConfigError;
 use crate::render::{Camera, Frame, Rasterizer, Scene};
 use crate::scene::{Cast, SceneStyle, compose, compose_cast, labels, paint_background};
@@ -26,6 +26,10 @@ pub struct EnvConfig {
     pub depth_noise: DepthNoiseModel,
     /// Random scene styles (backgrounds, colours, lighting, distractors) per episode.
     pub variety: bool,
+    /// The person's appearance, over the style's (`variety`'s or the plain one): a fixed one,
+    /// or one drawn per episode from a stream of its own.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub appearance: Option<AppearanceChoice>,
 }
 
 impl Default for EnvConfig {
@@ -37,6 +41,7 @@ impl Default for EnvConfig {
             cameras: CameraConfig::default(),
             depth_noise: DepthNoiseModel::default(),
             variety: false,
+            appearance: None,
         }
     }
 }
@@ -47,6 +52,8 @@ pub enum EnvError {
     Task(#[from] TaskConfigError),
     #[error(transparent)]
     Cameras(#[from] CameraConfigError),
+    #[error("appearance: {0}")]
+    Appearance(String),
 }
 
 /// A keypoint as one camera sees it.
@@ -115,6 +122,9 @@ const FULL_SIZE_NOISE_STREAM: u64 = 0x5851_f42d_4c95_7f2d;
 /// leaves the episode's own frames as they were.
 const PLATE_NOISE_STREAM: u64 = 0x2545_f491_4f6c_dd1d;
 const STAND_IN_NOISE_STREAM: u64 = 0x94d0_49bb_1331_11eb;
+/// Seed stream of `--appearance random`: apart from `RENDER_STREAM`'s, so that choosing it
+/// changes the person and nothing else of the scene.
+const APPEARANCE_STREAM: u64 = 0xd6e8_feb8_6659_fd93;
 
 /// Which seeded stream a render draws its depth noise from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -152,6 +162,9 @@ impl Env {
     /// Validates the config and resets to seed 0.
     pub fn new(config: EnvConfig) -> Result<Self, EnvError> {
         config.cameras.validate()?;
+        if let Some(AppearanceChoice::Fixed(a)) = &config.appearance {
+            a.check().map_err(EnvError::Appearance)?;
+        }
         let task = Task::reset(config.task, &config.tasks, config.embodiment, 0)?;
         let mut env = Self {
             style: SceneStyle::plain(&task),
@@ -189,6 +202,14 @@ impl Env {
         } else {
             SceneStyle::plain(&self.task)
         };
+        match c.appearance {
+            Some(AppearanceChoice::Fixed(a)) => self.style.human = a,
+            Some(AppearanceChoice::Random) => {
+                let mut draw = StdRng::seed_from_u64(seed ^ APPEARANCE_STREAM);
+                self.style.human = HumanAppearance::random(&mut draw);
+            }
+            None => {}
+        }
         self.task.effector_mut().set_appearance(self.style.human);
         self.noise_rng = SmallRng::seed_from_u64(self.rng.random());
         self.full_noise_rng = SmallRng::seed_from_u64(seed ^ FULL_SIZE_NOISE_STREAM);

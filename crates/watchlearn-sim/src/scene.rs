@@ -158,6 +158,7 @@ impl SceneStyle {
         style.human = HumanAppearance {
             skin_rgb: jitter_rgb(rng, skin, 0.04),
             sleeve_rgb: random_rgb(rng),
+            ..HumanAppearance::default()
         };
         let count = rng.random_range(0..=4);
         for _ in 0..count {

@@ -272,3 +272,67 @@ fn the_clean_plate_and_the_robot_stand_in_leave_the_episode_as_it_was() {
         }
     }
 }
+
+#[test]
+fn a_chosen_appearance_changes_the_person_and_nothing_else_of_the_scene() {
+    use watchlearn_sim::embodiment::{APPEARANCE_NAMES, AppearanceChoice, HumanAppearance};
+    let mut base = config(TaskKind::Place, Embodiment::Human, 64);
+    base.cameras.jitter.enabled = false;
+    let observe = |appearance: Option<AppearanceChoice>, seed| {
+        let mut c = base.clone();
+        c.appearance = appearance;
+        Env::new(c).unwrap().reset(seed)
+    };
+    let plain = observe(None, 3);
+    let person = |obs: &watchlearn_sim::env::Obs| {
+        let view = &obs.views[0];
+        let mut pixels = Vec::new();
+        for (i, &label) in view.labels.iter().enumerate() {
+            if label == labels::EFFECTOR {
+                pixels.push(i);
+            }
+        }
+        pixels
+    };
+    for name in APPEARANCE_NAMES.iter().skip(1).chain(&["random"]) {
+        let choice: AppearanceChoice = name.parse().unwrap();
+        let obs = observe(Some(choice), 3);
+        // The labels' keypoints are the grasp's: no appearance moves them.
+        assert_eq!(obs.views[0].keypoints, plain.views[0].keypoints, "{name}");
+        assert_eq!(obs.proprio, plain.proprio, "{name}");
+        // Off the person (its pixels in either image), every pixel is the same.
+        let on_person: std::collections::HashSet<usize> =
+            person(&obs).into_iter().chain(person(&plain)).collect();
+        fn rgb(o: &watchlearn_sim::env::Obs, i: usize) -> &[u8] {
+            &o.views[0].rgb[3 * i..3 * i + 3]
+        }
+        let changed = (0..64 * 64)
+            .filter(|&i| rgb(&obs, i) != rgb(&plain, i))
+            .count();
+        let changed_off = (0..64 * 64)
+            .filter(|i| !on_person.contains(i) && rgb(&obs, *i) != rgb(&plain, *i))
+            .count();
+        assert!(changed > 0, "{name}: the person looks the same");
+        assert_eq!(changed_off, 0, "{name}: the scene changed off the person");
+    }
+    // `random` draws the same person for the same seed.
+    let a = observe(Some(AppearanceChoice::Random), 5);
+    let b = observe(Some(AppearanceChoice::Random), 5);
+    assert_eq!(a.views[0].rgb, b.views[0].rgb);
+    // Bad input: one line naming what is wrong.
+    let e = "purple".parse::<AppearanceChoice>().unwrap_err();
+    assert!(
+        e.starts_with("appearance \"purple\": expected random"),
+        "{e}"
+    );
+    let e = r#"{"hand_scale": 3.0}"#.parse::<AppearanceChoice>().unwrap_err();
+    assert_eq!(e, "appearance: hand_scale = 3: must be in [0.5, 1.5]");
+    let parsed: AppearanceChoice = r#"{"skin_rgb": [0.1, 0.2, 0.3]}"#.parse().unwrap();
+    assert_eq!(
+        parsed,
+        AppearanceChoice::Fixed(HumanAppearance {
+            skin_rgb: [0.1, 0.2, 0.3],
+            ..HumanAppearance::default()
+        })
+    );
+}

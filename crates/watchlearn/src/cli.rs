@@ -354,6 +354,12 @@ pub struct RenderArgs {
     /// Random scene styles: backgrounds, colours, lighting, skin, distractors.
     #[arg(long)]
     pub variety: bool,
+    /// The person's look, over the scene style: default, light, dark, bare-forearm,
+    /// blue-glove, large-hand, small-hand, random (skin or glove, sleeve colour and length,
+    /// hand size drawn per episode) or a JSON object ({"skin_rgb": [r, g, b], "sleeve_rgb":
+    /// …, "sleeve_from_wrist_m": 0.2, "hand_scale": 1.1}).
+    #[arg(long, value_name = "LOOK")]
+    pub appearance: Option<watchlearn_sim::embodiment::AppearanceChoice>,
 }
 
 impl RenderArgs {
@@ -363,6 +369,7 @@ impl RenderArgs {
             camera_jitter: self.camera_jitter,
             no_depth_noise: self.no_depth_noise,
             variety: self.variety,
+            appearance: self.appearance,
         }
     }
 }

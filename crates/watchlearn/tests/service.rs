@@ -44,6 +44,15 @@ impl Server {
     /// namespaces are allowed) with a tmpfs of the size given (KiB) over each folder: disks
     /// that fill. What it wrote there is under [`Server::view`].
     fn start_on_small_disks(data: &Path, disks: &[(&Path, u64)], extra: &[&str]) -> Self {
+        let probe = Command::new("unshare")
+            .args(["--user", "--map-root-user", "--mount", "true"])
+            .status();
+        assert!(
+            probe.is_ok_and(|s| s.success()),
+            "`unshare --user --map-root-user --mount true` fails here: this test needs user \
+             namespaces (blocked by some container seccomp and AppArmor profiles) to mount a \
+             small tmpfs; set WATCHLEARN_SKIP_FULL_DISK=1 to skip it"
+        );
         let mut script = String::new();
         for (dir, kib) in disks {
             std::fs::create_dir_all(dir).unwrap();
@@ -1295,6 +1304,10 @@ fn kib_for(files: &[&[u8]]) -> u64 {
 
 #[test]
 fn a_full_disk_fails_the_upload_or_the_job_on_one_line_and_lists_nothing_half_written() {
+    if std::env::var("WATCHLEARN_SKIP_FULL_DISK").as_deref() == Ok("1") {
+        eprintln!("SKIPPED the full-disk test: WATCHLEARN_SKIP_FULL_DISK=1");
+        return;
+    }
     let tmp = tempfile::tempdir().unwrap();
     let t = tmp.path();
     let (files, pose) = demonstrations(t);
@@ -1420,6 +1433,7 @@ fn a_full_disk_fails_the_upload_or_the_job_on_one_line_and_lists_nothing_half_wr
         "names the server's own paths: {error}"
     );
     assert_eq!(job["artefacts"], serde_json::json!([]), "{job}");
+    assert_eq!(job["stages"], serde_json::json!([]), "{job}");
     let kept = whole_files(&data.join("store"));
     assert_eq!(kept.len(), 3, "{kept:?}");
     assert!(
