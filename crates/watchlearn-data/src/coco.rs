@@ -185,6 +185,106 @@ fn relative_to(file: &Path, base: &Path) -> String {
         .into_owned()
 }
 
+/// What [`check_coco_keypoints`] counted in a file it found sound.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CocoCheck {
+    pub images: usize,
+    pub annotations: usize,
+    /// Keypoints labelled and visible (v = 2), labelled but hidden (v = 1).
+    pub visible: usize,
+    pub hidden: usize,
+}
+
+/// Checks a COCO keypoint file through: every annotation's image and category exist, its
+/// keypoints are x, y, v triples for the category's names with v in {0, 1, 2} and labelled
+/// ones inside the image, `num_keypoints` counts them; every image file exists with the size
+/// the file gives. The first problem is the error, naming the file and the entry.
+pub fn check_coco_keypoints(path: &Path) -> Result<CocoCheck, DataError> {
+    let coco = read_coco_file(path)?;
+    let root = path.parent().unwrap_or(Path::new("."));
+    let mut images: HashMap<u64, &CocoImage> = HashMap::new();
+    for image in &coco.images {
+        if images.insert(image.id, image).is_some() {
+            return Err(format_err(path, format!("image id {} twice", image.id)));
+        }
+        let file = root.join(&image.file_name);
+        let (w, h) = image::image_dimensions(&file).map_err(|e| {
+            format_err(path, format!("image {}: {}: {e}", image.id, file.display()))
+        })?;
+        if (w, h) != (image.width, image.height) {
+            return Err(format_err(
+                path,
+                format!(
+                    "image {}: {} is {w}×{h}, the file says {}×{}",
+                    image.id, image.file_name, image.width, image.height
+                ),
+            ));
+        }
+    }
+    let categories: HashMap<u64, &CocoCategory> =
+        coco.categories.iter().map(|c| (c.id, c)).collect();
+    let (mut visible, mut hidden) = (0, 0);
+    for a in &coco.annotations {
+        let bad = |reason: String| Err(format_err(path, format!("annotation {}: {reason}", a.id)));
+        let Some(category) = categories.get(&a.category_id) else {
+            return bad(format!("unknown category {}", a.category_id));
+        };
+        let Some(image) = images.get(&a.image_id) else {
+            return bad(format!("unknown image {}", a.image_id));
+        };
+        if category.keypoints.is_empty() {
+            return bad(format!("category {} names no keypoints", category.name));
+        }
+        if a.keypoints.len() != 3 * category.keypoints.len() {
+            return bad(format!(
+                "{} keypoint values, expected {} (x, y, v for {})",
+                a.keypoints.len(),
+                3 * category.keypoints.len(),
+                category.keypoints.join(", ")
+            ));
+        }
+        let mut labelled = 0;
+        for (name, xyv) in category.keypoints.iter().zip(a.keypoints.chunks(3)) {
+            let (x, y, v) = (xyv[0], xyv[1], xyv[2]);
+            if ![0.0, 1.0, 2.0].contains(&v) {
+                return bad(format!("{name}: visibility {v}, expected 0, 1 or 2"));
+            }
+            if v == 0.0 {
+                continue;
+            }
+            // Pixel indices: the last pixel's centre is width − 1; its edge is allowed.
+            let inside = x.is_finite()
+                && y.is_finite()
+                && (-0.5..=f64::from(image.width) - 0.5).contains(&x)
+                && (-0.5..=f64::from(image.height) - 0.5).contains(&y);
+            if !inside {
+                return bad(format!(
+                    "{name} at ({x}, {y}) is outside its {}×{} image",
+                    image.width, image.height
+                ));
+            }
+            labelled += 1;
+            if v == 2.0 {
+                visible += 1;
+            } else {
+                hidden += 1;
+            }
+        }
+        if a.num_keypoints != labelled {
+            return bad(format!(
+                "num_keypoints {} but {labelled} labelled",
+                a.num_keypoints
+            ));
+        }
+    }
+    Ok(CocoCheck {
+        images: coco.images.len(),
+        annotations: coco.annotations.len(),
+        visible,
+        hidden,
+    })
+}
+
 /// Converts labelled images to one COCO keypoint document with a single category `hand`
 /// (`skeleton`: the first keypoint, the wrist, joined to each other one). Image paths are made
 /// relative to `json_dir`, where the document will be written.
@@ -357,5 +457,43 @@ mod tests {
         .unwrap();
         let err = read_coco_keypoints(&path).unwrap_err().to_string();
         assert!(err.contains("x.png") && err.contains("missing"), "{err}");
+    }
+
+    #[test]
+    fn a_checked_file_is_counted_and_a_bad_one_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut first = image(
+            dir.path(),
+            "a.png",
+            [[3.0, 4.0], [5.0, 6.0], [7.0, 8.0]],
+            [true, false, true],
+        );
+        image::RgbImage::new(16, 12).save(&first.rgb).unwrap();
+        let coco = to_coco_keypoints(std::slice::from_ref(&first), &[(16, 12)], dir.path());
+        let path = dir.path().join("labels.json");
+        write_coco_keypoints(&coco, &path).unwrap();
+        assert_eq!(
+            check_coco_keypoints(&path).unwrap(),
+            CocoCheck {
+                images: 1,
+                annotations: 1,
+                visible: 2,
+                hidden: 1
+            }
+        );
+        // The file says another size than the image has.
+        let wrong = to_coco_keypoints(std::slice::from_ref(&first), &[(20, 12)], dir.path());
+        write_coco_keypoints(&wrong, &path).unwrap();
+        let e = check_coco_keypoints(&path).unwrap_err().to_string();
+        assert!(e.contains("a.png is 16×12, the file says 20×12"), "{e}");
+        // A label outside its image.
+        first.keypoints[2].uv = [30.0, 8.0];
+        let outside = to_coco_keypoints(std::slice::from_ref(&first), &[(16, 12)], dir.path());
+        write_coco_keypoints(&outside, &path).unwrap();
+        let e = check_coco_keypoints(&path).unwrap_err().to_string();
+        assert!(
+            e.contains("annotation 1: index_tip at (29.5, 7.5) is outside its 16×12 image"),
+            "{e}"
+        );
     }
 }

@@ -12,7 +12,10 @@ pub mod episode;
 pub mod labelled;
 pub mod streams;
 
-pub use coco::{CocoKeypoints, read_coco_keypoints, to_coco_keypoints, write_coco_keypoints};
+pub use coco::{
+    CocoCheck, CocoKeypoints, check_coco_keypoints, read_coco_keypoints, to_coco_keypoints,
+    write_coco_keypoints,
+};
 pub use coco_mask::{CocoMask, read_coco_masks};
 pub use episode::{
     CameraMeta, DataError, Episode, EpisodeMeta, EpisodeWriter, FORMAT_NAME, FORMAT_VERSION,

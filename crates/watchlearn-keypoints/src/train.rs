@@ -390,6 +390,75 @@ impl Photometric {
     }
 }
 
+/// One keypoint's 2D error over the labelled, visible instances of a data set.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct KeypointErrors {
+    /// Instances with a visible label.
+    pub count: usize,
+    pub mean_px: f64,
+    pub median_px: f64,
+    pub p95_px: f64,
+    /// Fraction within `pck_px` of the label.
+    pub pck: f64,
+}
+
+/// Each keypoint's 2D error on `data` (no augmentation), in its images' pixels.
+pub fn keypoint_errors(
+    model: &KeypointModel,
+    data: &LabelledSet,
+    batch: i64,
+    pck_px: f64,
+) -> Vec<KeypointErrors> {
+    let n = data.len();
+    let k = data.uv.size()[1] as usize;
+    let mut errors: Vec<Vec<f64>> = vec![Vec::new(); k];
+    tch::no_grad(|| {
+        let mut start = 0;
+        while start < n {
+            let len = batch.min(n - start);
+            let pred = model.forward_t(&data.images.narrow(0, start, len), false);
+            let uv = data.uv.narrow(0, start, len);
+            let vis = data.visible.narrow(0, start, len);
+            let predicted = model.losses(&pred, &uv, &vis).predicted_uv;
+            let d = (predicted - &uv)
+                .square()
+                .sum_dim_intlist(-1, false, Kind::Double)
+                .sqrt();
+            let flat = |t: &Tensor| {
+                Vec::<f64>::try_from(t.to_kind(Kind::Double).flatten(0, -1))
+                    .expect("a CPU-readable tensor")
+            };
+            let (d, vis) = (flat(&d), flat(&vis));
+            for (i, (&d, &v)) in d.iter().zip(&vis).enumerate() {
+                if v > 0.5 {
+                    errors[i % k].push(d);
+                }
+            }
+            start += len;
+        }
+    });
+    errors
+        .into_iter()
+        .map(|mut e| {
+            e.sort_by(f64::total_cmp);
+            let at = |q: f64| {
+                if e.is_empty() {
+                    f64::NAN
+                } else {
+                    e[((e.len() - 1) as f64 * q).round() as usize]
+                }
+            };
+            KeypointErrors {
+                count: e.len(),
+                mean_px: e.iter().sum::<f64>() / e.len().max(1) as f64,
+                median_px: at(0.5),
+                p95_px: at(0.95),
+                pck: e.iter().filter(|&&x| x <= pck_px).count() as f64 / e.len().max(1) as f64,
+            }
+        })
+        .collect()
+}
+
 /// Sums over a data set, evaluated without augmentation.
 fn evaluate(model: &KeypointModel, data: &LabelledSet, batch: i64, pck_px: f64) -> (f64, f64, f64) {
     let n = data.len();

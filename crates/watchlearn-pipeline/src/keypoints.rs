@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
-use tch::{Tensor, nn};
+use tch::{Kind, Tensor, nn};
 use watchlearn_data::read_labelled_images;
 use watchlearn_keypoints::refine::{
     RefineConfig, RefineSpec, crop_images, crop_origin, detection_centre,
@@ -310,7 +310,15 @@ pub fn train_command(
             state
         }
         None => RunState {
-            model: config.model.clone(),
+            // Fine-tuning keeps the initial model's architecture, whatever is configured.
+            model: match &request.init_model {
+                Some(run) => {
+                    RunFolder::read::<RunState>(run, &KEYPOINT_RUN)
+                        .with_context(|| format!("initial model {}", run.display()))?
+                        .model
+                }
+                None => config.model.clone(),
+            },
             train: config.train.clone(),
             image_size: [0, 0],
             epochs_done: 0,
@@ -1157,6 +1165,173 @@ pub fn eval_command(
     tracking_report(episodes_dir, run, refine, camera, config, runtime)
 }
 
+/// `watchlearn keypoints score --model RUN --data DIR…`: each keypoint's 2D error on labelled
+/// images (a `sim images` folder, a COCO keypoint file, episodes), at the images' own size —
+/// the before / after figure of a fine-tune on someone's own labels.
+pub fn score_command(
+    run: &Path,
+    data: &[PathBuf],
+    config: &KeypointsConfig,
+    runtime: &Runtime,
+) -> anyhow::Result<KeypointScores> {
+    let (_vs, model) = load_model(run, runtime.device)?;
+    let (set, _) = load_sets(data, model.config.keypoints)?;
+    let size = set.images.size();
+    let pck_px = config.train.pck_fraction * size[2].max(size[3]) as f64;
+    let set = LabelledSet {
+        images: set.images.to_device(runtime.device),
+        uv: set.uv.to_device(runtime.device),
+        visible: set.visible.to_device(runtime.device),
+        foreground: None,
+    };
+    let errors = watchlearn_keypoints::train::keypoint_errors(&model, &set, 16, pck_px);
+    Ok(KeypointScores {
+        images: size[0] as usize,
+        size: [size[3], size[2]],
+        pck_px,
+        keypoints: watchlearn_sim::embodiment::KEYPOINT_NAMES
+            .iter()
+            .map(|n| n.to_string())
+            .zip(errors)
+            .collect(),
+    })
+}
+
+/// A keypoint model's guess for one frame, with how sure it is: what the labelling page
+/// places for a person to correct, and how it picks the frames worth labelling.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct FramePrediction {
+    /// Each keypoint in the frame's own pixels (continuous: pixel centres at +0.5).
+    pub uv: [[f64; 2]; 3],
+    /// Each heat map's peak over the training amplitude (about 1 where the model is sure).
+    pub peak: [f64; 3],
+    /// How far the guesses move when the frame is mirrored and the answer mirrored back
+    /// (thumb and index matched either way round, since a mirrored right hand is a left), px.
+    pub flip_px: f64,
+}
+
+impl FramePrediction {
+    /// Larger is less sure: a low peak, a guess that does not survive mirroring.
+    pub fn uncertainty(&self, frame_side_px: f64) -> f64 {
+        let weakest = self.peak.iter().copied().fold(f64::INFINITY, f64::min);
+        (1.0 - weakest.min(1.0)) + self.flip_px / frame_side_px.max(1.0)
+    }
+}
+
+/// [`FramePrediction`]s of the model in `run` for the frames (any size: each is resized to
+/// the model's input and the answer scaled back).
+pub fn predict_frames(
+    run: &Path,
+    frames: &[PathBuf],
+    device: tch::Device,
+) -> anyhow::Result<Vec<FramePrediction>> {
+    let (_vs, model, _) = load_run(run, device)?;
+    let state: RunState = RunFolder::read(run, &KEYPOINT_RUN)?;
+    let [mh, mw] = state.image_size;
+    let window = model.config.soft_argmax_window_sigmas * model.config.sigma_px;
+    let mut out = Vec::with_capacity(frames.len());
+    for path in frames {
+        let rgb = crate::images::load_image_rgb(path)?;
+        let (w, h) = rgb.dimensions();
+        let input = if (w as i64, h as i64) == (mw, mh) {
+            rgb
+        } else {
+            image::imageops::resize(
+                &rgb,
+                mw as u32,
+                mh as u32,
+                image::imageops::FilterType::Triangle,
+            )
+        };
+        let x = crate::images::rgb_tensor(&input)
+            .unsqueeze(0)
+            .to_device(device);
+        let both = Tensor::cat(&[x.shallow_clone(), x.flip([3])], 0);
+        let (uv, peak) = tch::no_grad(|| {
+            let maps = model.forward_t(&both, false);
+            let uv = watchlearn_keypoints::heatmap::soft_argmax(&maps, window);
+            let peak =
+                maps.amax([2i64, 3].as_slice(), false) / watchlearn_keypoints::heatmap::AMPLITUDE;
+            (uv, peak)
+        });
+        let flat = |t: &Tensor| -> anyhow::Result<Vec<f64>> {
+            Ok(Vec::<f64>::try_from(
+                t.to_kind(Kind::Double)
+                    .to_device(tch::Device::Cpu)
+                    .flatten(0, -1),
+            )?)
+        };
+        let (uv, peak) = (flat(&uv)?, flat(&peak)?);
+        let (sx, sy) = (f64::from(w) / mw as f64, f64::from(h) / mh as f64);
+        let at = |view: usize, k: usize| [uv[view * 6 + 2 * k], uv[view * 6 + 2 * k + 1]];
+        let direct: [[f64; 2]; 3] = std::array::from_fn(|k| at(0, k));
+        // Mirrored back: u → width − u.
+        let mirrored: [[f64; 2]; 3] = std::array::from_fn(|k| {
+            let [u, v] = at(1, k);
+            [mw as f64 - u, v]
+        });
+        let d = |a: [f64; 2], b: [f64; 2]| ((a[0] - b[0]) * sx).hypot((a[1] - b[1]) * sy);
+        let fingers = (d(direct[1], mirrored[1]) + d(direct[2], mirrored[2]))
+            .min(d(direct[1], mirrored[2]) + d(direct[2], mirrored[1]))
+            / 2.0;
+        out.push(FramePrediction {
+            uv: direct.map(|[u, v]| [u * sx, v * sy]),
+            peak: [peak[0], peak[1], peak[2]],
+            flip_px: (d(direct[0], mirrored[0]) + fingers) / 2.0,
+        });
+    }
+    Ok(out)
+}
+
+/// Which `count` frames of `uncertainty` (in recording order) to label first: the recording
+/// cut into `count` stretches, the least sure frame of each — spread over it, not the first
+/// `count`.
+pub fn propose_frames(uncertainty: &[f64], count: usize) -> Vec<usize> {
+    let n = uncertainty.len();
+    let count = count.min(n);
+    (0..count)
+        .map(|b| {
+            let (lo, hi) = (b * n / count, (b + 1) * n / count);
+            (lo..hi)
+                .max_by(|&i, &j| uncertainty[i].total_cmp(&uncertainty[j]))
+                .expect("a stretch holds a frame")
+        })
+        .collect()
+}
+
+/// What `keypoints score` found.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct KeypointScores {
+    pub images: usize,
+    /// Width, height.
+    pub size: [i64; 2],
+    pub pck_px: f64,
+    pub keypoints: Vec<(String, watchlearn_keypoints::train::KeypointErrors)>,
+}
+
+impl std::fmt::Display for KeypointScores {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(
+            f,
+            "{} images of {}×{}; PCK within {:.1} px",
+            self.images, self.size[0], self.size[1], self.pck_px
+        )?;
+        writeln!(
+            f,
+            "| keypoint | labelled | 2D error px (mean / median / p95) | PCK |"
+        )?;
+        writeln!(f, "|---|---|---|---|")?;
+        for (name, e) in &self.keypoints {
+            writeln!(
+                f,
+                "| {name} | {} | {:.2} / {:.2} / {:.2} | {:.3} |",
+                e.count, e.mean_px, e.median_px, e.p95_px, e.pck
+            )?;
+        }
+        Ok(())
+    }
+}
+
 /// A [`tracking_report`] as Markdown tables.
 pub fn tracking_text(report: &crate::tracking::TrackingReport) -> String {
     let n = crate::report::numbers;
@@ -1479,6 +1654,21 @@ pub fn tracking_report(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn proposed_frames_are_the_least_sure_of_each_stretch() {
+        // Sure everywhere but at 2, 3 (more) and 8; four stretches of 10 frames: 0–1, 2–4, 5–6,
+        // 7–9.
+        let mut u = vec![0.1; 10];
+        u[2] = 0.5;
+        u[3] = 0.9;
+        u[8] = 0.7;
+        // (Where a stretch is equally sure throughout, its last frame.)
+        assert_eq!(propose_frames(&u, 4), [1, 3, 6, 8]);
+        assert_eq!(propose_frames(&u, 1), [3]);
+        // More asked for than there are: every frame once.
+        assert_eq!(propose_frames(&u[..3], 5), [0, 1, 2]);
+    }
 
     #[test]
     fn a_keypoint_behind_a_nearer_surface_is_hidden_from_depth() {

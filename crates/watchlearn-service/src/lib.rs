@@ -18,6 +18,7 @@ pub mod auth;
 pub mod db;
 pub mod ids;
 pub mod jobs;
+pub mod label;
 pub mod page;
 pub mod probe;
 pub mod store;

@@ -110,6 +110,30 @@ pub enum Command {
         #[command(subcommand)]
         action: Option<ServeAction>,
     },
+    /// The labelling page on 127.0.0.1: correct a keypoint model's guesses on frames of your
+    /// own recording (the least sure first); every change is saved as COCO keypoint JSON, for
+    /// `keypoints train --data LABELS --init-model MODEL`.
+    Label {
+        /// Episodes (one, or a folder of them) or a folder of .png/.jpg images.
+        data: PathBuf,
+        /// The task module whose keypoint model guesses (see `module list`).
+        #[arg(long, value_name = "NAME", required_unless_present = "model")]
+        module: Option<String>,
+        /// A `keypoints train` run instead of a module.
+        #[arg(long, value_name = "RUN", conflicts_with = "module")]
+        model: Option<PathBuf>,
+        /// The labels file, read back if it is there.
+        #[arg(long, value_name = "FILE", default_value = "labels.json")]
+        out: PathBuf,
+        /// The episodes' camera.
+        #[arg(long, default_value = "front")]
+        camera: String,
+        /// How many frames to propose first.
+        #[arg(long, default_value_t = 40)]
+        propose: usize,
+        #[arg(long, default_value = "127.0.0.1:8378")]
+        listen: std::net::SocketAddr,
+    },
     /// A worker of the demonstration service: runs jobs from the shared queue (the same
     /// --database and --store as the server) until stopped.
     Worker {
@@ -1005,6 +1029,18 @@ pub enum KeypointsAction {
         refine: Option<PathBuf>,
         #[arg(long, default_value = "front")]
         camera: String,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Each keypoint's 2D error on labelled images: before / after a fine-tune.
+    Score {
+        /// A `keypoints train` run directory or a module's keypoint model.
+        #[arg(long, value_name = "RUN")]
+        model: PathBuf,
+        /// Labelled images (repeatable): a `sim images` folder, a COCO keypoint .json file,
+        /// an episode or a folder of episodes; all of one size.
+        #[arg(long, value_name = "PATH", required = true)]
+        data: Vec<PathBuf>,
         #[arg(long)]
         json: bool,
     },

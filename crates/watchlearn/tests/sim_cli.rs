@@ -330,6 +330,56 @@ fn keypoint_training_checkpoints_every_epoch_and_resumes() {
         s(&root.path().join("run2")),
     ]));
     assert!(err.ends_with("none: no such directory"), "{err}");
+    // Fine-tuning keeps the initial model's architecture, whatever backbone is configured (the
+    // default is B2; this one is small).
+    let tuned = root.path().join("tuned");
+    let stdout = ok(&watchlearn(&[
+        "-q",
+        "keypoints",
+        "train",
+        "--data",
+        s(&coco),
+        "--init-model",
+        s(&run),
+        "--out",
+        s(&tuned),
+        "--epochs",
+        "1",
+    ]));
+    assert!(stdout.contains("trained 1 epochs"), "{stdout}");
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(tuned.join("state.json")).unwrap()).unwrap();
+    assert_eq!(state["model"]["backbone"], "small", "{state}");
+    // Scores on labelled images: the same labels as a folder and as COCO score the same.
+    let score = |data: &Path| -> serde_json::Value {
+        serde_json::from_str(&ok(&watchlearn(&[
+            "-q",
+            "keypoints",
+            "score",
+            "--model",
+            s(&run),
+            "--data",
+            s(data),
+            "--json",
+        ])))
+        .unwrap()
+    };
+    let (folder, from_coco) = (score(&images), score(&coco));
+    assert_eq!(folder["images"], 16, "{folder}");
+    assert_eq!(folder["keypoints"][0][0], "wrist", "{folder}");
+    let wrist = &folder["keypoints"][0][1];
+    assert!(wrist["count"].as_u64().unwrap() > 0, "{folder}");
+    assert!(wrist["mean_px"].as_f64().unwrap() > 0.0, "{folder}");
+    assert!(wrist["p95_px"].as_f64().unwrap() >= wrist["median_px"].as_f64().unwrap());
+    for k in 0..3 {
+        let (a, b) = (&folder["keypoints"][k][1], &from_coco["keypoints"][k][1]);
+        assert_eq!(a["count"], b["count"]);
+        let (a, b) = (
+            a["mean_px"].as_f64().unwrap(),
+            b["mean_px"].as_f64().unwrap(),
+        );
+        assert!((a - b).abs() < 1e-3, "folder {a} px, COCO {b} px");
+    }
 }
 
 #[test]

@@ -62,6 +62,24 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             &lease,
             action,
         ),
+        Command::Label {
+            data,
+            module,
+            model,
+            out,
+            camera,
+            propose,
+            listen,
+        } => serve::label(
+            cli.global.overrides().device,
+            data,
+            module.as_deref(),
+            model,
+            out,
+            camera,
+            propose,
+            listen,
+        ),
         Command::Worker {
             backing,
             name,
@@ -200,6 +218,16 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             show(
                 keypoints::tracking_text(&report).trim_end(),
                 &report.to_value(),
+                json,
+            )
+        }
+        Command::Keypoints {
+            action: KeypointsAction::Score { model, data, json },
+        } => {
+            let scores = keypoints::score_command(&model, &data, &config.keypoints, &runtime()?)?;
+            show(
+                scores.to_string().trim_end(),
+                &serde_json::to_value(&scores)?,
                 json,
             )
         }
@@ -472,6 +500,21 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 "images": found.images,
             });
             show(&text, &value, json)
+        }
+        Command::Data {
+            action: DataAction::Check { dir, json },
+        } if dir.is_file() && dir.extension().is_some_and(|x| x == "json") => {
+            let found = watchlearn_data::check_coco_keypoints(&dir)?;
+            let text = format!(
+                "{}: COCO keypoints: {} images, {} annotations, {} keypoints visible, {} hidden; \
+                 every image there at its size, every label inside it",
+                dir.display(),
+                found.images,
+                found.annotations,
+                found.visible,
+                found.hidden
+            );
+            show(&text, &serde_json::to_value(&found)?, json)
         }
         Command::Data {
             action: DataAction::Check { dir, json },

@@ -105,3 +105,46 @@ pub fn worker(
         device,
     ))
 }
+
+/// `watchlearn label`.
+#[allow(clippy::too_many_arguments)]
+pub fn label(
+    device: Option<watchlearn_nn::DeviceSpec>,
+    data: std::path::PathBuf,
+    module: Option<&str>,
+    model: Option<std::path::PathBuf>,
+    out: std::path::PathBuf,
+    camera: String,
+    propose: usize,
+    listen: std::net::SocketAddr,
+) -> anyhow::Result<()> {
+    use watchlearn_pipeline::modules::{ComponentKind, Module, search_path};
+    let model = match (module, model) {
+        (_, Some(run)) => run,
+        (Some(name), None) => {
+            let module = Module::find(name, &search_path())?;
+            module.verify()?;
+            let Some((_, keypoints)) = module
+                .components()
+                .into_iter()
+                .find(|(k, _)| *k == ComponentKind::Keypoints)
+            else {
+                anyhow::bail!("module {name}: it has no keypoint model to guess with");
+            };
+            module.dir.join(&keypoints.path)
+        }
+        (None, None) => anyhow::bail!("give --module NAME or --model RUN"),
+    };
+    let device = device.unwrap_or_default().resolve()?;
+    let options = watchlearn_service::label::LabelOptions {
+        data,
+        camera,
+        model,
+        out,
+        propose,
+        listen,
+        device,
+        announce: true,
+    };
+    tokio_runtime()?.block_on(watchlearn_service::label::serve(options))
+}
