@@ -532,8 +532,8 @@ pub fn load_model(
 
 /// A refine model (`keypoints train --refine`) and the crops it was trained on.
 pub fn load_refine_model(run: &Path, device: tch::Device) -> anyhow::Result<RefineModel> {
-    let (weights, model, spec) = load_run(run, device)?;
-    let Some(spec) = spec else {
+    let (weights, model, state) = load_run(run, device)?;
+    let Some(spec) = state.refine else {
         bail!(
             "{}: a coarse keypoint model, not a refine model (train one with `keypoints train --refine`)",
             run.join(KEYPOINT_RUN.record).display()
@@ -557,15 +557,14 @@ pub struct RefineModel {
 fn load_run(
     run: &Path,
     device: tch::Device,
-) -> anyhow::Result<(nn::VarStore, KeypointModel, Option<RefineSpec>)> {
+) -> anyhow::Result<(nn::VarStore, KeypointModel, RunState)> {
     let state: RunState = RunFolder::read(run, &KEYPOINT_RUN)?;
     let mut vs = nn::VarStore::new(device);
-    let refine = state.refine;
-    let model = KeypointModel::new(&vs.root(), state.model);
+    let model = KeypointModel::new(&vs.root(), state.model.clone());
     let checkpoint = run.join(CHECKPOINT);
     vs.load(&checkpoint)
         .with_context(|| format!("cannot load {}", checkpoint.display()))?;
-    Ok((vs, model, refine))
+    Ok((vs, model, state))
 }
 
 /// Tracks one camera of an episode; with `refine`, each frame's keypoints are located again in
@@ -1225,8 +1224,7 @@ pub fn predict_frames(
     frames: &[PathBuf],
     device: tch::Device,
 ) -> anyhow::Result<Vec<FramePrediction>> {
-    let (_vs, model, _) = load_run(run, device)?;
-    let state: RunState = RunFolder::read(run, &KEYPOINT_RUN)?;
+    let (_vs, model, state) = load_run(run, device)?;
     let [mh, mw] = state.image_size;
     let window = model.config.soft_argmax_window_sigmas * model.config.sigma_px;
     let mut out = Vec::with_capacity(frames.len());

@@ -5,12 +5,11 @@
 
 mod common;
 
-use std::io::BufRead;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{ok, s};
+use common::{free_port, ok, s};
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
@@ -25,53 +24,25 @@ impl Drop for Kill {
     }
 }
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 /// `watchlearn label` on `data`, and the address it serves.
 fn start_label(data: &Path, out: &Path) -> (Kill, String) {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_watchlearn"))
-        .args([
-            "-q",
-            "--threads",
-            "1",
-            "label",
-            s(data),
-            "--model",
-            s(&repo().join("models/keypoints-small-64")),
-            "--out",
-            s(out),
-            "--propose",
-            "2",
-            "--listen",
-            "127.0.0.1:0",
-        ])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .expect("watchlearn label starts");
-    let stdout = child.stdout.take().unwrap();
-    let (tx, rx) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
-        for line in std::io::BufReader::new(stdout)
-            .lines()
-            .map_while(Result::ok)
-        {
-            let _ = tx.send(line);
-        }
-    });
-    let line = rx
-        .recv_timeout(Duration::from_secs(120))
-        .expect("label prints where it listens (its error is above)");
-    let base = line
-        .strip_prefix("listening on ")
-        .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
-        .to_string();
+    let mut command = Command::new(env!("CARGO_BIN_EXE_watchlearn"));
+    command.args([
+        "-q",
+        "--threads",
+        "1",
+        "label",
+        s(data),
+        "--model",
+        s(&repo().join("models/keypoints-small-64")),
+        "--out",
+        s(out),
+        "--propose",
+        "2",
+        "--listen",
+        "127.0.0.1:0",
+    ]);
+    let (child, base) = common::spawn_listening(&mut command, Duration::from_secs(120));
     (Kill(child), base)
 }
 

@@ -9,12 +9,12 @@
 mod bag_writer;
 mod common;
 
-use std::io::{BufRead, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{ok, record_demos, s};
+use common::{free_port, ok, record_demos, s};
 use watchlearn_data::{Episode, list_episodes};
 
 fn repo() -> PathBuf {
@@ -84,29 +84,8 @@ impl Server {
     }
 
     fn spawn(mut command: Command) -> Self {
-        let mut child = command
-            .env("WATCHLEARN_MODULE_PATH", repo().join("models"))
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("watchlearn serve (or unshare) starts");
-        let stdout = child.stdout.take().unwrap();
-        let (tx, rx) = std::sync::mpsc::channel();
-        std::thread::spawn(move || {
-            for line in std::io::BufReader::new(stdout)
-                .lines()
-                .map_while(Result::ok)
-            {
-                let _ = tx.send(line);
-            }
-        });
-        let line = rx
-            .recv_timeout(Duration::from_secs(60))
-            .expect("serve prints where it listens within 60 s (its error is above)");
-        let base = line
-            .strip_prefix("listening on ")
-            .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
-            .to_string();
+        command.env("WATCHLEARN_MODULE_PATH", repo().join("models"));
+        let (child, base) = common::spawn_listening(&mut command, Duration::from_secs(60));
         Self { child, base }
     }
 
@@ -1055,15 +1034,6 @@ fn two_workers_on_postgres_and_s3_one_killed_mid_job_give_the_single_machine_out
     }
 }
 
-/// A free port on 127.0.0.1 (bound, read, released).
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 /// Whether a screenshot shows something: many colours, not one flat fill.
 fn distinct_colours(png: &[u8]) -> usize {
     let image = image::load_from_memory(png).unwrap().to_rgb8();
@@ -1294,6 +1264,41 @@ fn whole_files(dir: &Path) -> Vec<String> {
     names
 }
 
+/// A 507 for `name`: one line saying nothing was kept.
+fn assert_not_stored(reply: &Reply, name: &str) {
+    assert_eq!(reply.status, 507, "{}", reply.text());
+    assert_eq!(
+        reply.error(),
+        format!("{name}: not stored: the server's storage is full (nothing was kept)")
+    );
+}
+
+/// Makes the job and waits for it to fail on a full disk: one line naming no path of the
+/// server's `data` folder, no stage and no artefact listed.
+fn job_fails_out_of_disk_space(
+    client: &Client,
+    request: &serde_json::Value,
+    data: &Path,
+    what: &str,
+) {
+    let id = client.post_json("/api/jobs", request).json()["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let job = client.wait_job(&id, Duration::from_secs(600));
+    eprintln!("{what}: {}", job["error"]);
+    assert_eq!(job["state"], "failed", "{job}");
+    let error = job["error"].as_str().unwrap();
+    assert!(error.starts_with("out of disk space: "), "{error}");
+    assert!(error.contains("No space left on device"), "{error}");
+    assert!(
+        !error.contains(s(data)),
+        "names the server's own paths: {error}"
+    );
+    assert_eq!(job["artefacts"], serde_json::json!([]), "{job}");
+    assert_eq!(job["stages"], serde_json::json!([]), "{job}");
+}
+
 /// A tmpfs's size for `bytes` of files, each rounded up to whole 4 KiB pages, in KiB.
 fn kib_for(files: &[&[u8]]) -> u64 {
     files
@@ -1335,14 +1340,7 @@ fn a_full_disk_fails_the_upload_or_the_job_on_one_line_and_lists_nothing_half_wr
         })
         .collect();
     let refused = client.upload(&files[2].0, &files[2].1);
-    assert_eq!(refused.status, 507, "{}", refused.text());
-    assert_eq!(
-        refused.error(),
-        format!(
-            "{}: not stored: the server's storage is full (nothing was kept)",
-            files[2].0
-        )
-    );
+    assert_not_stored(&refused, &files[2].0);
     assert_eq!(
         client
             .get("/api/recordings")
@@ -1352,22 +1350,7 @@ fn a_full_disk_fails_the_upload_or_the_job_on_one_line_and_lists_nothing_half_wr
             .len(),
         2
     );
-    let job = client
-        .post_json("/api/jobs", &job_request(&ids, &pose))
-        .json();
-    let id = job["id"].as_str().unwrap().to_string();
-    let job = client.wait_job(&id, Duration::from_secs(600));
-    eprintln!("store full: {}", job["error"]);
-    assert_eq!(job["state"], "failed", "{job}");
-    let error = job["error"].as_str().unwrap();
-    assert!(error.starts_with("out of disk space: "), "{error}");
-    assert!(error.contains("No space left on device"), "{error}");
-    assert!(
-        !error.contains(s(&data)),
-        "names the server's own paths: {error}"
-    );
-    assert_eq!(job["artefacts"], serde_json::json!([]), "{job}");
-    assert_eq!(job["stages"], serde_json::json!([]), "{job}");
+    job_fails_out_of_disk_space(&client, &job_request(&ids, &pose), &data, "store full");
     // The store holds the two recordings, whole, and nothing of the job.
     let kept = whole_files(&server.view(&store));
     assert_eq!(kept.len(), 2, "{kept:?}");
@@ -1390,14 +1373,7 @@ fn a_full_disk_fails_the_upload_or_the_job_on_one_line_and_lists_nothing_half_wr
     );
     let client = Client::new(&server.base, &alice);
     let refused = client.upload(&files[0].0, &files[0].1);
-    assert_eq!(refused.status, 507, "{}", refused.text());
-    assert_eq!(
-        refused.error(),
-        format!(
-            "{}: not stored: the server's storage is full (nothing was kept)",
-            files[0].0
-        )
-    );
+    assert_not_stored(&refused, &files[0].0);
     assert_eq!(whole_files(&server.view(&work)), Vec::<String>::new());
     assert!(whole_files(&data.join("store")).is_empty());
     assert!(server.alive());
@@ -1418,22 +1394,7 @@ fn a_full_disk_fails_the_upload_or_the_job_on_one_line_and_lists_nothing_half_wr
             r.json()["id"].as_str().unwrap().to_string()
         })
         .collect();
-    let job = client
-        .post_json("/api/jobs", &job_request(&ids, &pose))
-        .json();
-    let id = job["id"].as_str().unwrap().to_string();
-    let job = client.wait_job(&id, Duration::from_secs(600));
-    eprintln!("work disk full: {}", job["error"]);
-    assert_eq!(job["state"], "failed", "{job}");
-    let error = job["error"].as_str().unwrap();
-    assert!(error.starts_with("out of disk space: "), "{error}");
-    assert!(error.contains("No space left on device"), "{error}");
-    assert!(
-        !error.contains(s(&data)),
-        "names the server's own paths: {error}"
-    );
-    assert_eq!(job["artefacts"], serde_json::json!([]), "{job}");
-    assert_eq!(job["stages"], serde_json::json!([]), "{job}");
+    job_fails_out_of_disk_space(&client, &job_request(&ids, &pose), &data, "work disk full");
     let kept = whole_files(&data.join("store"));
     assert_eq!(kept.len(), 3, "{kept:?}");
     assert!(

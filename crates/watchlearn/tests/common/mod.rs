@@ -1,8 +1,10 @@
 //! Helpers shared by the CLI test binaries (each uses a subset).
 #![allow(dead_code)]
 
+use std::io::BufRead;
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::Duration;
 
 /// Runs the built binary with `args`, ignoring any WATCHLEARN_CONFIG of the caller.
 pub fn watchlearn(args: &[&str]) -> Output {
@@ -82,4 +84,41 @@ pub fn copy_dir(from: &Path, to: &Path) {
             std::fs::copy(entry.path(), &target).unwrap();
         }
     }
+}
+
+/// Starts `command` (a server: `serve`, `label`) and waits up to `limit` for its first line on
+/// stdout, `listening on http://ADDR`; returns the child and that address.
+pub fn spawn_listening(command: &mut Command, limit: Duration) -> (Child, String) {
+    let mut child = command
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("the server starts");
+    let stdout = child.stdout.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in std::io::BufReader::new(stdout)
+            .lines()
+            .map_while(Result::ok)
+        {
+            let _ = tx.send(line);
+        }
+    });
+    let line = rx
+        .recv_timeout(limit)
+        .expect("the server prints where it listens (its error is above)");
+    let base = line
+        .strip_prefix("listening on ")
+        .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
+        .to_string();
+    (child, base)
+}
+
+/// A port free on 127.0.0.1 just now.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
 }
