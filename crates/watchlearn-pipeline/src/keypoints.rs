@@ -29,6 +29,38 @@ struct RunState {
     /// Set for a refine model (crop-and-refine's second pass): what crops it learnt from.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     refine: Option<RefineSpec>,
+    /// The run it was fine-tuned from (`--init-model`), as given then: what a module made of
+    /// it names as the model it improves on.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    init_model: Option<PathBuf>,
+    /// The COCO keypoint files among `data` as they were when training began (a labelling
+    /// page goes on changing its file).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    labels: Vec<LabelsFile>,
+}
+
+/// A labels file as a model was made from it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LabelsFile {
+    /// Where it was (absolute).
+    pub file: PathBuf,
+    pub sha256: String,
+    /// Labelled images in it.
+    pub images: usize,
+}
+
+impl LabelsFile {
+    /// The COCO keypoint file `path` as it is now.
+    pub fn of(path: &Path) -> anyhow::Result<Self> {
+        let bytes =
+            std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+        Ok(Self {
+            file: std::path::absolute(path)?,
+            sha256: crate::stages::sha256_hex(&bytes),
+            images: watchlearn_data::read_coco_keypoints(path)?.len(),
+        })
+    }
 }
 
 const CHECKPOINT: &str = "checkpoint.safetensors";
@@ -324,6 +356,16 @@ pub fn train_command(
             epochs_done: 0,
             data: request.data.clone(),
             refine: None,
+            init_model: match &request.init_model {
+                Some(run) => Some(std::path::absolute(run)?),
+                None => None,
+            },
+            labels: request
+                .data
+                .iter()
+                .filter(|p| p.is_file() && p.extension().is_some_and(|e| e == "json"))
+                .map(|p| LabelsFile::of(p))
+                .collect::<anyhow::Result<_>>()?,
         },
     };
     // The epoch count may be raised on resume; everything else comes from the run.
@@ -1297,6 +1339,48 @@ pub fn propose_frames(uncertainty: &[f64], count: usize) -> Vec<usize> {
         .collect()
 }
 
+/// Which of `count` proposed frames (in recording order) are held out: `held_out` of them,
+/// evenly spread, never the first. Their labels check a fine-tune and are never trained on.
+pub fn held_out_of_proposed(count: usize, held_out: usize) -> Vec<bool> {
+    let held_out = held_out.min(count);
+    (0..count)
+        .map(|j| held_out > 0 && (j + 1) * held_out / count > j * held_out / count)
+        .collect()
+}
+
+/// Where the held-out labels of the labels file `labels` are kept: `NAME.held-out.json`
+/// beside `NAME.json`, so that `--data NAME.json` never trains on them.
+pub fn held_out_labels_path(labels: &Path) -> PathBuf {
+    let stem = labels
+        .file_stem()
+        .map_or_else(|| "labels".into(), |s| s.to_string_lossy().into_owned());
+    labels.with_file_name(format!("{stem}.held-out.json"))
+}
+
+/// What a `keypoints train` run records of its making: the labelled data and the run it was
+/// fine-tuned from.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunOrigin {
+    pub data: Vec<PathBuf>,
+    pub init_model: Option<PathBuf>,
+    pub labels: Vec<LabelsFile>,
+    pub epochs_done: usize,
+    /// Its input, height × width.
+    pub image_size: [i64; 2],
+}
+
+/// What the `keypoints train` run in `run` records of its making.
+pub fn run_origin(run: &Path) -> anyhow::Result<RunOrigin> {
+    let state: RunState = RunFolder::read(run, &KEYPOINT_RUN)?;
+    Ok(RunOrigin {
+        data: state.data,
+        init_model: state.init_model,
+        labels: state.labels,
+        epochs_done: state.epochs_done,
+        image_size: state.image_size,
+    })
+}
+
 /// What `keypoints score` found.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct KeypointScores {
@@ -1666,6 +1750,25 @@ mod tests {
         assert_eq!(propose_frames(&u, 1), [3]);
         // More asked for than there are: every frame once.
         assert_eq!(propose_frames(&u[..3], 5), [0, 1, 2]);
+    }
+
+    #[test]
+    fn held_out_frames_are_spread_over_the_proposed_ones() {
+        let picked = |n, h| {
+            held_out_of_proposed(n, h)
+                .iter()
+                .enumerate()
+                .filter_map(|(i, &b)| b.then_some(i))
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(picked(50, 10), [4, 9, 14, 19, 24, 29, 34, 39, 44, 49]);
+        assert_eq!(picked(3, 1), [2]);
+        assert_eq!(picked(5, 0), Vec::<usize>::new());
+        assert_eq!(picked(2, 5), [0, 1]);
+        assert_eq!(
+            held_out_labels_path(Path::new("/a/labels.json")),
+            Path::new("/a/labels.held-out.json")
+        );
     }
 
     #[test]

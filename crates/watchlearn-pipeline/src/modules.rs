@@ -15,6 +15,7 @@ use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
 use watchlearn_sim::task::TaskKind;
 
+use crate::keypoints::LabelsFile;
 use crate::stages::sha256_hex;
 
 /// The manifest's file name in a module folder.
@@ -31,6 +32,9 @@ pub struct Manifest {
     pub format: u32,
     /// The module's name: its folder's name, and what `--module` takes.
     pub name: String,
+    /// 1 for a module made from scratch; one more than the module it was fine-tuned from.
+    #[serde(default = "first_version")]
+    pub version: u32,
     pub description: String,
     /// The tasks a run may use it for.
     pub tasks: Vec<TaskKind>,
@@ -73,6 +77,29 @@ pub struct Provenance {
     pub seeds: Vec<u64>,
     /// The command that made it.
     pub command: String,
+    /// The module whose model this one was fine-tuned from.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tuned_from: Option<TunedFrom>,
+    /// The labels files it was fine-tuned on, as they were when training began.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub tuned_on: Vec<LabelsFile>,
+    /// The labels set aside to check the fine-tune (never trained on), as they were packed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub held_out: Option<LabelsFile>,
+}
+
+/// The module a fine-tuned model started from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TunedFrom {
+    pub module: String,
+    pub version: u32,
+    /// Its `module.toml`'s SHA-256, which pins its every file.
+    pub manifest_sha256: String,
+}
+
+fn first_version() -> u32 {
+    1
 }
 
 /// A module found on disk (its manifest read, its files not yet checked).
@@ -340,6 +367,240 @@ pub fn install(archive: &Path, modules_dir: &Path) -> anyhow::Result<Module> {
     result
 }
 
+/// The module `base` with its keypoint model replaced by the `keypoints train` run `run`,
+/// fine-tuned from it: a new version, named `name`, made in `parent/name` (which must not
+/// exist) and sealed. Its manifest records the module it came from, the labels files the run
+/// was tuned on (SHA-256 as training began) and the held-out labels beside them, which must
+/// share no image with them.
+pub fn fine_tuned(base: &Module, run: &Path, name: &str, parent: &Path) -> anyhow::Result<Module> {
+    base.verify()?;
+    if name.is_empty() || name.contains(['/', '\\']) || name == "." || name == ".." {
+        bail!("module name {name:?}: a module is named by its folder's name");
+    }
+    if name == base.manifest.name {
+        bail!("a fine-tuned module needs a name of its own (--as NAME), not {name:?}");
+    }
+    let Some((_, base_keypoints)) = base
+        .components()
+        .into_iter()
+        .find(|(k, _)| *k == ComponentKind::Keypoints)
+    else {
+        bail!(
+            "{}: module {} holds no keypoint model to fine-tune",
+            base.dir.join(MANIFEST).display(),
+            base.manifest.name
+        );
+    };
+    let base_keypoints = base_keypoints.clone();
+    let origin = crate::keypoints::run_origin(run)?;
+    let base_dir = base.dir.join(&base_keypoints.path);
+    let same = |a: &Path, b: &Path| match (a.canonicalize(), b.canonicalize()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    };
+    match &origin.init_model {
+        Some(init) if same(init, &base_dir) => {}
+        Some(init) => bail!(
+            "{}: fine-tuned from {}, not from module {}'s keypoint model ({})",
+            run.display(),
+            init.display(),
+            base.manifest.name,
+            base_dir.display()
+        ),
+        None => bail!(
+            "{}: trained from scratch, not fine-tuned from module {} (keypoints train \
+             --init-model {})",
+            run.display(),
+            base.manifest.name,
+            base_dir.display()
+        ),
+    }
+    let size = base.manifest.image_size as i64;
+    if origin.image_size != [size, size] {
+        bail!(
+            "{}: takes {}×{} images, module {} {size}²",
+            run.display(),
+            origin.image_size[1],
+            origin.image_size[0],
+            base.manifest.name
+        );
+    }
+    if origin.labels.is_empty() {
+        bail!(
+            "{}: trained on no labels file (.json) to record; a fine-tune for a person's hand \
+             is made from `watchlearn label`'s",
+            run.display()
+        );
+    }
+    let held_out = held_out_of(&origin.labels)?;
+    let target = parent.join(name);
+    if target.exists() {
+        bail!("{}: already there", target.display());
+    }
+    std::fs::create_dir_all(parent)
+        .with_context(|| format!("cannot create {}", parent.display()))?;
+    let staging = tempdir_in(parent)?;
+    let result = (|| {
+        let dir = staging.join(name);
+        std::fs::create_dir_all(&dir)?;
+        // The run's own files (not its optimizer state or per-epoch copies) become the
+        // module's keypoint model at its root; the other models are copied as they are.
+        for entry in
+            std::fs::read_dir(run).with_context(|| format!("cannot read {}", run.display()))?
+        {
+            let path = entry?.path();
+            let file = path
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            if path.is_file() && !file.starts_with('.') && file != "optimizer.safetensors" {
+                std::fs::copy(&path, dir.join(&file))
+                    .with_context(|| format!("cannot copy {}", path.display()))?;
+            }
+        }
+        for (kind, component) in base.components() {
+            if kind == ComponentKind::Keypoints {
+                continue;
+            }
+            if component.path == "." {
+                bail!(
+                    "{}: its {} model is the module folder itself; a fine-tuned keypoint model \
+                     cannot be added beside it",
+                    base.dir.join(MANIFEST).display(),
+                    kind.name()
+                );
+            }
+            copy_tree(&base.dir.join(&component.path), &dir.join(&component.path))?;
+        }
+        let images: usize = origin.labels.iter().map(|l| l.images).sum();
+        let files: Vec<String> = origin
+            .labels
+            .iter()
+            .map(|l| l.file.display().to_string())
+            .collect();
+        let mut manifest = base.manifest.clone();
+        manifest.name = name.to_string();
+        manifest.version = base.manifest.version + 1;
+        manifest.description = format!(
+            "{} — fine-tuned on {images} labelled frames ({})",
+            base.manifest.description,
+            files.join(", ")
+        );
+        manifest.versions = BTreeMap::from([
+            ("watchlearn".into(), env!("CARGO_PKG_VERSION").into()),
+            (
+                "libtorch".into(),
+                // The version without its build ("+cpu", "+cu130"): the weights do not depend on it.
+                watchlearn_nn::LibtorchInfo::collect()
+                    .version
+                    .split('+')
+                    .next()
+                    .unwrap_or_default()
+                    .to_string(),
+            ),
+        ]);
+        let data: Vec<String> = origin
+            .data
+            .iter()
+            .map(|d| d.display().to_string())
+            .collect();
+        manifest.keypoints = Some(Component {
+            path: ".".into(),
+            made: Provenance {
+                data: format!(
+                    "{images} labelled frames; started from module {} version {}",
+                    base.manifest.name, base.manifest.version
+                ),
+                seeds: base_keypoints.made.seeds.clone(),
+                command: format!(
+                    "watchlearn keypoints train --data {} --init-model {} ({} epochs); \
+                     watchlearn module pack {} --keypoints {} --as {name}",
+                    data.join(" --data "),
+                    base_dir.display(),
+                    origin.epochs_done,
+                    base.manifest.name,
+                    run.display()
+                ),
+                tuned_from: Some(TunedFrom {
+                    module: base.manifest.name.clone(),
+                    version: base.manifest.version,
+                    manifest_sha256: file_sha256(&base.dir.join(MANIFEST))?,
+                }),
+                tuned_on: origin.labels.clone(),
+                held_out,
+            },
+        });
+        manifest.files = BTreeMap::new();
+        write_manifest(&dir, &manifest)?;
+        seal(&dir)?;
+        std::fs::rename(&dir, &target)
+            .with_context(|| format!("cannot move the module into {}", target.display()))?;
+        Module::open(&target)
+    })();
+    let _ = std::fs::remove_dir_all(&staging);
+    result
+}
+
+/// The held-out labels beside the first of `labels` that has them, checked to share no image
+/// with any of `labels`.
+fn held_out_of(labels: &[LabelsFile]) -> anyhow::Result<Option<LabelsFile>> {
+    let trained: std::collections::BTreeSet<PathBuf> = labels
+        .iter()
+        .map(|l| watchlearn_data::read_coco_keypoints(&l.file))
+        .collect::<Result<Vec<_>, _>>()?
+        .into_iter()
+        .flatten()
+        .map(|image| image.rgb)
+        .collect();
+    for l in labels {
+        let path = crate::keypoints::held_out_labels_path(&l.file);
+        if !path.is_file() {
+            continue;
+        }
+        let record = LabelsFile::of(&path)?;
+        if let Some(shared) = watchlearn_data::read_coco_keypoints(&path)?
+            .into_iter()
+            .find(|image| trained.contains(&image.rgb))
+        {
+            bail!(
+                "{}: holds {}, which the model was trained on: held-out labels must be new to it",
+                path.display(),
+                shared.rgb.display()
+            );
+        }
+        return Ok(Some(record));
+    }
+    Ok(None)
+}
+
+fn copy_tree(from: &Path, to: &Path) -> anyhow::Result<()> {
+    std::fs::create_dir_all(to).with_context(|| format!("cannot create {}", to.display()))?;
+    for entry in
+        std::fs::read_dir(from).with_context(|| format!("cannot read {}", from.display()))?
+    {
+        let path = entry?.path();
+        let target = to.join(path.file_name().expect("an entry has a name"));
+        if path.is_dir() {
+            copy_tree(&path, &target)?;
+        } else {
+            std::fs::copy(&path, &target)
+                .with_context(|| format!("cannot copy {}", path.display()))?;
+        }
+    }
+    Ok(())
+}
+
+fn write_manifest(dir: &Path, manifest: &Manifest) -> anyhow::Result<()> {
+    let text = toml::to_string_pretty(manifest).context("module.toml as TOML")?;
+    crate::io::write_text(
+        &dir.join(MANIFEST),
+        &format!(
+            "# A watchlearn task module (docs/modules.md). [files] is written by `watchlearn \
+             module seal`.\n{text}"
+        ),
+    )
+}
+
 /// Recomputes `[files]` of the module in `dir` from what is there now and rewrites its
 /// manifest: what a module's author runs after changing it, before packing.
 pub fn seal(dir: &Path) -> anyhow::Result<Module> {
@@ -349,14 +610,7 @@ pub fn seal(dir: &Path) -> anyhow::Result<Module> {
         files.insert(name.clone(), file_sha256(&dir.join(&name))?);
     }
     module.manifest.files = files;
-    let text = toml::to_string_pretty(&module.manifest).context("module.toml as TOML")?;
-    crate::io::write_text(
-        &dir.join(MANIFEST),
-        &format!(
-            "# A watchlearn task module (docs/modules.md). [files] is written by `watchlearn \
-             module seal`.\n{text}"
-        ),
-    )?;
+    write_manifest(dir, &module.manifest)?;
     Ok(module)
 }
 
@@ -388,7 +642,13 @@ impl std::fmt::Display for Module {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let m = &self.manifest;
         let tasks: Vec<&str> = m.tasks.iter().map(|t| t.name()).collect();
-        writeln!(f, "{} ({})", m.name, self.dir.display())?;
+        writeln!(
+            f,
+            "{} version {} ({})",
+            m.name,
+            m.version,
+            self.dir.display()
+        )?;
         writeln!(f, "  {}", m.description)?;
         writeln!(
             f,
@@ -404,6 +664,31 @@ impl std::fmt::Display for Module {
             writeln!(f, "    data: {}", c.made.data)?;
             writeln!(f, "    seeds: {:?}", c.made.seeds)?;
             writeln!(f, "    command: {}", c.made.command)?;
+            if let Some(from) = &c.made.tuned_from {
+                writeln!(
+                    f,
+                    "    fine-tuned from: {} version {} (module.toml SHA-256 {})",
+                    from.module, from.version, from.manifest_sha256
+                )?;
+            }
+            for labels in &c.made.tuned_on {
+                writeln!(
+                    f,
+                    "    tuned on: {} ({} images, SHA-256 {})",
+                    labels.file.display(),
+                    labels.images,
+                    labels.sha256
+                )?;
+            }
+            if let Some(labels) = &c.made.held_out {
+                writeln!(
+                    f,
+                    "    held out: {} ({} images, SHA-256 {})",
+                    labels.file.display(),
+                    labels.images,
+                    labels.sha256
+                )?;
+            }
         }
         write!(f, "  {} files", m.files.len())
     }
@@ -488,6 +773,7 @@ mod tests {
         let manifest = Manifest {
             format: FORMAT,
             name: name.into(),
+            version: 1,
             description: "a test module".into(),
             tasks: vec![TaskKind::Place],
             image_size: 64,
@@ -499,6 +785,9 @@ mod tests {
                     data: "none".into(),
                     seeds: vec![1],
                     command: "none".into(),
+                    tuned_from: None,
+                    tuned_on: Vec::new(),
+                    held_out: None,
                 },
             }),
             translator: None,

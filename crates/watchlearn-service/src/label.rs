@@ -1,12 +1,16 @@
-//! The labelling page (`watchlearn label`): a person corrects a keypoint model's guesses on
-//! frames of their own recording, and the labels are saved as COCO keypoint JSON as they go,
-//! so that the module can be fine-tuned on that person's hand (`keypoints train --data
-//! labels.json --init-model MODULE`).
+//! The labelling page (`watchlearn label`, and `/label/…` of the service): a person corrects
+//! a keypoint model's guesses on frames of their own recording, and the labels are saved as
+//! COCO keypoint JSON as they go, so that the module can be fine-tuned on that person's hand
+//! (`keypoints train --data labels.json --init-model MODULE`, then `module pack MODULE
+//! --keypoints RUN --as NEW`).
 //!
 //! The frames come from episodes (one camera's colour frames) or an image folder. The model's
 //! guesses are placed as draggable points; the frames it is least sure of, spread over the
-//! recording, come first. Every change is written at once (temporary file, then rename), and
-//! a labels file already there is read back on start, so closing the browser loses nothing.
+//! recording, come first, and some of them are held out: their labels go to a file of their
+//! own (`labels.held-out.json`), never trained on, and give the page's before / after error
+//! of a fine-tuned model against the model it started from. Every change is written at once
+//! (temporary file, then rename), and labels files already there are read back on start, so
+//! closing the browser loses nothing.
 //!
 //! It owns the page and its little API; the guesses come from `watchlearn_pipeline` and the
 //! file format from `watchlearn_data`. No request value names a file: frames are numbered
@@ -20,28 +24,135 @@ use std::sync::{Arc, Mutex};
 use anyhow::{Context, bail};
 use axum::Json;
 use axum::Router;
+use axum::extract::rejection::JsonRejection;
 use axum::extract::{Path as UrlPath, State};
 use axum::http::{StatusCode, header};
 use axum::response::{Html, IntoResponse, Response};
 use axum::routing::get;
 use serde::{Deserialize, Serialize};
 use watchlearn_data::{KEYPOINT_NAMES, LabelledImage, LabelledKeypoint};
+use watchlearn_pipeline::keypoints::{
+    held_out_labels_path, held_out_of_proposed, predict_frames, propose_frames, run_origin,
+};
+use watchlearn_pipeline::modules::{ComponentKind, Module};
 
-/// What `watchlearn label` was asked for.
+/// A keypoint model that guesses: a `keypoints train` run folder, and what the page calls it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Guesser {
+    pub name: String,
+    pub dir: PathBuf,
+}
+
+/// The model of `--module NAME` (its keypoint model, the module verified) or `--model RUN`,
+/// and the model it was fine-tuned from where that can be found: the module it names as
+/// `tuned_from` (the same version, by its manifest's SHA-256), or the run's `--init-model`.
+pub fn guessers(
+    module: Option<&str>,
+    run: Option<&Path>,
+    path: &[PathBuf],
+) -> anyhow::Result<(Guesser, Option<Guesser>)> {
+    let keypoints_of = |module: &Module| -> anyhow::Result<PathBuf> {
+        module.verify()?;
+        let Some((_, keypoints)) = module
+            .components()
+            .into_iter()
+            .find(|(k, _)| *k == ComponentKind::Keypoints)
+        else {
+            bail!(
+                "module {}: it has no keypoint model to guess with",
+                module.manifest.name
+            );
+        };
+        Ok(module.dir.join(&keypoints.path))
+    };
+    match (module, run) {
+        (_, Some(run)) => {
+            let guesser = Guesser {
+                name: run.file_name().map_or_else(
+                    || run.display().to_string(),
+                    |n| n.to_string_lossy().into_owned(),
+                ),
+                dir: run.to_path_buf(),
+            };
+            let before = run_origin(run)?
+                .init_model
+                .filter(|init| init.join("state.json").is_file())
+                .map(|init| Guesser {
+                    name: init.file_name().map_or_else(
+                        || init.display().to_string(),
+                        |n| n.to_string_lossy().into_owned(),
+                    ),
+                    dir: init,
+                });
+            Ok((guesser, before))
+        }
+        (Some(name), None) => {
+            let found = Module::find(name, path)?;
+            let guesser = Guesser {
+                name: format!("{} version {}", found.manifest.name, found.manifest.version),
+                dir: keypoints_of(&found)?,
+            };
+            let from = found
+                .manifest
+                .keypoints
+                .as_ref()
+                .and_then(|k| k.made.tuned_from.clone());
+            let before = match from {
+                None => None,
+                Some(from) => match Module::find(&from.module, path) {
+                    Ok(base)
+                        if watchlearn_pipeline::stages::sha256_hex(&std::fs::read(
+                            base.dir.join("module.toml"),
+                        )?) == from.manifest_sha256 =>
+                    {
+                        Some(Guesser {
+                            name: format!("{} version {}", from.module, from.version),
+                            dir: keypoints_of(&base)?,
+                        })
+                    }
+                    _ => {
+                        tracing::warn!(
+                            "module {name} was fine-tuned from {} version {}, which is not in the \
+                             module path as it was: no before / after",
+                            from.module,
+                            from.version
+                        );
+                        None
+                    }
+                },
+            };
+            Ok((guesser, before))
+        }
+        (None, None) => bail!("give --module NAME or --model RUN"),
+    }
+}
+
+/// What a labelling session is over.
 #[derive(Debug, Clone)]
-pub struct LabelOptions {
+pub struct LabelSetup {
     /// Episodes (or a folder of them), or a folder of images.
     pub data: PathBuf,
     /// The episodes' camera.
     pub camera: String,
-    /// A `keypoints train` run or a module's keypoint model, whose guesses are placed.
-    pub model: PathBuf,
-    /// The COCO keypoint file written (and read back, if there).
+    /// The model whose guesses are placed.
+    pub model: Guesser,
+    /// The model it was fine-tuned from: the page's before / after compares the two.
+    pub before: Option<Guesser>,
+    /// The COCO keypoint file written (and read back, if there); the held-out labels go to
+    /// [`held_out_labels_path`] of it.
     pub out: PathBuf,
-    /// How many frames to propose first.
+    /// How many frames to propose first for training.
     pub propose: usize,
-    pub listen: SocketAddr,
+    /// How many more to propose and hold out.
+    pub held_out: usize,
     pub device: tch::Device,
+}
+
+/// What `watchlearn label` was asked for.
+#[derive(Debug, Clone)]
+pub struct LabelOptions {
+    pub setup: LabelSetup,
+    pub listen: SocketAddr,
     /// Print `listening on http://ADDR` once bound.
     pub announce: bool,
 }
@@ -59,6 +170,8 @@ struct Frame {
     guess: [[f64; 2]; 3],
     uncertainty: f64,
     proposed: bool,
+    /// Its label goes to the held-out file.
+    held_out: bool,
 }
 
 /// A keypoint as the page sends it: where, and whether it is seen.
@@ -70,16 +183,22 @@ pub struct Point {
     pub visible: bool,
 }
 
-struct LabelState {
+/// A labelling session: the frames, the guesses and the labels so far.
+#[derive(Debug)]
+pub struct LabelSession {
     frames: Vec<Frame>,
     /// The page's order: the proposed frames (in recording order), then the rest.
     order: Vec<usize>,
     labels: Mutex<BTreeMap<usize, [Point; 3]>>,
     out: PathBuf,
+    held_out_out: PathBuf,
     camera: String,
+    model: Guesser,
+    before: Option<Guesser>,
+    /// The before model's guesses on held-out frames, made when first asked for.
+    before_guesses: Mutex<BTreeMap<usize, [[f64; 2]; 3]>>,
+    device: tch::Device,
 }
-
-type Shared = Arc<LabelState>;
 
 /// The frames of `data`: one camera of each episode, or the images of a folder.
 fn list_frames(data: &Path, camera: &str) -> anyhow::Result<Vec<(PathBuf, String)>> {
@@ -126,19 +245,20 @@ fn list_frames(data: &Path, camera: &str) -> anyhow::Result<Vec<(PathBuf, String
     Ok(frames)
 }
 
-impl LabelState {
-    fn open(options: &LabelOptions) -> anyhow::Result<Self> {
-        let listed = list_frames(&options.data, &options.camera)?;
+impl LabelSession {
+    /// Lists the frames of `setup.data`, guesses on every one, proposes which to label and
+    /// reads back labels files already there.
+    pub fn open(setup: &LabelSetup) -> anyhow::Result<Self> {
+        let listed = list_frames(&setup.data, &setup.camera)?;
         let paths: Vec<PathBuf> = listed.iter().map(|(p, _)| p.clone()).collect();
-        let guesses =
-            watchlearn_pipeline::keypoints::predict_frames(&options.model, &paths, options.device)?;
+        let guesses = predict_frames(&setup.model.dir, &paths, setup.device)?;
         let mut frames = Vec::with_capacity(listed.len());
         for ((rgb, group), guess) in listed.into_iter().zip(guesses) {
             let (width, height) = image::image_dimensions(&rgb)
                 .with_context(|| format!("cannot read image {}", rgb.display()))?;
             frames.push(Frame {
                 name: rgb
-                    .strip_prefix(&options.data)
+                    .strip_prefix(&setup.data)
                     .unwrap_or(&rgb)
                     .display()
                     .to_string(),
@@ -149,39 +269,70 @@ impl LabelState {
                 guess: guess.uv,
                 uncertainty: guess.uncertainty(f64::from(width.max(height))),
                 proposed: false,
+                held_out: false,
             });
         }
         let uncertainty: Vec<f64> = frames.iter().map(|f| f.uncertainty).collect();
-        let proposed =
-            watchlearn_pipeline::keypoints::propose_frames(&uncertainty, options.propose);
-        for &i in &proposed {
+        let proposed = propose_frames(&uncertainty, setup.propose + setup.held_out);
+        let held_out = held_out_of_proposed(proposed.len(), setup.held_out);
+        for (&i, &held) in proposed.iter().zip(&held_out) {
             frames[i].proposed = true;
+            frames[i].held_out = held;
+        }
+        let held_out_out = held_out_labels_path(&setup.out);
+        // Labels already made keep the role they were made in, whatever is proposed now (a
+        // fine-tuned model proposes other frames).
+        let mut labels = BTreeMap::new();
+        for (file, held) in [(&setup.out, false), (&held_out_out, true)] {
+            if file.is_file() {
+                for (i, points) in read_back(file, &frames)? {
+                    if labels.insert(i, points).is_some() {
+                        bail!(
+                            "{}: labels {} which {} labels too: a frame is either trained on or \
+                             held out",
+                            held_out_out.display(),
+                            frames[i].rgb.display(),
+                            setup.out.display()
+                        );
+                    }
+                    frames[i].held_out = held;
+                }
+            }
         }
         let order = proposed
             .iter()
             .copied()
             .chain((0..frames.len()).filter(|i| !frames[*i].proposed))
             .collect();
-        let labels = if options.out.is_file() {
-            read_back(&options.out, &frames)?
-        } else {
-            BTreeMap::new()
-        };
         Ok(Self {
             frames,
             order,
             labels: Mutex::new(labels),
-            out: options.out.clone(),
-            camera: options.camera.clone(),
+            out: setup.out.clone(),
+            held_out_out,
+            camera: setup.camera.clone(),
+            model: setup.model.clone(),
+            before: setup.before.clone(),
+            before_guesses: Mutex::new(BTreeMap::new()),
+            device: setup.device,
         })
     }
 
-    /// Writes every label so far (temporary file, then rename).
-    fn save(&self, labels: &BTreeMap<usize, [Point; 3]>) -> anyhow::Result<()> {
+    /// The labels files: for training, and held out.
+    pub fn files(&self) -> [&Path; 2] {
+        [&self.out, &self.held_out_out]
+    }
+
+    /// Writes the labels of one role (trained on, or held out) whole: temporary file, then
+    /// rename.
+    fn save(&self, labels: &BTreeMap<usize, [Point; 3]>, held_out: bool) -> anyhow::Result<()> {
         let mut images = Vec::new();
         let mut sizes = Vec::new();
         for (&i, points) in labels {
             let frame = &self.frames[i];
+            if frame.held_out != held_out {
+                continue;
+            }
             images.push(LabelledImage {
                 rgb: std::path::absolute(&frame.rgb)?,
                 depth: None,
@@ -202,36 +353,250 @@ impl LabelState {
             });
             sizes.push((frame.width, frame.height));
         }
-        let dir = std::path::absolute(self.out.parent().unwrap_or(Path::new(".")))?;
+        let file = if held_out {
+            &self.held_out_out
+        } else {
+            &self.out
+        };
+        let dir = std::path::absolute(file.parent().unwrap_or(Path::new(".")))?;
         let coco = watchlearn_data::to_coco_keypoints(&images, &sizes, &dir);
-        watchlearn_data::write_coco_keypoints(&coco, &self.out)?;
+        watchlearn_data::write_coco_keypoints(&coco, file)?;
         Ok(())
+    }
+
+    /// `GET api/frames`: every frame in the page's order, with its guesses and label.
+    pub fn frames_json(&self) -> serde_json::Value {
+        let labels = self.labels.lock().expect("not poisoned").clone();
+        let list: Vec<serde_json::Value> = self
+            .order
+            .iter()
+            .map(|&i| {
+                let f = &self.frames[i];
+                serde_json::json!({
+                    "index": i,
+                    "name": f.name,
+                    "width": f.width,
+                    "height": f.height,
+                    "guess": f.guess,
+                    "uncertainty": f.uncertainty,
+                    "proposed": f.proposed,
+                    "held_out": f.held_out,
+                    "label": labels.get(&i),
+                })
+            })
+            .collect();
+        serde_json::json!({
+            "keypoints": KEYPOINT_NAMES,
+            "model": self.model.name,
+            "before": self.before.as_ref().map(|b| &b.name),
+            "out": self.out.display().to_string(),
+            "held_out_out": self.held_out_out.display().to_string(),
+            "frames": list,
+        })
+    }
+
+    fn frame_at(&self, index: &str) -> Result<usize, Response> {
+        index
+            .parse::<usize>()
+            .ok()
+            .filter(|&i| i < self.frames.len())
+            .ok_or_else(|| error(StatusCode::NOT_FOUND, format!("frame {index}: not found")))
+    }
+
+    /// `GET frames/{index}`: the frame's image.
+    pub async fn image(&self, index: &str) -> Response {
+        let i = match self.frame_at(index) {
+            Ok(i) => i,
+            Err(r) => return r,
+        };
+        let path = &self.frames[i].rgb;
+        match tokio::fs::read(path).await {
+            Ok(bytes) => {
+                let kind = match path.extension().and_then(|x| x.to_str()) {
+                    Some("jpg" | "jpeg") => "image/jpeg",
+                    _ => "image/png",
+                };
+                ([(header::CONTENT_TYPE, kind)], bytes).into_response()
+            }
+            Err(e) => error(
+                StatusCode::INTERNAL_SERVER_ERROR,
+                format!("{}: {e}", self.frames[i].name),
+            ),
+        }
+    }
+
+    /// `PUT api/labels/{index}`: the frame's three points, saved at once.
+    pub fn put(&self, index: &str, body: Result<Json<[Point; 3]>, JsonRejection>) -> Response {
+        let i = match self.frame_at(index) {
+            Ok(i) => i,
+            Err(r) => return r,
+        };
+        let Ok(Json(points)) = body else {
+            return error(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "expected [wrist, thumb_tip, index_tip] as {\"x\", \"y\", \"visible\"}".into(),
+            );
+        };
+        let frame = &self.frames[i];
+        let inside = |p: &Point| {
+            p.x.is_finite()
+                && p.y.is_finite()
+                && (0.0..=f64::from(frame.width)).contains(&p.x)
+                && (0.0..=f64::from(frame.height)).contains(&p.y)
+        };
+        if !points.iter().all(inside) {
+            return error(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                format!(
+                    "frame {i}: a point outside the {}×{} image",
+                    frame.width, frame.height
+                ),
+            );
+        }
+        self.update(i, |labels| {
+            labels.insert(i, points);
+        })
+    }
+
+    /// `DELETE api/labels/{index}`: the frame is not labelled after all.
+    pub fn delete(&self, index: &str) -> Response {
+        let i = match self.frame_at(index) {
+            Ok(i) => i,
+            Err(r) => return r,
+        };
+        self.update(i, |labels| {
+            labels.remove(&i);
+        })
+    }
+
+    /// Changes frame `i`'s label and saves the file it belongs in whole; on a failed save the
+    /// change is undone, so what the page is told matches the file.
+    fn update(&self, i: usize, change: impl FnOnce(&mut BTreeMap<usize, [Point; 3]>)) -> Response {
+        let mut labels = self.labels.lock().expect("not poisoned");
+        let before = labels.clone();
+        change(&mut labels);
+        match self.save(&labels, self.frames[i].held_out) {
+            Ok(()) => Json(serde_json::json!({
+                "labelled": labels.len(),
+                "held_out": labels.keys().filter(|&&j| self.frames[j].held_out).count(),
+            }))
+            .into_response(),
+            Err(e) => {
+                *labels = before;
+                tracing::error!("cannot save the labels: {e:#}");
+                error(
+                    StatusCode::INTERNAL_SERVER_ERROR,
+                    format!("cannot save the labels: {e:#}"),
+                )
+            }
+        }
+    }
+
+    /// The 2D error of each model on the labelled held-out frames: the page's model, and the
+    /// one it was fine-tuned from (guessing on them when first asked).
+    pub fn check(&self) -> anyhow::Result<serde_json::Value> {
+        let held: Vec<(usize, [Point; 3])> = self
+            .labels
+            .lock()
+            .expect("not poisoned")
+            .iter()
+            .filter(|(i, _)| self.frames[**i].held_out)
+            .map(|(i, p)| (*i, *p))
+            .collect();
+        let mut rows = Vec::new();
+        if let Some(before) = &self.before {
+            let mut cache = self.before_guesses.lock().expect("not poisoned");
+            let missing: Vec<usize> = held
+                .iter()
+                .map(|(i, _)| *i)
+                .filter(|i| !cache.contains_key(i))
+                .collect();
+            if !missing.is_empty() {
+                let paths: Vec<PathBuf> = missing
+                    .iter()
+                    .map(|&i| self.frames[i].rgb.clone())
+                    .collect();
+                let guesses = predict_frames(&before.dir, &paths, self.device)
+                    .with_context(|| format!("the model before, {}", before.name))?;
+                for (i, g) in missing.into_iter().zip(guesses) {
+                    cache.insert(i, g.uv);
+                }
+            }
+            rows.push(errors_row("before", &before.name, &held, |i| cache[&i]));
+        }
+        rows.push(errors_row("now", &self.model.name, &held, |i| {
+            self.frames[i].guess
+        }));
+        Ok(serde_json::json!({
+            "held_out_labelled": held.len(),
+            "held_out_frames": self.frames.iter().filter(|f| f.held_out).count(),
+            "rows": rows,
+        }))
     }
 }
 
-/// The labels of an earlier session, matched to this session's frames by file.
-fn read_back(out: &Path, frames: &[Frame]) -> anyhow::Result<BTreeMap<usize, [Point; 3]>> {
+/// One model's row of the held-out check: each keypoint's mean and median distance from the
+/// label, over the frames where it is visible.
+fn errors_row(
+    role: &str,
+    model: &str,
+    held: &[(usize, [Point; 3])],
+    guess: impl Fn(usize) -> [[f64; 2]; 3],
+) -> serde_json::Value {
+    let keypoints: Vec<serde_json::Value> = (0..3)
+        .map(|k| {
+            let mut d: Vec<f64> = held
+                .iter()
+                .filter(|(_, p)| p[k].visible)
+                .map(|(i, p)| {
+                    let [u, v] = guess(*i)[k];
+                    (u - p[k].x).hypot(v - p[k].y)
+                })
+                .collect();
+            d.sort_by(f64::total_cmp);
+            let mean = (!d.is_empty()).then(|| d.iter().sum::<f64>() / d.len() as f64);
+            let median = (!d.is_empty()).then(|| {
+                let n = d.len();
+                if n % 2 == 1 {
+                    d[n / 2]
+                } else {
+                    (d[n / 2 - 1] + d[n / 2]) / 2.0
+                }
+            });
+            serde_json::json!({
+                "name": KEYPOINT_NAMES[k],
+                "count": d.len(),
+                "mean_px": mean,
+                "median_px": median,
+            })
+        })
+        .collect();
+    serde_json::json!({ "role": role, "model": model, "keypoints": keypoints })
+}
+
+/// The labels of an earlier session in `file`, matched to this session's frames by file.
+fn read_back(file: &Path, frames: &[Frame]) -> anyhow::Result<BTreeMap<usize, [Point; 3]>> {
     let by_file: BTreeMap<PathBuf, usize> = frames
         .iter()
         .enumerate()
         .filter_map(|(i, f)| std::path::absolute(&f.rgb).ok().map(|p| (p, i)))
         .collect();
     let mut labels = BTreeMap::new();
-    for image in watchlearn_data::read_coco_keypoints(out)? {
+    for image in watchlearn_data::read_coco_keypoints(file)? {
         let Some(&i) = std::path::absolute(&image.rgb)
             .ok()
             .and_then(|p| by_file.get(&p))
         else {
             bail!(
                 "{}: labels {} which is not among the frames given; label into another file",
-                out.display(),
+                file.display(),
                 image.rgb.display()
             );
         };
         if image.keypoints.len() != 3 {
             bail!(
                 "{}: {} keypoints per image, expected 3",
-                out.display(),
+                file.display(),
                 image.keypoints.len()
             );
         }
@@ -252,23 +617,63 @@ fn read_back(out: &Path, frames: &[Frame]) -> anyhow::Result<BTreeMap<usize, [Po
     Ok(labels)
 }
 
-/// The page and its API over the frames of `options`.
-pub fn router(options: &LabelOptions) -> anyhow::Result<Router> {
-    let state: Shared = Arc::new(LabelState::open(options)?);
-    Ok(Router::new()
+type Shared = Arc<LabelSession>;
+
+/// The page and its API over a session (the service nests the same under `/label/…/`).
+pub fn session_router(session: Shared) -> Router {
+    Router::new()
         .route("/", get(index))
-        .route("/api/frames", get(frames))
-        .route("/frames/{index}", get(frame_image))
+        .route(
+            "/api/frames",
+            get(|State(s): State<Shared>| async move { Json(s.frames_json()) }),
+        )
+        .route(
+            "/frames/{index}",
+            get(
+                |State(s): State<Shared>, UrlPath(i): UrlPath<String>| async move {
+                    s.image(&i).await
+                },
+            ),
+        )
         .route(
             "/api/labels/{index}",
-            axum::routing::put(put_label).delete(delete_label),
+            axum::routing::put(
+                |State(s): State<Shared>,
+                 UrlPath(i): UrlPath<String>,
+                 body: Result<Json<[Point; 3]>, JsonRejection>| async move { s.put(&i, body) },
+            )
+            .delete(
+                |State(s): State<Shared>, UrlPath(i): UrlPath<String>| async move { s.delete(&i) },
+            ),
         )
-        .with_state(state))
+        .route(
+            "/api/check",
+            get(|State(s): State<Shared>| async move { check(s).await }),
+        )
+        .with_state(session)
+}
+
+/// `GET api/check`, off the async threads (the before model guesses on first asking).
+pub async fn check(session: Shared) -> Response {
+    match tokio::task::spawn_blocking(move || session.check()).await {
+        Ok(Ok(value)) => Json(value).into_response(),
+        Ok(Err(e)) => error(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            format!("cannot check the held-out frames: {e:#}"),
+        ),
+        Err(e) => error(StatusCode::INTERNAL_SERVER_ERROR, format!("{e}")),
+    }
+}
+
+/// The page and its API over the frames of `setup`.
+pub fn router(setup: &LabelSetup) -> anyhow::Result<Router> {
+    Ok(session_router(Arc::new(LabelSession::open(setup)?)))
 }
 
 /// Serves the labelling page until SIGINT or SIGTERM.
 pub async fn serve(options: LabelOptions) -> anyhow::Result<()> {
-    let app = router(&options)?;
+    let setup = options.setup.clone();
+    let app = tokio::task::spawn_blocking(move || router(&setup)).await??;
     let listener = tokio::net::TcpListener::bind(options.listen)
         .await
         .with_context(|| format!("cannot listen on {}", options.listen))?;
@@ -277,8 +682,9 @@ pub async fn serve(options: LabelOptions) -> anyhow::Result<()> {
         println!("listening on http://{address}");
     }
     tracing::info!(
-        "labelling page on http://{address}, labels in {}",
-        options.out.display()
+        "labelling page on http://{address}, labels in {} (held out: {})",
+        options.setup.out.display(),
+        held_out_labels_path(&options.setup.out).display()
     );
     axum::serve(listener, app)
         .with_graceful_shutdown(crate::shutdown_signal())
@@ -290,127 +696,7 @@ fn error(status: StatusCode, message: String) -> Response {
     (status, Json(serde_json::json!({ "error": message }))).into_response()
 }
 
-fn frame_at(state: &LabelState, index: &str) -> Result<usize, Response> {
-    index
-        .parse::<usize>()
-        .ok()
-        .filter(|&i| i < state.frames.len())
-        .ok_or_else(|| error(StatusCode::NOT_FOUND, format!("frame {index}: not found")))
-}
-
-async fn frames(State(state): State<Shared>) -> Response {
-    let labels = state.labels.lock().expect("not poisoned").clone();
-    let list: Vec<serde_json::Value> = state
-        .order
-        .iter()
-        .map(|&i| {
-            let f = &state.frames[i];
-            serde_json::json!({
-                "index": i,
-                "name": f.name,
-                "width": f.width,
-                "height": f.height,
-                "guess": f.guess,
-                "uncertainty": f.uncertainty,
-                "proposed": f.proposed,
-                "label": labels.get(&i),
-            })
-        })
-        .collect();
-    Json(serde_json::json!({
-        "keypoints": KEYPOINT_NAMES,
-        "out": state.out.display().to_string(),
-        "frames": list,
-    }))
-    .into_response()
-}
-
-async fn frame_image(State(state): State<Shared>, UrlPath(index): UrlPath<String>) -> Response {
-    let i = match frame_at(&state, &index) {
-        Ok(i) => i,
-        Err(r) => return r,
-    };
-    let path = &state.frames[i].rgb;
-    match tokio::fs::read(path).await {
-        Ok(bytes) => {
-            let kind = match path.extension().and_then(|x| x.to_str()) {
-                Some("jpg" | "jpeg") => "image/jpeg",
-                _ => "image/png",
-            };
-            ([(header::CONTENT_TYPE, kind)], bytes).into_response()
-        }
-        Err(e) => error(
-            StatusCode::INTERNAL_SERVER_ERROR,
-            format!("{}: {e}", state.frames[i].name),
-        ),
-    }
-}
-
-async fn put_label(
-    State(state): State<Shared>,
-    UrlPath(index): UrlPath<String>,
-    body: Result<Json<[Point; 3]>, axum::extract::rejection::JsonRejection>,
-) -> Response {
-    let i = match frame_at(&state, &index) {
-        Ok(i) => i,
-        Err(r) => return r,
-    };
-    let Ok(Json(points)) = body else {
-        return error(
-            StatusCode::UNPROCESSABLE_ENTITY,
-            "expected [wrist, thumb_tip, index_tip] as {\"x\", \"y\", \"visible\"}".into(),
-        );
-    };
-    let frame = &state.frames[i];
-    let inside = |p: &Point| {
-        p.x.is_finite()
-            && p.y.is_finite()
-            && (0.0..=f64::from(frame.width)).contains(&p.x)
-            && (0.0..=f64::from(frame.height)).contains(&p.y)
-    };
-    if !points.iter().all(inside) {
-        return error(
-            StatusCode::UNPROCESSABLE_ENTITY,
-            format!(
-                "frame {i}: a point outside the {}×{} image",
-                frame.width, frame.height
-            ),
-        );
-    }
-    update(&state, |labels| {
-        labels.insert(i, points);
-    })
-}
-
-async fn delete_label(State(state): State<Shared>, UrlPath(index): UrlPath<String>) -> Response {
-    let i = match frame_at(&state, &index) {
-        Ok(i) => i,
-        Err(r) => return r,
-    };
-    update(&state, |labels| {
-        labels.remove(&i);
-    })
-}
-
-/// Changes the labels and saves them whole; on a failed save the change is undone, so what
-/// the page is told matches the file.
-fn update(state: &LabelState, change: impl FnOnce(&mut BTreeMap<usize, [Point; 3]>)) -> Response {
-    let mut labels = state.labels.lock().expect("not poisoned");
-    let before = labels.clone();
-    change(&mut labels);
-    match state.save(&labels) {
-        Ok(()) => Json(serde_json::json!({ "labelled": labels.len() })).into_response(),
-        Err(e) => {
-            *labels = before;
-            tracing::error!("cannot save the labels: {e:#}");
-            error(
-                StatusCode::INTERNAL_SERVER_ERROR,
-                format!("cannot save the labels: {e:#}"),
-            )
-        }
-    }
-}
-
-async fn index() -> Html<&'static str> {
+/// The page (its URLs are relative, so that it works wherever it is nested).
+pub async fn index() -> Html<&'static str> {
     Html(include_str!("label.html"))
 }

@@ -128,9 +128,13 @@ pub enum Command {
         /// The episodes' camera.
         #[arg(long, default_value = "front")]
         camera: String,
-        /// How many frames to propose first.
+        /// How many frames to propose first for training.
         #[arg(long, default_value_t = 40)]
         propose: usize,
+        /// How many more to propose and hold out: their labels go to LABELS.held-out.json, are
+        /// never trained on, and give the page's before / after error.
+        #[arg(long, default_value_t = 10)]
+        held_out: usize,
         #[arg(long, default_value = "127.0.0.1:8378")]
         listen: std::net::SocketAddr,
     },
@@ -330,11 +334,18 @@ pub enum ModuleAction {
     Show { name: String },
     /// Check every file of a module against the SHA-256 in its module.toml.
     Verify { name: String },
-    /// Write a verified module as one .tar.zst archive.
+    /// Write a verified module as one .tar.zst archive; with --keypoints, a new version of it
+    /// whose keypoint model is a fine-tune of its own (module.toml records the labels).
     Pack {
         name: String,
         #[arg(long, value_name = "FILE")]
         out: PathBuf,
+        /// A `keypoints train --init-model` run fine-tuned from the module's keypoint model.
+        #[arg(long, value_name = "RUN", requires = "new_name")]
+        keypoints: Option<PathBuf>,
+        /// The new module's name.
+        #[arg(long = "as", value_name = "NAME", requires = "keypoints")]
+        new_name: Option<String>,
     },
     /// Unpack a `module pack` archive into the user's module folder (or --into), verified.
     Install {

@@ -69,6 +69,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             out,
             camera,
             propose,
+            held_out,
             listen,
         } => serve::label(
             cli.global.overrides().device,
@@ -78,6 +79,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             out,
             camera,
             propose,
+            held_out,
             listen,
         ),
         Command::Worker {
@@ -760,10 +762,43 @@ fn module_command(action: ModuleAction) -> anyhow::Result<()> {
                 module.manifest.files.len()
             ))
         }
-        ModuleAction::Pack { name, out } => {
+        ModuleAction::Pack {
+            name,
+            out,
+            keypoints: None,
+            new_name: _,
+        } => {
             let module = Module::find(&name, &path)?;
             module.pack(&out)?;
             println(&format!("{}: module {name}", out.display()))
+        }
+        ModuleAction::Pack {
+            name,
+            out,
+            keypoints: Some(run),
+            new_name,
+        } => {
+            let base = Module::find(&name, &path)?;
+            let new_name = anyhow::Context::context(
+                new_name,
+                "--keypoints makes a new module: name it with --as NAME",
+            )?;
+            let staging =
+                anyhow::Context::context(tempfile::tempdir(), "cannot make a temporary folder")?;
+            let module = modules::fine_tuned(&base, &run, &new_name, staging.path())?;
+            module.pack(&out)?;
+            let tuned_on: usize = module
+                .manifest
+                .keypoints
+                .as_ref()
+                .map_or(0, |k| k.made.tuned_on.iter().map(|l| l.images).sum());
+            println(&format!(
+                "{}: module {new_name} version {}, {name}'s keypoint model fine-tuned on {tuned_on} labelled frames \
+                 (install it with `watchlearn module install {}`)",
+                out.display(),
+                module.manifest.version,
+                out.display()
+            ))
         }
         ModuleAction::Install { file, into } => {
             let into = match into.or_else(modules::user_dir) {

@@ -116,34 +116,27 @@ pub fn label(
     out: std::path::PathBuf,
     camera: String,
     propose: usize,
+    held_out: usize,
     listen: std::net::SocketAddr,
 ) -> anyhow::Result<()> {
-    use watchlearn_pipeline::modules::{ComponentKind, Module, search_path};
-    let model = match (module, model) {
-        (_, Some(run)) => run,
-        (Some(name), None) => {
-            let module = Module::find(name, &search_path())?;
-            module.verify()?;
-            let Some((_, keypoints)) = module
-                .components()
-                .into_iter()
-                .find(|(k, _)| *k == ComponentKind::Keypoints)
-            else {
-                anyhow::bail!("module {name}: it has no keypoint model to guess with");
-            };
-            module.dir.join(&keypoints.path)
-        }
-        (None, None) => anyhow::bail!("give --module NAME or --model RUN"),
-    };
+    let (model, before) = watchlearn_service::label::guessers(
+        module,
+        model.as_deref(),
+        &watchlearn_pipeline::modules::search_path(),
+    )?;
     let device = device.unwrap_or_default().resolve()?;
     let options = watchlearn_service::label::LabelOptions {
-        data,
-        camera,
-        model,
-        out,
-        propose,
+        setup: watchlearn_service::label::LabelSetup {
+            data,
+            camera,
+            model,
+            before,
+            out,
+            propose,
+            held_out,
+            device,
+        },
         listen,
-        device,
         announce: true,
     };
     tokio_runtime()?.block_on(watchlearn_service::label::serve(options))
