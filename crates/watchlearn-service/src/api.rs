@@ -37,6 +37,8 @@ pub struct AppState {
     pub max_upload_bytes: u64,
     /// Where uploads are spooled while they arrive and are checked.
     pub spool: PathBuf,
+    /// The labelling page's sessions over uploaded recordings.
+    pub labelling: crate::labelling::Labelling,
 }
 
 pub type Shared = Arc<AppState>;
@@ -336,7 +338,11 @@ pub async fn list_recordings(
     Ok(Json(state.db.recordings(p.owner_filter()).await?))
 }
 
-async fn visible_recording(state: &AppState, p: &Principal, id: &str) -> ApiResult<RecordingRow> {
+pub(crate) async fn visible_recording(
+    state: &AppState,
+    p: &Principal,
+    id: &str,
+) -> ApiResult<RecordingRow> {
     if !is_id(id, "rec") {
         return Err(ApiError::not_found("recording", id));
     }

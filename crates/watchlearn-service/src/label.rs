@@ -318,9 +318,35 @@ impl LabelSession {
         })
     }
 
-    /// The labels files: for training, and held out.
-    pub fn files(&self) -> [&Path; 2] {
-        [&self.out, &self.held_out_out]
+    /// `GET labels.json` (the labels file's own name) or its held-out file: as saved.
+    pub async fn labels_file(&self, name: &str) -> Response {
+        let Some(path) = [&self.out, &self.held_out_out]
+            .into_iter()
+            .find(|p| p.file_name().is_some_and(|n| n == name))
+        else {
+            return error(StatusCode::NOT_FOUND, format!("{name}: not found"));
+        };
+        match tokio::fs::read(path).await {
+            Ok(bytes) => (
+                [
+                    (header::CONTENT_TYPE, "application/json".to_string()),
+                    (
+                        header::CONTENT_DISPOSITION,
+                        format!("attachment; filename=\"{name}\""),
+                    ),
+                ],
+                bytes,
+            )
+                .into_response(),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => error(
+                StatusCode::NOT_FOUND,
+                format!("{name}: nothing labelled yet"),
+            ),
+            Err(e) => error(
+                StatusCode::INTERNAL_SERVER_ERROR,
+                format!("cannot read {name}: {e}"),
+            ),
+        }
     }
 
     /// Writes the labels of one role (trained on, or held out) whole: temporary file, then
@@ -649,6 +675,14 @@ pub fn session_router(session: Shared) -> Router {
         .route(
             "/api/check",
             get(|State(s): State<Shared>| async move { check(s).await }),
+        )
+        .route(
+            "/{file}",
+            get(
+                |State(s): State<Shared>, UrlPath(file): UrlPath<String>| async move {
+                    s.labels_file(&file).await
+                },
+            ),
         )
         .with_state(session)
 }

@@ -19,6 +19,7 @@ pub mod db;
 pub mod ids;
 pub mod jobs;
 pub mod label;
+pub mod labelling;
 pub mod page;
 pub mod probe;
 pub mod store;
@@ -119,6 +120,19 @@ pub fn router(state: api::Shared) -> Router {
         .route("/api/jobs/{id}/artefacts/{name}", get(api::artefact))
         .route("/api/tokens", get(api::list_tokens).post(api::create_token))
         .route("/api/tokens/{id}", delete(api::revoke_token))
+        .route("/label/{rec}/{module}", get(labelling::redirect))
+        .route("/label/{rec}/{module}/", get(labelling::page))
+        .route("/label/{rec}/{module}/api/frames", get(labelling::frames))
+        .route("/label/{rec}/{module}/api/check", get(labelling::check))
+        .route(
+            "/label/{rec}/{module}/frames/{index}",
+            get(labelling::image),
+        )
+        .route(
+            "/label/{rec}/{module}/api/labels/{index}",
+            axum::routing::put(labelling::put_label).delete(labelling::delete_label),
+        )
+        .route("/label/{rec}/{module}/{file}", get(labelling::labels_file))
         .layer(SetResponseHeaderLayer::overriding(
             header::X_CONTENT_TYPE_OPTIONS,
             HeaderValue::from_static("nosniff"),
@@ -156,6 +170,13 @@ pub async fn serve(options: ServeOptions) -> anyhow::Result<()> {
         module_path: options.module_path.clone(),
         max_upload_bytes: options.max_upload_bytes,
         spool,
+        labelling: labelling::Labelling::new(
+            options.backing.work_dir.join("label"),
+            match options.device {
+                Some(spec) => spec.resolve()?,
+                None => tch::Device::Cpu,
+            },
+        ),
     });
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let mut workers = Vec::new();

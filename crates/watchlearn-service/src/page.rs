@@ -117,6 +117,16 @@ pub async fn index(State(state): State<Shared>, headers: HeaderMap) -> Response 
             )
         })
         .collect();
+    let keypoint_modules: Vec<String> = watchlearn_pipeline::modules::list(&state.module_path)
+        .into_iter()
+        .filter_map(|m| m.ok())
+        .filter(|m| {
+            m.components()
+                .iter()
+                .any(|(k, _)| *k == watchlearn_pipeline::modules::ComponentKind::Keypoints)
+        })
+        .map(|m| format!("<option>{}</option>", escape(&m.manifest.name)))
+        .collect();
     let body = format!(
         r#"<h1>watchlearn</h1>
 <p>Logged in as <b>{name}</b> ({role}). <form style="display:inline" method="post" action="/logout"><button>Log out</button></form></p>
@@ -125,7 +135,8 @@ pub async fn index(State(state): State<Shared>, headers: HeaderMap) -> Response 
 <input type="file" id="file"> <button id="upload">Upload</button>
 <progress id="upload-progress" max="1" value="0"></progress> <span id="upload-status"></span>
 <h2>Recordings</h2>
-<table id="recordings"><thead><tr><th></th><th>id</th><th>file</th><th>kind</th><th>bytes</th></tr></thead><tbody></tbody></table>
+<p>Label a recording's frames for a fine-tune of your own hand, guessed by <select id="label-module">{keypoint_modules}</select></p>
+<table id="recordings"><thead><tr><th></th><th>id</th><th>file</th><th>kind</th><th>bytes</th><th></th></tr></thead><tbody></tbody></table>
 <h2>New job</h2>
 <fieldset><legend>Task</legend>
 <label><input type="radio" name="task" value="place" checked> place</label>
@@ -148,6 +159,7 @@ pose in the robot frame <input id="camera-pose" size="60" placeholder='{{"pos": 
         name = escape(&p.name),
         role = p.role.name(),
         modules = modules.join(""),
+        keypoint_modules = keypoint_modules.join(""),
         script = SCRIPT,
     );
     page("watchlearn", &body).into_response()
@@ -166,8 +178,10 @@ async function loadRecordings() {
   const rows = await api('/api/recordings');
   $('recordings').tBodies[0].innerHTML = rows.map(r =>
     `<tr><td><input type="checkbox" class="pick" value="${esc(r.id)}" checked></td><td>${esc(r.id)}</td>` +
-    `<td>${esc(r.file_name)}</td><td>${esc(r.kind)}</td><td>${r.size}</td></tr>`).join('');
+    `<td>${esc(r.file_name)}</td><td>${esc(r.kind)}</td><td>${r.size}</td>` +
+    `<td><a class="label" href="/label/${esc(r.id)}/${esc(encodeURIComponent($('label-module').value))}/">label</a></td></tr>`).join('');
 }
+$('label-module').onchange = loadRecordings;
 const sources = {};
 function progressText(job) {
   const p = job.progress || {};

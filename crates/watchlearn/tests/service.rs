@@ -529,6 +529,47 @@ fn a_job_on_uploaded_recordings_hands_back_a_checked_dataset_a_policy_and_a_repo
             .is_empty()
     );
 
+    // While it runs: the labelling page over one of the recordings, for Alice alone.
+    let labelling = format!("/label/{}/keypoints-small-64/", ids[0]);
+    let page = client.get(&labelling);
+    assert_eq!(page.status, 200, "{}", page.text());
+    assert!(page.text().contains("Label keypoints"));
+    let listed = client.get(&format!("{labelling}api/frames")).json();
+    let frames = listed["frames"].as_array().unwrap();
+    assert!(frames.len() > 10, "{listed}");
+    assert_eq!(listed["model"], "keypoints-small-64 version 1", "{listed}");
+    // The labels files by the names they are downloaded as, never a server path.
+    assert_eq!(listed["out"], "labels.json", "{listed}");
+    assert_eq!(listed["held_out_out"], "labels.held-out.json", "{listed}");
+    let first = frames[0]["index"].as_u64().unwrap();
+    let points = serde_json::json!([
+        {"x": 10.0, "y": 12.0, "visible": true},
+        {"x": 20.5, "y": 30.0, "visible": true},
+        {"x": 40.0, "y": 8.0, "visible": false},
+    ]);
+    let saved = client
+        .agent
+        .put(format!("{}{labelling}api/labels/{first}", client.base))
+        .header("Authorization", format!("Bearer {alice}"))
+        .header("Content-Type", "application/json")
+        .send(points.to_string().as_bytes());
+    let saved = Client::reply(saved);
+    assert_eq!(saved.status, 200, "{}", saved.text());
+    let labels = client.get(&format!("{labelling}labels.json"));
+    assert_eq!(labels.status, 200, "{}", labels.text());
+    let coco: serde_json::Value = labels.json();
+    assert_eq!(coco["images"].as_array().unwrap().len(), 1, "{coco}");
+    let hidden = bob_client.get(&format!("{labelling}api/frames"));
+    assert_eq!(hidden.status, 404);
+    assert_eq!(hidden.error(), format!("recording {}: not found", ids[0]));
+    let unknown = client.get(&format!("/label/{}/no-such-module/", ids[0]));
+    assert_eq!(unknown.status, 404);
+    assert!(
+        unknown.error().contains("no module \"no-such-module\""),
+        "{}",
+        unknown.text()
+    );
+
     let job = client.wait_job(&id, Duration::from_secs(900));
     assert_eq!(job["state"], "succeeded", "{job}");
     let stages: Vec<&str> = job["stages"]
@@ -618,6 +659,19 @@ fn a_job_on_uploaded_recordings_hands_back_a_checked_dataset_a_policy_and_a_repo
     assert_eq!(job["state"], "succeeded");
     let again = client.get(&format!("/api/jobs/{id}/artefacts/dataset.tar"));
     assert_eq!(again.body, dataset.body);
+    // The labels are in the store: with the work folder gone, the page finds them again.
+    drop(server);
+    std::fs::remove_dir_all(data.join("work/label")).unwrap();
+    let server = Server::start(&data, &["--workers", "0"]);
+    let client = Client::new(&server.base, &alice);
+    let listed = client.get(&format!("{labelling}api/frames")).json();
+    let kept = listed["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|f| f["index"] == first)
+        .unwrap();
+    assert_eq!(kept["label"], points, "{listed}");
 }
 
 #[test]
@@ -1247,6 +1301,54 @@ fn the_page_uploads_runs_a_job_and_shows_its_report_in_a_real_browser() {
         assert!(
             colours > 50,
             "the report's screenshot looks blank: {colours} colours"
+        );
+        // The labelling page of a recording, from its row (logged in by the same cookie).
+        browser.goto(&server.base).await.unwrap();
+        wait(30)
+            .for_element(Locator::Css("#recordings a.label"))
+            .await
+            .unwrap()
+            .click()
+            .await
+            .unwrap();
+        let deadline = Instant::now() + Duration::from_secs(120);
+        loop {
+            let text = browser
+                .find(Locator::Id("position"))
+                .await
+                .unwrap()
+                .text()
+                .await
+                .unwrap();
+            if text.starts_with("frame 1 of ") && text.contains("(proposed)") {
+                break;
+            }
+            let status = browser
+                .find(Locator::Id("status"))
+                .await
+                .unwrap()
+                .text()
+                .await
+                .unwrap();
+            assert!(
+                Instant::now() < deadline,
+                "the labelling page: {text:?} ({status})"
+            );
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        }
+        assert!(
+            browser
+                .current_url()
+                .await
+                .unwrap()
+                .path()
+                .starts_with("/label/rec-")
+        );
+        let shot = browser.screenshot().await.unwrap();
+        std::fs::write(shots.join("label.png"), &shot).unwrap();
+        assert!(
+            distinct_colours(&shot) > 50,
+            "the labelling page looks blank"
         );
         browser.close().await.unwrap();
     });
