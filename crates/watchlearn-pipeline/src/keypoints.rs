@@ -37,6 +37,9 @@ struct RunState {
     /// page goes on changing its file).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     labels: Vec<LabelsFile>,
+    /// The images those files labelled then (absolute): what held-out labels must not hold.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    labelled_images: Vec<PathBuf>,
 }
 
 /// A labels file as a model was made from it.
@@ -325,6 +328,7 @@ pub fn train_command(
 ) -> anyhow::Result<String> {
     let out = &request.out;
     let (folder, resumed) = RunFolder::open::<RunState>(out, &KEYPOINT_RUN, request.resume)?;
+    let fresh = resumed.is_none();
     let mut state = match resumed {
         Some(state) => {
             if state.data != request.data {
@@ -360,16 +364,34 @@ pub fn train_command(
                 Some(run) => Some(std::path::absolute(run)?),
                 None => None,
             },
-            labels: request
-                .data
-                .iter()
-                .filter(|p| p.is_file() && p.extension().is_some_and(|e| e == "json"))
-                .map(|p| LabelsFile::of(p))
-                .collect::<anyhow::Result<_>>()?,
+            labels: Vec::new(),
+            labelled_images: Vec::new(),
         },
     };
     // The epoch count may be raised on resume; everything else comes from the run.
     state.train.epochs = config.train.epochs;
+    if let Some(held) = state.data.iter().find(|p| is_held_out_labels(p)) {
+        bail!(
+            "{}: held-out labels are never trained on (they check the fine-tune); give the \
+             labels file beside it",
+            held.display()
+        );
+    }
+    if fresh {
+        // A file given more than once (to weigh it) was still tuned on once.
+        let mut seen = std::collections::BTreeSet::new();
+        for path in &state.data {
+            if path.is_file()
+                && path.extension().is_some_and(|e| e == "json")
+                && seen.insert(std::path::absolute(path)?)
+            {
+                state.labels.push(LabelsFile::of(path)?);
+                for image in watchlearn_data::read_coco_keypoints(path)? {
+                    state.labelled_images.push(std::path::absolute(&image.rgb)?);
+                }
+            }
+        }
+    }
     let (mut data, mut groups) = load_sets(&state.data, state.model.keypoints)?;
     if let Some(refine) = &request.refine {
         refine.validate()?;
@@ -1269,23 +1291,30 @@ pub fn predict_frames(
     let (_vs, model, state) = load_run(run, device)?;
     let [mh, mw] = state.image_size;
     let window = model.config.soft_argmax_window_sigmas * model.config.sigma_px;
+    // Frames go through the model a batch at a time, each with its mirror image.
+    const BATCH: usize = 16;
     let mut out = Vec::with_capacity(frames.len());
-    for path in frames {
-        let rgb = crate::images::load_image_rgb(path)?;
-        let (w, h) = rgb.dimensions();
-        let input = if (w as i64, h as i64) == (mw, mh) {
-            rgb
-        } else {
-            image::imageops::resize(
-                &rgb,
-                mw as u32,
-                mh as u32,
-                image::imageops::FilterType::Triangle,
-            )
-        };
-        let x = crate::images::rgb_tensor(&input)
-            .unsqueeze(0)
-            .to_device(device);
+    for chunk in frames.chunks(BATCH) {
+        let mut inputs = Vec::with_capacity(chunk.len());
+        let mut sizes = Vec::with_capacity(chunk.len());
+        for path in chunk {
+            let rgb = crate::images::load_image_rgb(path)?;
+            let (w, h) = rgb.dimensions();
+            sizes.push((w, h));
+            let input = if (w as i64, h as i64) == (mw, mh) {
+                rgb
+            } else {
+                image::imageops::resize(
+                    &rgb,
+                    mw as u32,
+                    mh as u32,
+                    image::imageops::FilterType::Triangle,
+                )
+            };
+            inputs.push(crate::images::rgb_tensor(&input));
+        }
+        let n = inputs.len();
+        let x = Tensor::stack(&inputs, 0).to_device(device);
         let both = Tensor::cat(&[x.shallow_clone(), x.flip([3])], 0);
         let (uv, peak) = tch::no_grad(|| {
             let maps = model.forward_t(&both, false);
@@ -1302,23 +1331,26 @@ pub fn predict_frames(
             )?)
         };
         let (uv, peak) = (flat(&uv)?, flat(&peak)?);
-        let (sx, sy) = (f64::from(w) / mw as f64, f64::from(h) / mh as f64);
-        let at = |view: usize, k: usize| [uv[view * 6 + 2 * k], uv[view * 6 + 2 * k + 1]];
-        let direct: [[f64; 2]; 3] = std::array::from_fn(|k| at(0, k));
-        // Mirrored back: u → width − u.
-        let mirrored: [[f64; 2]; 3] = std::array::from_fn(|k| {
-            let [u, v] = at(1, k);
-            [mw as f64 - u, v]
-        });
-        let d = |a: [f64; 2], b: [f64; 2]| ((a[0] - b[0]) * sx).hypot((a[1] - b[1]) * sy);
-        let fingers = (d(direct[1], mirrored[1]) + d(direct[2], mirrored[2]))
-            .min(d(direct[1], mirrored[2]) + d(direct[2], mirrored[1]))
-            / 2.0;
-        out.push(FramePrediction {
-            uv: direct.map(|[u, v]| [u * sx, v * sy]),
-            peak: [peak[0], peak[1], peak[2]],
-            flip_px: (d(direct[0], mirrored[0]) + fingers) / 2.0,
-        });
+        for (i, &(w, h)) in sizes.iter().enumerate() {
+            let (sx, sy) = (f64::from(w) / mw as f64, f64::from(h) / mh as f64);
+            // Row i of the batch is the frame, row n + i its mirror image.
+            let at = |row: usize, k: usize| [uv[row * 6 + 2 * k], uv[row * 6 + 2 * k + 1]];
+            let direct: [[f64; 2]; 3] = std::array::from_fn(|k| at(i, k));
+            // Mirrored back: u → width − u.
+            let mirrored: [[f64; 2]; 3] = std::array::from_fn(|k| {
+                let [u, v] = at(n + i, k);
+                [mw as f64 - u, v]
+            });
+            let d = |a: [f64; 2], b: [f64; 2]| ((a[0] - b[0]) * sx).hypot((a[1] - b[1]) * sy);
+            let fingers = (d(direct[1], mirrored[1]) + d(direct[2], mirrored[2]))
+                .min(d(direct[1], mirrored[2]) + d(direct[2], mirrored[1]))
+                / 2.0;
+            out.push(FramePrediction {
+                uv: direct.map(|[u, v]| [u * sx, v * sy]),
+                peak: [peak[i * 3], peak[i * 3 + 1], peak[i * 3 + 2]],
+                flip_px: (d(direct[0], mirrored[0]) + fingers) / 2.0,
+            });
+        }
     }
     Ok(out)
 }
@@ -1339,13 +1371,25 @@ pub fn propose_frames(uncertainty: &[f64], count: usize) -> Vec<usize> {
         .collect()
 }
 
-/// Which of `count` proposed frames (in recording order) are held out: `held_out` of them,
-/// evenly spread, never the first. Their labels check a fine-tune and are never trained on.
-pub fn held_out_of_proposed(count: usize, held_out: usize) -> Vec<bool> {
-    let held_out = held_out.min(count);
+/// Which of the `count` frames proposed (in recording order) are held out when `propose` were
+/// asked for training and `held_out` more: the same share of them (a short recording holds
+/// out as large a part, not all but a few), evenly spread, the first only if all are. Their
+/// labels check a fine-tune and are never trained on.
+pub fn held_out_of_proposed(count: usize, propose: usize, held_out: usize) -> Vec<bool> {
+    let asked = propose + held_out;
+    let held_out = (count * held_out + asked / 2)
+        .checked_div(asked)
+        .unwrap_or(0)
+        .min(count);
     (0..count)
         .map(|j| held_out > 0 && (j + 1) * held_out / count > j * held_out / count)
         .collect()
+}
+
+/// Whether `path` is a held-out labels file ([`held_out_labels_path`]'s name).
+pub fn is_held_out_labels(path: &Path) -> bool {
+    path.file_name()
+        .is_some_and(|n| n.to_string_lossy().ends_with(".held-out.json"))
 }
 
 /// Where the held-out labels of the labels file `labels` are kept: `NAME.held-out.json`
@@ -1364,6 +1408,8 @@ pub struct RunOrigin {
     pub data: Vec<PathBuf>,
     pub init_model: Option<PathBuf>,
     pub labels: Vec<LabelsFile>,
+    /// The images `labels` held when training began.
+    pub labelled_images: Vec<PathBuf>,
     pub epochs_done: usize,
     /// Its input, height × width.
     pub image_size: [i64; 2],
@@ -1376,6 +1422,7 @@ pub fn run_origin(run: &Path) -> anyhow::Result<RunOrigin> {
         data: state.data,
         init_model: state.init_model,
         labels: state.labels,
+        labelled_images: state.labelled_images,
         epochs_done: state.epochs_done,
         image_size: state.image_size,
     })
@@ -1754,17 +1801,22 @@ mod tests {
 
     #[test]
     fn held_out_frames_are_spread_over_the_proposed_ones() {
-        let picked = |n, h| {
-            held_out_of_proposed(n, h)
+        let picked = |n, p, h| {
+            held_out_of_proposed(n, p, h)
                 .iter()
                 .enumerate()
                 .filter_map(|(i, &b)| b.then_some(i))
                 .collect::<Vec<_>>()
         };
-        assert_eq!(picked(50, 10), [4, 9, 14, 19, 24, 29, 34, 39, 44, 49]);
-        assert_eq!(picked(3, 1), [2]);
-        assert_eq!(picked(5, 0), Vec::<usize>::new());
-        assert_eq!(picked(2, 5), [0, 1]);
+        // 40 + 10 asked for.
+        assert_eq!(picked(50, 40, 10), [4, 9, 14, 19, 24, 29, 34, 39, 44, 49]);
+        // A recording of 12 frames: a fifth of them, not 10.
+        assert_eq!(picked(12, 40, 10), [5, 11]);
+        assert_eq!(picked(3, 2, 1), [2]);
+        assert_eq!(picked(5, 5, 0), Vec::<usize>::new());
+        assert_eq!(picked(2, 0, 5), [0, 1]);
+        assert!(is_held_out_labels(Path::new("/a/labels.held-out.json")));
+        assert!(!is_held_out_labels(Path::new("/a/labels.json")));
         assert_eq!(
             held_out_labels_path(Path::new("/a/labels.json")),
             Path::new("/a/labels.held-out.json")

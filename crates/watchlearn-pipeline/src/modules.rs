@@ -432,7 +432,7 @@ pub fn fine_tuned(base: &Module, run: &Path, name: &str, parent: &Path) -> anyho
             run.display()
         );
     }
-    let held_out = held_out_of(&origin.labels)?;
+    let held_out = held_out_of(&origin.labels, &origin.labelled_images)?;
     let target = parent.join(name);
     if target.exists() {
         bail!("{}: already there", target.display());
@@ -542,16 +542,10 @@ pub fn fine_tuned(base: &Module, run: &Path, name: &str, parent: &Path) -> anyho
 }
 
 /// The held-out labels beside the first of `labels` that has them, checked to share no image
-/// with any of `labels`.
-fn held_out_of(labels: &[LabelsFile]) -> anyhow::Result<Option<LabelsFile>> {
-    let trained: std::collections::BTreeSet<PathBuf> = labels
-        .iter()
-        .map(|l| watchlearn_data::read_coco_keypoints(&l.file))
-        .collect::<Result<Vec<_>, _>>()?
-        .into_iter()
-        .flatten()
-        .map(|image| image.rgb)
-        .collect();
+/// with `trained` (the images `labels` held when the run began: a labels file goes on
+/// changing after).
+fn held_out_of(labels: &[LabelsFile], trained: &[PathBuf]) -> anyhow::Result<Option<LabelsFile>> {
+    let trained: std::collections::BTreeSet<&PathBuf> = trained.iter().collect();
     for l in labels {
         let path = crate::keypoints::held_out_labels_path(&l.file);
         if !path.is_file() {
@@ -560,7 +554,7 @@ fn held_out_of(labels: &[LabelsFile]) -> anyhow::Result<Option<LabelsFile>> {
         let record = LabelsFile::of(&path)?;
         if let Some(shared) = watchlearn_data::read_coco_keypoints(&path)?
             .into_iter()
-            .find(|image| trained.contains(&image.rgb))
+            .find(|image| std::path::absolute(&image.rgb).is_ok_and(|rgb| trained.contains(&rgb)))
         {
             bail!(
                 "{}: holds {}, which the model was trained on: held-out labels must be new to it",

@@ -74,13 +74,16 @@ impl Principal {
 
 /// Makes a token for `name` with `role`, stores its hash and returns the token (shown once).
 pub async fn create_token(db: &Db, role: Role, name: &str) -> anyhow::Result<String> {
+    // The name becomes a folder's and a store key's part (the labelling page's): it starts
+    // with a letter or digit, so it is never "." or "..".
     anyhow::ensure!(
         !name.is_empty()
             && name.len() <= 64
+            && name.as_bytes()[0].is_ascii_alphanumeric()
             && name
                 .bytes()
                 .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_' || b == b'.'),
-        "token name {name:?}: 1–64 letters, digits, '-', '_' or '.'"
+        "token name {name:?}: 1–64 letters, digits, '-', '_' or '.', starting with a letter or digit"
     );
     let id = random_hex(6);
     let secret = random_hex(24);

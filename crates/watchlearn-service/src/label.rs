@@ -65,23 +65,23 @@ pub fn guessers(
         };
         Ok(module.dir.join(&keypoints.path))
     };
+    let folder_name = |dir: &Path| {
+        dir.file_name().map_or_else(
+            || dir.display().to_string(),
+            |n| n.to_string_lossy().into_owned(),
+        )
+    };
     match (module, run) {
         (_, Some(run)) => {
             let guesser = Guesser {
-                name: run.file_name().map_or_else(
-                    || run.display().to_string(),
-                    |n| n.to_string_lossy().into_owned(),
-                ),
+                name: folder_name(run),
                 dir: run.to_path_buf(),
             };
             let before = run_origin(run)?
                 .init_model
                 .filter(|init| init.join("state.json").is_file())
                 .map(|init| Guesser {
-                    name: init.file_name().map_or_else(
-                        || init.display().to_string(),
-                        |n| n.to_string_lossy().into_owned(),
-                    ),
+                    name: folder_name(&init),
                     dir: init,
                 });
             Ok((guesser, before))
@@ -101,9 +101,9 @@ pub fn guessers(
                 None => None,
                 Some(from) => match Module::find(&from.module, path) {
                     Ok(base)
-                        if watchlearn_pipeline::stages::sha256_hex(&std::fs::read(
-                            base.dir.join("module.toml"),
-                        )?) == from.manifest_sha256 =>
+                        if std::fs::read(base.dir.join("module.toml")).is_ok_and(|bytes| {
+                            watchlearn_pipeline::stages::sha256_hex(&bytes) == from.manifest_sha256
+                        }) =>
                     {
                         Some(Guesser {
                             name: format!("{} version {}", from.module, from.version),
@@ -146,6 +146,8 @@ pub struct LabelSetup {
     /// How many more to propose and hold out.
     pub held_out: usize,
     pub device: tch::Device,
+    /// Errors the page is told name no file (the service's: its log has them whole).
+    pub private_paths: bool,
 }
 
 /// What `watchlearn label` was asked for.
@@ -198,6 +200,7 @@ pub struct LabelSession {
     /// The before model's guesses on held-out frames, made when first asked for.
     before_guesses: Mutex<BTreeMap<usize, [[f64; 2]; 3]>>,
     device: tch::Device,
+    private_paths: bool,
 }
 
 /// The frames of `data`: one camera of each episode, or the images of a folder.
@@ -274,7 +277,7 @@ impl LabelSession {
         }
         let uncertainty: Vec<f64> = frames.iter().map(|f| f.uncertainty).collect();
         let proposed = propose_frames(&uncertainty, setup.propose + setup.held_out);
-        let held_out = held_out_of_proposed(proposed.len(), setup.held_out);
+        let held_out = held_out_of_proposed(proposed.len(), setup.propose, setup.held_out);
         for (&i, &held) in proposed.iter().zip(&held_out) {
             frames[i].proposed = true;
             frames[i].held_out = held;
@@ -315,6 +318,7 @@ impl LabelSession {
             before: setup.before.clone(),
             before_guesses: Mutex::new(BTreeMap::new()),
             device: setup.device,
+            private_paths: setup.private_paths,
         })
     }
 
@@ -444,9 +448,9 @@ impl LabelSession {
                 };
                 ([(header::CONTENT_TYPE, kind)], bytes).into_response()
             }
-            Err(e) => error(
-                StatusCode::INTERNAL_SERVER_ERROR,
-                format!("{}: {e}", self.frames[i].name),
+            Err(e) => self.failed(
+                &format!("cannot read frame {}", self.frames[i].name),
+                &anyhow::Error::from(e),
             ),
         }
     }
@@ -510,11 +514,27 @@ impl LabelSession {
             Err(e) => {
                 *labels = before;
                 tracing::error!("cannot save the labels: {e:#}");
-                error(
-                    StatusCode::INTERNAL_SERVER_ERROR,
-                    format!("cannot save the labels: {e:#}"),
-                )
+                self.failed("cannot save the labels", &e)
             }
+        }
+    }
+
+    /// The page's answer to a failure: the error whole, or for a service one line that
+    /// names no file (507 when the disk is full).
+    fn failed(&self, what: &str, e: &anyhow::Error) -> Response {
+        if !self.private_paths {
+            return error(StatusCode::INTERNAL_SERVER_ERROR, format!("{what}: {e:#}"));
+        }
+        if crate::store::is_storage_full(e) {
+            error(
+                StatusCode::INSUFFICIENT_STORAGE,
+                format!("{what}: the server's storage is full (nothing was kept)"),
+            )
+        } else {
+            error(
+                StatusCode::INTERNAL_SERVER_ERROR,
+                format!("{what} (the server's log says why)"),
+            )
         }
     }
 
@@ -689,12 +709,13 @@ pub fn session_router(session: Shared) -> Router {
 
 /// `GET api/check`, off the async threads (the before model guesses on first asking).
 pub async fn check(session: Shared) -> Response {
-    match tokio::task::spawn_blocking(move || session.check()).await {
+    let checked = session.clone();
+    match tokio::task::spawn_blocking(move || checked.check()).await {
         Ok(Ok(value)) => Json(value).into_response(),
-        Ok(Err(e)) => error(
-            StatusCode::INTERNAL_SERVER_ERROR,
-            format!("cannot check the held-out frames: {e:#}"),
-        ),
+        Ok(Err(e)) => {
+            tracing::error!("cannot check the held-out frames: {e:#}");
+            session.failed("cannot check the held-out frames", &e)
+        }
         Err(e) => error(StatusCode::INTERNAL_SERVER_ERROR, format!("{e}")),
     }
 }

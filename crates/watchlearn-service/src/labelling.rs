@@ -1,10 +1,13 @@
 //! The labelling page under the service's UI: `/label/{recording}/{module}/` is the page of
 //! `watchlearn label` over an uploaded recording, guessed by a module's keypoint model, for
 //! the user who opens it. The recording is imported once (as a job's convert stage imports
-//! it) into the server's work folder; every saved change is also written to the store, so
-//! the labels outlive the work folder and follow the user to another server of the same
-//! database and store. `labels.json` and `labels.held-out.json` are downloaded from the
-//! same folder of URLs, for `keypoints train --data` and `module pack --keypoints`.
+//! it) into the server's work folder; the labels are the user's on that recording, whichever
+//! module guesses (so that the page opened on a fine-tuned module finds the held-out labels
+//! made with the module it came from, and gives the before / after); every saved change is
+//! also written to the store, so the labels outlive the work folder and follow the user to
+//! another server of the same database and store. `labels.json` and `labels.held-out.json`
+//! are downloaded from the same folder of URLs, for `keypoints train --data` and `module pack
+//! --keypoints`.
 //!
 //! It owns the sessions and their files; the page, its API and the labels files are
 //! [`crate::label`]'s, the import `watchlearn_pipeline`'s.
@@ -19,12 +22,12 @@ use axum::extract::rejection::JsonRejection;
 use axum::extract::{Path as UrlPath, State};
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Redirect, Response};
-use tokio::sync::OnceCell;
 use watchlearn_pipeline::import::{CleanPlateSource, Recording};
 
 use crate::api::{ApiError, Auth, Shared};
 use crate::archive::RecordingKind;
 use crate::label::{LabelSession, LabelSetup, Point};
+use watchlearn_pipeline::modules::Module;
 
 /// How many frames the page proposes for training and holds out (as `watchlearn label`).
 const PROPOSE: usize = 40;
@@ -32,19 +35,29 @@ const HELD_OUT: usize = 10;
 /// The camera an imported recording's frames are under.
 const CAMERA: &str = "front";
 
-/// The open labelling sessions, one per user, recording and module, made when first asked.
+/// The labelling sessions: one per user and recording (its labels, whichever module guesses),
+/// made when first asked for and made again when another module, or another version of the
+/// same one, is asked for.
 #[derive(Debug)]
 pub struct Labelling {
-    sessions: Mutex<HashMap<String, Arc<OnceCell<Arc<LabelSession>>>>>,
+    slots: Mutex<HashMap<String, Arc<tokio::sync::Mutex<Option<Current>>>>>,
     /// Where recordings are imported and labels kept while they are labelled.
     dir: PathBuf,
     device: tch::Device,
 }
 
+/// The session open on a user's recording, and the module version guessing in it.
+#[derive(Debug)]
+struct Current {
+    module: String,
+    manifest_sha256: String,
+    session: Arc<LabelSession>,
+}
+
 impl Labelling {
     pub fn new(dir: PathBuf, device: tch::Device) -> Self {
         Self {
-            sessions: Mutex::new(HashMap::new()),
+            slots: Mutex::new(HashMap::new()),
             dir,
             device,
         }
@@ -52,6 +65,7 @@ impl Labelling {
 }
 
 /// A session's place: its folder here and its labels' keys in the store.
+#[derive(Debug, Clone)]
 struct Place {
     dir: PathBuf,
     key: String,
@@ -69,90 +83,165 @@ impl Place {
     }
 }
 
-/// The session of `p` on recording `rec` with `module`, made (imported, guessed on, labels
-/// fetched from the store) on first use.
+/// Whether `name` can be a module's name (and so a URL's segment and a folder's name).
+fn is_module_name(name: &str) -> bool {
+    !name.is_empty()
+        && name.len() <= 100
+        && name.as_bytes()[0].is_ascii_alphanumeric()
+        && name
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_' || b == b'.')
+}
+
+/// The URL's recording and module, checked for their shape before they go anywhere.
+fn checked<'a>(rec: &'a str, module: &'a str) -> Result<(&'a str, &'a str), ApiError> {
+    if !crate::ids::is_id(rec, "rec") {
+        return Err(ApiError::new(
+            StatusCode::NOT_FOUND,
+            format!("recording {rec}: not found"),
+        ));
+    }
+    if !is_module_name(module) {
+        return Err(ApiError::new(
+            StatusCode::NOT_FOUND,
+            format!("module {module}: not found"),
+        ));
+    }
+    Ok((rec, module))
+}
+
+/// The session of `p` on recording `rec` guessed by `module`: made (the recording imported
+/// once, the labels fetched from the store, the model guessing on every frame) when it is not
+/// open with that module's installed version. The work is a task of its own, so that a
+/// browser that goes away does not cut it off half-way; requests on the same recording wait
+/// for it.
 async fn session(
     state: &Shared,
     p: &crate::auth::Principal,
     rec: &str,
     module: &str,
 ) -> Result<(Arc<LabelSession>, Place), ApiError> {
+    let (rec, module) = checked(rec, module)?;
     let recording = crate::api::visible_recording(state, p, rec).await?;
-    let found = {
-        let path = state.module_path.clone();
-        let name = module.to_string();
-        tokio::task::spawn_blocking(move || module_guessers(&name, &path))
-            .await
-            .map_err(|e| anyhow::anyhow!("{e}"))?
-    }
-    .map_err(|e| ApiError::new(StatusCode::NOT_FOUND, crate::error_line(&e)))?;
-    // Token names are letters, digits, '-', '_' and '.'; ids and module names were checked.
+    // Token names are letters, digits, '-', '_' and '.', starting with neither '.' nor '-'
+    // (`auth::create_token`); the id and the module name were checked above.
     let place = Place {
-        dir: state.labelling.dir.join(&p.name).join(rec).join(module),
-        key: format!("labels/{}/{rec}/{module}", p.name),
+        dir: state.labelling.dir.join(&p.name).join(rec),
+        key: format!("labels/{}/{rec}", p.name),
     };
-    let cell = state
+    let slot = state
         .labelling
-        .sessions
+        .slots
         .lock()
         .expect("not poisoned")
-        .entry(format!("{}/{rec}/{module}", p.name))
+        .entry(format!("{}/{rec}", p.name))
         .or_default()
         .clone();
-    let session = cell
-        .get_or_try_init(|| async {
-            let frames = place.dir.join("recording");
-            if !frames.is_dir() {
-                import(state, &recording, &place.dir, &found.0).await?;
-            }
-            for (path, key) in place.labels() {
-                if !path.is_file() && state.store.exists(&key).await? {
-                    state.store.get_to_file(&key, &path).await?;
-                }
-            }
-            let setup = LabelSetup {
-                data: frames,
-                camera: CAMERA.into(),
-                model: found.1,
-                before: found.2,
-                out: place.labels()[0].0.clone(),
-                propose: PROPOSE,
-                held_out: HELD_OUT,
-                device: state.labelling.device,
-            };
-            let session = tokio::task::spawn_blocking(move || LabelSession::open(&setup))
-                .await
-                .map_err(|e| anyhow::anyhow!("{e}"))??;
-            anyhow::Ok(Arc::new(session))
-        })
-        .await
-        .map_err(|e| {
-            tracing::error!("labelling {rec} with {module}: {e:#}");
-            let line = crate::jobs::failure_message(&e, &state.labelling.dir, &state.store);
-            ApiError::new(
-                StatusCode::UNPROCESSABLE_ENTITY,
-                format!("recording {rec}: cannot be labelled: {line}"),
-            )
-        })?
-        .clone();
+    let task = tokio::spawn(open(
+        state.clone(),
+        slot,
+        recording,
+        place.clone(),
+        module.to_string(),
+    ));
+    let session = task.await.map_err(|e| anyhow::anyhow!("{e}"))??;
     Ok((session, place))
 }
 
-/// The module's task (the first it is for) and its guessers, or why it cannot guess.
-#[allow(clippy::type_complexity)]
-fn module_guessers(
-    name: &str,
-    path: &[PathBuf],
-) -> anyhow::Result<(String, crate::label::Guesser, Option<crate::label::Guesser>)> {
-    let module = watchlearn_pipeline::modules::Module::find(name, path)?;
-    let task = module
-        .manifest
-        .tasks
-        .first()
-        .map_or("place", |t| t.name())
-        .to_string();
-    let (model, before) = crate::label::guessers(Some(name), None, path)?;
-    Ok((task, model, before))
+/// The module by name, as installed now, and its manifest's SHA-256 (which pins its files).
+fn installed(name: &str, path: &[PathBuf]) -> Result<(Module, String), ApiError> {
+    let not_found = |e: anyhow::Error| {
+        tracing::warn!("module {name}: {e:#}");
+        ApiError::new(
+            StatusCode::NOT_FOUND,
+            format!("module {name}: not found (GET /api/modules lists them)"),
+        )
+    };
+    let module = Module::find(name, path).map_err(not_found)?;
+    let sha = crate::jobs::manifest_sha256(&module).map_err(not_found)?;
+    Ok((module, sha))
+}
+
+async fn open(
+    state: Shared,
+    slot: Arc<tokio::sync::Mutex<Option<Current>>>,
+    recording: crate::db::RecordingRow,
+    place: Place,
+    module: String,
+) -> Result<Arc<LabelSession>, ApiError> {
+    let path = state.module_path.clone();
+    let name = module.clone();
+    let (found, sha) = tokio::task::spawn_blocking(move || installed(&name, &path))
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))??;
+    let mut current = slot.lock().await;
+    if let Some(c) = current.as_ref()
+        && c.module == module
+        && c.manifest_sha256 == sha
+    {
+        return Ok(c.session.clone());
+    }
+    let path = state.module_path.clone();
+    let name = module.clone();
+    let guessers =
+        tokio::task::spawn_blocking(move || crate::label::guessers(Some(&name), None, &path))
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))?
+            .map_err(|e| {
+                tracing::error!("module {module}: {e:#}");
+                let why = if format!("{e:#}").contains("no keypoint model") {
+                    "it has no keypoint model to guess with"
+                } else {
+                    "its files do not match its module.toml (the server's log says which)"
+                };
+                ApiError::new(
+                    StatusCode::UNPROCESSABLE_ENTITY,
+                    format!("module {module}: {why}"),
+                )
+            })?;
+    let rec = recording.id.clone();
+    let made = async {
+        let frames = place.dir.join("recording");
+        if !frames.is_dir() {
+            let task = found.manifest.tasks.first().map_or("place", |t| t.name());
+            import(&state, &recording, &place.dir, task).await?;
+        }
+        for (path, key) in place.labels() {
+            if !path.is_file() && state.store.exists(&key).await? {
+                state.store.get_to_file(&key, &path).await?;
+            }
+        }
+        let setup = LabelSetup {
+            data: frames,
+            camera: CAMERA.into(),
+            model: guessers.0,
+            before: guessers.1,
+            out: place.labels()[0].0.clone(),
+            propose: PROPOSE,
+            held_out: HELD_OUT,
+            device: state.labelling.device,
+            private_paths: true,
+        };
+        let session = tokio::task::spawn_blocking(move || LabelSession::open(&setup))
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))??;
+        anyhow::Ok(Arc::new(session))
+    }
+    .await
+    .map_err(|e| {
+        tracing::error!("labelling {rec} with {module}: {e:#}");
+        let line = crate::jobs::failure_message(&e, &state.labelling.dir, &state.store);
+        ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            format!("recording {rec}: cannot be labelled: {line}"),
+        )
+    })?;
+    *current = Some(Current {
+        module,
+        manifest_sha256: sha,
+        session: made.clone(),
+    });
+    Ok(made)
 }
 
 /// Imports the recording into `dir/recording` (staged beside it, moved in when whole).
@@ -163,10 +252,9 @@ async fn import(
     task: &str,
 ) -> anyhow::Result<()> {
     let kind = RecordingKind::parse(&recording.kind)?;
-    let staging = dir.join(".importing");
-    if staging.exists() {
-        std::fs::remove_dir_all(&staging)?;
-    }
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    // A folder of this import's own: one cut off (its server stopped) leaves only that.
+    let staging = dir.join(format!(".importing-{}", crate::ids::random_hex(6)));
     std::fs::create_dir_all(&staging)
         .with_context(|| format!("cannot create {}", staging.display()))?;
     let local = staging.join(format!("input.{}", kind.name()));
@@ -232,8 +320,11 @@ async fn store_labels(state: &Shared, place: &Place) -> Result<(), ApiError> {
 }
 
 /// `GET /label/{rec}/{module}`: the page is at the folder's URL (its links are relative).
-pub async fn redirect(UrlPath((rec, module)): UrlPath<(String, String)>) -> Redirect {
-    Redirect::permanent(&format!("/label/{rec}/{module}/"))
+pub async fn redirect(
+    UrlPath((rec, module)): UrlPath<(String, String)>,
+) -> Result<Redirect, ApiError> {
+    let (rec, module) = checked(&rec, &module)?;
+    Ok(Redirect::permanent(&format!("/label/{rec}/{module}/")))
 }
 
 /// `GET /label/{rec}/{module}/`: the page, once the recording and module are known to exist
@@ -243,13 +334,13 @@ pub async fn page(
     Auth(p): Auth,
     UrlPath((rec, module)): UrlPath<(String, String)>,
 ) -> Result<Response, ApiError> {
-    crate::api::visible_recording(&state, &p, &rec).await?;
+    let (rec, module) = checked(&rec, &module)?;
+    crate::api::visible_recording(&state, &p, rec).await?;
     let path = state.module_path.clone();
-    let name = module.clone();
-    tokio::task::spawn_blocking(move || watchlearn_pipeline::modules::Module::find(&name, &path))
+    let name = module.to_string();
+    tokio::task::spawn_blocking(move || installed(&name, &path))
         .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?
-        .map_err(|e| ApiError::new(StatusCode::NOT_FOUND, crate::error_line(&e)))?;
+        .map_err(|e| anyhow::anyhow!("{e}"))??;
     Ok(crate::label::index().await.into_response())
 }
 

@@ -564,11 +564,21 @@ fn a_job_on_uploaded_recordings_hands_back_a_checked_dataset_a_policy_and_a_repo
     assert_eq!(hidden.error(), format!("recording {}: not found", ids[0]));
     let unknown = client.get(&format!("/label/{}/no-such-module/", ids[0]));
     assert_eq!(unknown.status, 404);
-    assert!(
-        unknown.error().contains("no module \"no-such-module\""),
-        "{}",
-        unknown.text()
+    assert_eq!(
+        unknown.error(),
+        "module no-such-module: not found (GET /api/modules lists them)"
     );
+    let no_keypoints = client.get(&format!("/label/{}/segment-small-64/api/frames", ids[0]));
+    assert_eq!(no_keypoints.status, 422);
+    assert_eq!(
+        no_keypoints.error(),
+        "module segment-small-64: it has no keypoint model to guess with"
+    );
+    // The labels are Alice's on the recording, whichever module guesses: still there.
+    let listed = client.get(&format!("{labelling}api/frames")).json();
+    assert_eq!(listed["frames"][0]["label"], points, "{listed}");
+    let bad = client.get("/label/rec-..%2F..%2Fetc/keypoints-small-64/api/frames");
+    assert_eq!(bad.status, 404);
 
     let job = client.wait_job(&id, Duration::from_secs(900));
     assert_eq!(job["state"], "succeeded", "{job}");
@@ -681,6 +691,24 @@ fn bad_input_gets_its_status_and_one_line_and_the_server_keeps_serving() {
     let data = t.join("service");
     let alice = token(&data, "uploader", "alice");
     let admin = token(&data, "admin", "root");
+    // A token's name becomes a folder's (the labelling page's): never "." or "..".
+    for name in ["..", ".", ".hidden", "a/b"] {
+        let refused = common::watchlearn(&[
+            "-q",
+            "serve",
+            "--data",
+            s(&data),
+            "token",
+            "create",
+            "--role",
+            "uploader",
+            "--name",
+            name,
+        ]);
+        assert!(!refused.status.success(), "{name}");
+        let line = common::stderr_line(&refused);
+        assert!(line.contains("starting with a letter or digit"), "{line}");
+    }
     let mut server = Server::start(&data, &["--workers", "1", "--max-upload-mb", "1"]);
     let client = Client::new(&server.base, &alice);
     let spool = data.join("work/spool");

@@ -135,6 +135,7 @@ pub fn label(
             propose,
             held_out,
             device,
+            private_paths: false,
         },
         listen,
         announce: true,
