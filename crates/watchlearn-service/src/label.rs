@@ -185,13 +185,25 @@ pub struct Point {
     pub visible: bool,
 }
 
-/// A labelling session: the frames, the guesses and the labels so far.
+/// A frame's label as saved: its points, and which file it is in.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Label {
+    pub points: [Point; 3],
+    pub held_out: bool,
+}
+
+/// The labels of one set of frames, by frame: shared by every session over them (one per
+/// guessing model), so that none of them writes a file without another's changes.
+pub type SharedLabels = Arc<Mutex<BTreeMap<usize, Label>>>;
+
+/// A labelling session: the frames, one model's guesses and the labels so far.
 #[derive(Debug)]
 pub struct LabelSession {
+    /// Each frame; its `held_out` is this session's proposal, a label's own role wins.
     frames: Vec<Frame>,
     /// The page's order: the proposed frames (in recording order), then the rest.
     order: Vec<usize>,
-    labels: Mutex<BTreeMap<usize, [Point; 3]>>,
+    labels: SharedLabels,
     out: PathBuf,
     held_out_out: PathBuf,
     camera: String,
@@ -252,6 +264,12 @@ impl LabelSession {
     /// Lists the frames of `setup.data`, guesses on every one, proposes which to label and
     /// reads back labels files already there.
     pub fn open(setup: &LabelSetup) -> anyhow::Result<Self> {
+        Self::open_sharing(setup, None)
+    }
+
+    /// [`LabelSession::open`], with the labels of another session over the same frames (and
+    /// files) instead of reading them back.
+    pub fn open_sharing(setup: &LabelSetup, shared: Option<SharedLabels>) -> anyhow::Result<Self> {
         let listed = list_frames(&setup.data, &setup.camera)?;
         let paths: Vec<PathBuf> = listed.iter().map(|(p, _)| p.clone()).collect();
         let guesses = predict_frames(&setup.model.dir, &paths, setup.device)?;
@@ -285,23 +303,28 @@ impl LabelSession {
         let held_out_out = held_out_labels_path(&setup.out);
         // Labels already made keep the role they were made in, whatever is proposed now (a
         // fine-tuned model proposes other frames).
-        let mut labels = BTreeMap::new();
-        for (file, held) in [(&setup.out, false), (&held_out_out, true)] {
-            if file.is_file() {
-                for (i, points) in read_back(file, &frames)? {
-                    if labels.insert(i, points).is_some() {
-                        bail!(
-                            "{}: labels {} which {} labels too: a frame is either trained on or \
-                             held out",
-                            held_out_out.display(),
-                            frames[i].rgb.display(),
-                            setup.out.display()
-                        );
+        let labels = match shared {
+            Some(shared) => shared,
+            None => {
+                let mut labels = BTreeMap::new();
+                for (file, held_out) in [(&setup.out, false), (&held_out_out, true)] {
+                    if file.is_file() {
+                        for (i, points) in read_back(file, &frames)? {
+                            if labels.insert(i, Label { points, held_out }).is_some() {
+                                bail!(
+                                    "{}: labels {} which {} labels too: a frame is either \
+                                     trained on or held out",
+                                    held_out_out.display(),
+                                    frames[i].rgb.display(),
+                                    setup.out.display()
+                                );
+                            }
+                        }
                     }
-                    frames[i].held_out = held;
                 }
+                Arc::new(Mutex::new(labels))
             }
-        }
+        };
         let order = proposed
             .iter()
             .copied()
@@ -310,7 +333,7 @@ impl LabelSession {
         Ok(Self {
             frames,
             order,
-            labels: Mutex::new(labels),
+            labels,
             out: setup.out.clone(),
             held_out_out,
             camera: setup.camera.clone(),
@@ -353,16 +376,29 @@ impl LabelSession {
         }
     }
 
+    /// The labels, shared with any other session over the same frames.
+    pub fn labels(&self) -> SharedLabels {
+        self.labels.clone()
+    }
+
+    /// Whether frame `i` is held out: its label's role, else this session's proposal.
+    fn held_out(&self, labels: &BTreeMap<usize, Label>, i: usize) -> bool {
+        labels
+            .get(&i)
+            .map_or(self.frames[i].held_out, |l| l.held_out)
+    }
+
     /// Writes the labels of one role (trained on, or held out) whole: temporary file, then
     /// rename.
-    fn save(&self, labels: &BTreeMap<usize, [Point; 3]>, held_out: bool) -> anyhow::Result<()> {
+    fn save(&self, labels: &BTreeMap<usize, Label>, held_out: bool) -> anyhow::Result<()> {
         let mut images = Vec::new();
         let mut sizes = Vec::new();
-        for (&i, points) in labels {
+        for (&i, label) in labels {
             let frame = &self.frames[i];
-            if frame.held_out != held_out {
+            if label.held_out != held_out {
                 continue;
             }
+            let points = &label.points;
             images.push(LabelledImage {
                 rgb: std::path::absolute(&frame.rgb)?,
                 depth: None,
@@ -410,8 +446,8 @@ impl LabelSession {
                     "guess": f.guess,
                     "uncertainty": f.uncertainty,
                     "proposed": f.proposed,
-                    "held_out": f.held_out,
-                    "label": labels.get(&i),
+                    "held_out": self.held_out(&labels, i),
+                    "label": labels.get(&i).map(|l| l.points),
                 })
             })
             .collect();
@@ -484,7 +520,11 @@ impl LabelSession {
             );
         }
         self.update(i, |labels| {
-            labels.insert(i, points);
+            // A frame labelled before keeps its file; a new one goes where it was proposed.
+            let held_out = labels
+                .get(&i)
+                .map_or(self.frames[i].held_out, |l| l.held_out);
+            labels.insert(i, Label { points, held_out });
         })
     }
 
@@ -501,14 +541,15 @@ impl LabelSession {
 
     /// Changes frame `i`'s label and saves the file it belongs in whole; on a failed save the
     /// change is undone, so what the page is told matches the file.
-    fn update(&self, i: usize, change: impl FnOnce(&mut BTreeMap<usize, [Point; 3]>)) -> Response {
+    fn update(&self, i: usize, change: impl FnOnce(&mut BTreeMap<usize, Label>)) -> Response {
         let mut labels = self.labels.lock().expect("not poisoned");
         let before = labels.clone();
+        let role = self.held_out(&labels, i);
         change(&mut labels);
-        match self.save(&labels, self.frames[i].held_out) {
+        match self.save(&labels, role) {
             Ok(()) => Json(serde_json::json!({
                 "labelled": labels.len(),
-                "held_out": labels.keys().filter(|&&j| self.frames[j].held_out).count(),
+                "held_out": labels.values().filter(|l| l.held_out).count(),
             }))
             .into_response(),
             Err(e) => {
@@ -541,14 +582,18 @@ impl LabelSession {
     /// The 2D error of each model on the labelled held-out frames: the page's model, and the
     /// one it was fine-tuned from (guessing on them when first asked).
     pub fn check(&self) -> anyhow::Result<serde_json::Value> {
-        let held: Vec<(usize, [Point; 3])> = self
-            .labels
-            .lock()
-            .expect("not poisoned")
-            .iter()
-            .filter(|(i, _)| self.frames[**i].held_out)
-            .map(|(i, p)| (*i, *p))
-            .collect();
+        let (held, held_out_frames) = {
+            let labels = self.labels.lock().expect("not poisoned");
+            let held: Vec<(usize, [Point; 3])> = labels
+                .iter()
+                .filter(|(_, l)| l.held_out)
+                .map(|(i, l)| (*i, l.points))
+                .collect();
+            let frames = (0..self.frames.len())
+                .filter(|&i| self.held_out(&labels, i))
+                .count();
+            (held, frames)
+        };
         let mut rows = Vec::new();
         if let Some(before) = &self.before {
             let mut cache = self.before_guesses.lock().expect("not poisoned");
@@ -575,7 +620,7 @@ impl LabelSession {
         }));
         Ok(serde_json::json!({
             "held_out_labelled": held.len(),
-            "held_out_frames": self.frames.iter().filter(|f| f.held_out).count(),
+            "held_out_frames": held_out_frames,
             "rows": rows,
         }))
     }

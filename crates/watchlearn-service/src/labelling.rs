@@ -26,7 +26,7 @@ use watchlearn_pipeline::import::{CleanPlateSource, Recording};
 
 use crate::api::{ApiError, Auth, Shared};
 use crate::archive::RecordingKind;
-use crate::label::{LabelSession, LabelSetup, Point};
+use crate::label::{LabelSession, LabelSetup, Point, SharedLabels};
 use watchlearn_pipeline::modules::Module;
 
 /// How many frames the page proposes for training and holds out (as `watchlearn label`).
@@ -35,23 +35,23 @@ const HELD_OUT: usize = 10;
 /// The camera an imported recording's frames are under.
 const CAMERA: &str = "front";
 
-/// The labelling sessions: one per user and recording (its labels, whichever module guesses),
-/// made when first asked for and made again when another module, or another version of the
-/// same one, is asked for.
+/// The labelling sessions of each user's recording: one per module version that guesses,
+/// made when first asked for, all sharing the recording's labels.
 #[derive(Debug)]
 pub struct Labelling {
-    slots: Mutex<HashMap<String, Arc<tokio::sync::Mutex<Option<Current>>>>>,
+    slots: Mutex<HashMap<String, Arc<tokio::sync::Mutex<Slot>>>>,
     /// Where recordings are imported and labels kept while they are labelled.
     dir: PathBuf,
     device: tch::Device,
 }
 
-/// The session open on a user's recording, and the module version guessing in it.
-#[derive(Debug)]
-struct Current {
-    module: String,
-    manifest_sha256: String,
-    session: Arc<LabelSession>,
+/// The sessions open on a user's recording.
+#[derive(Debug, Default)]
+struct Slot {
+    /// The recording's labels, once a session has read them.
+    labels: Option<SharedLabels>,
+    /// By module name and manifest SHA-256 (a module installed again is another version).
+    sessions: HashMap<String, Arc<LabelSession>>,
 }
 
 impl Labelling {
@@ -123,8 +123,18 @@ async fn session(
 ) -> Result<(Arc<LabelSession>, Place), ApiError> {
     let (rec, module) = checked(rec, module)?;
     let recording = crate::api::visible_recording(state, p, rec).await?;
-    // Token names are letters, digits, '-', '_' and '.', starting with neither '.' nor '-'
-    // (`auth::create_token`); the id and the module name were checked above.
+    // Token names are letters, digits, '-', '_' and '.', starting with a letter or digit
+    // (`auth::create_token`; checked again for tokens made before that rule); the id and the
+    // module name were checked above.
+    if !is_module_name(&p.name) {
+        return Err(ApiError::new(
+            StatusCode::FORBIDDEN,
+            format!(
+                "token name {:?}: cannot label (make a token whose name starts with a letter or digit)",
+                p.name
+            ),
+        ));
+    }
     let place = Place {
         dir: state.labelling.dir.join(&p.name).join(rec),
         key: format!("labels/{}/{rec}", p.name),
@@ -164,7 +174,7 @@ fn installed(name: &str, path: &[PathBuf]) -> Result<(Module, String), ApiError>
 
 async fn open(
     state: Shared,
-    slot: Arc<tokio::sync::Mutex<Option<Current>>>,
+    slot: Arc<tokio::sync::Mutex<Slot>>,
     recording: crate::db::RecordingRow,
     place: Place,
     module: String,
@@ -174,12 +184,10 @@ async fn open(
     let (found, sha) = tokio::task::spawn_blocking(move || installed(&name, &path))
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))??;
-    let mut current = slot.lock().await;
-    if let Some(c) = current.as_ref()
-        && c.module == module
-        && c.manifest_sha256 == sha
-    {
-        return Ok(c.session.clone());
+    let version = format!("{module} {sha}");
+    let mut slot = slot.lock().await;
+    if let Some(session) = slot.sessions.get(&version) {
+        return Ok(session.clone());
     }
     let path = state.module_path.clone();
     let name = module.clone();
@@ -204,7 +212,15 @@ async fn open(
         let frames = place.dir.join("recording");
         if !frames.is_dir() {
             let task = found.manifest.tasks.first().map_or("place", |t| t.name());
-            import(&state, &recording, &place.dir, task).await?;
+            import(&state, &recording, &place.dir, task)
+                .await
+                .map_err(|e| {
+                    Imported(crate::jobs::failure_message(
+                        &e,
+                        &state.labelling.dir,
+                        &state.store,
+                    ))
+                })?;
         }
         for (path, key) in place.labels() {
             if !path.is_file() && state.store.exists(&key).await? {
@@ -222,27 +238,37 @@ async fn open(
             device: state.labelling.device,
             private_paths: true,
         };
-        let session = tokio::task::spawn_blocking(move || LabelSession::open(&setup))
-            .await
-            .map_err(|e| anyhow::anyhow!("{e}"))??;
+        let shared = slot.labels.clone();
+        let session =
+            tokio::task::spawn_blocking(move || LabelSession::open_sharing(&setup, shared))
+                .await
+                .map_err(|e| anyhow::anyhow!("{e}"))??;
         anyhow::Ok(Arc::new(session))
     }
     .await
     .map_err(|e| {
         tracing::error!("labelling {rec} with {module}: {e:#}");
-        let line = crate::jobs::failure_message(&e, &state.labelling.dir, &state.store);
+        // What is wrong with the recording is the user's to know; anything else names the
+        // server's files, and its log has it.
+        let why = match e.downcast_ref::<Imported>() {
+            Some(Imported(line)) => line.clone(),
+            None if crate::store::is_storage_full(&e) => "the server's storage is full".into(),
+            None => "the server's log says why".into(),
+        };
         ApiError::new(
             StatusCode::UNPROCESSABLE_ENTITY,
-            format!("recording {rec}: cannot be labelled: {line}"),
+            format!("recording {rec}: cannot be labelled: {why}"),
         )
     })?;
-    *current = Some(Current {
-        module,
-        manifest_sha256: sha,
-        session: made.clone(),
-    });
+    slot.labels.get_or_insert_with(|| made.labels());
+    slot.sessions.insert(version, made.clone());
     Ok(made)
 }
+
+/// Why a recording did not import, as one line naming no server path.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+struct Imported(String);
 
 /// Imports the recording into `dir/recording` (staged beside it, moved in when whole).
 async fn import(
