@@ -818,6 +818,23 @@ fn tracked_actions(
         .context("smoothing the tracked motion ([keypoints.actions.smoother])")
 }
 
+/// The first keypoint the actions of `method` need that the track never has in 3D in some
+/// frame (the tracker fills gaps between detections, not a keypoint never found): the
+/// actions cannot be made from such a track.
+pub fn keypoint_missing_from(
+    track: &[Vec<watchlearn_keypoints::track::TrackedKeypoint>],
+    method: watchlearn_keypoints::actions::ActionMethod,
+) -> Option<&'static str> {
+    use watchlearn_keypoints::actions::ActionMethod;
+    let needed = match method {
+        ActionMethod::Grasp => 3,
+        ActionMethod::Wrist => 1,
+    };
+    (0..needed)
+        .find(|&k| track.iter().any(|f| f[k].xyz_cam.is_none()))
+        .map(|k| watchlearn_sim::embodiment::KEYPOINT_NAMES[k])
+}
+
 fn raw_tracked_actions(
     track: &[Vec<watchlearn_keypoints::track::TrackedKeypoint>],
     robot_from_camera: &nalgebra::Matrix3<f64>,
@@ -1482,6 +1499,14 @@ pub fn tracking_text(report: &crate::tracking::TrackingReport) -> String {
             k.frames_3d_seen
         );
     }
+    if !report.motion_left_out.is_empty() {
+        text += &format!(
+            "\nthe motion figures below leave out {} of the {} episodes: {}\n",
+            report.motion_left_out.len(),
+            report.episodes,
+            report.motion_left_out.join("; ")
+        );
+    }
     text += "\nmotion gain, tracked on true (1 = no shrinkage): image u / v, camera x / y / z\n";
     for k in &report.keypoints {
         let (uv, xyz) = k
@@ -1559,6 +1584,7 @@ pub fn tracking_report(
     let mut motion: Vec<Motion> = Vec::new();
     let mut grasp_motion: Vec<([f64; 3], [f64; 3])> = Vec::new();
     let mut wrist_to_grasp: Vec<f64> = Vec::new();
+    let mut motion_left_out: Vec<String> = Vec::new();
     let mut roll_deg: Vec<(f64, f64)> = Vec::new();
     // Per step: (true TCP step, tracked action − true step), mm ×3 and the roll in degrees.
     let mut step_errors: Vec<([f64; 4], [f64; 4])> = Vec::new();
@@ -1621,6 +1647,18 @@ pub fn tracking_report(
         let (Some(first), Some(last)) = (episode.frames.first(), episode.frames.last()) else {
             continue;
         };
+        // An episode whose hand the model lost for good has its 2D / 3D errors above, but no
+        // motion to compare: it is left out of the motion figures, and the report says so.
+        if let Some(name) = keypoint_missing_from(&track, config.actions.method) {
+            motion_left_out.push(format!(
+                "{}: the {name} was never found",
+                dir.file_name().map_or_else(
+                    || dir.display().to_string(),
+                    |n| n.to_string_lossy().into_owned()
+                )
+            ));
+            continue;
+        }
         let (a, b) = (
             first.keypoints_world.as_ref().map(|k| k[0]),
             last.keypoints_world.as_ref().map(|k| k[0]),
@@ -1713,6 +1751,7 @@ pub fn tracking_report(
     Ok(TrackingReport {
         episodes: dirs.len(),
         camera: camera.to_string(),
+        motion_left_out,
         keypoints: names
             .iter()
             .enumerate()
@@ -1797,6 +1836,38 @@ mod tests {
         assert_eq!(propose_frames(&u, 1), [3]);
         // More asked for than there are: every frame once.
         assert_eq!(propose_frames(&u[..3], 5), [0, 1, 2]);
+    }
+
+    #[test]
+    fn a_keypoint_never_found_in_3d_is_named_for_the_actions_that_need_it() {
+        use watchlearn_keypoints::actions::ActionMethod;
+        use watchlearn_keypoints::track::TrackedKeypoint;
+        let at = |xyz: Option<[f64; 3]>| TrackedKeypoint {
+            uv: [1.0, 2.0],
+            confidence: 0.9,
+            xyz_cam: xyz,
+            measured: xyz.is_some(),
+        };
+        let seen = Some([0.0, 0.0, 0.5]);
+        let whole = vec![vec![at(seen), at(seen), at(seen)]; 3];
+        assert_eq!(keypoint_missing_from(&whole, ActionMethod::Grasp), None);
+        let mut thumb_lost = whole.clone();
+        thumb_lost[1][1] = at(None);
+        assert_eq!(
+            keypoint_missing_from(&thumb_lost, ActionMethod::Grasp),
+            Some("thumb_tip")
+        );
+        // The wrist method needs the wrist alone.
+        assert_eq!(
+            keypoint_missing_from(&thumb_lost, ActionMethod::Wrist),
+            None
+        );
+        let mut wrist_lost = whole;
+        wrist_lost[2][0] = at(None);
+        assert_eq!(
+            keypoint_missing_from(&wrist_lost, ActionMethod::Wrist),
+            Some("wrist")
+        );
     }
 
     #[test]

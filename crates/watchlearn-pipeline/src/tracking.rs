@@ -13,6 +13,10 @@ use watchlearn_keypoints::smooth::SmootherConfig;
 pub struct TrackingReport {
     pub episodes: usize,
     pub camera: String,
+    /// Episodes left out of the motion figures, with why (a keypoint the actions need was
+    /// never found in 3D).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub motion_left_out: Vec<String>,
     pub keypoints: Vec<KeypointErrors>,
     /// Total hand motion per axis, mean over the episodes, cm, in each frame mode.
     pub total_motion_cm: TotalMotion,

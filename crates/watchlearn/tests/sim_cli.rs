@@ -538,3 +538,57 @@ fn crop_and_refine_tracks_in_the_full_resolution_twin() {
     ]));
     assert!(err.contains("meta.json: no camera 'front_full'"), "{err}");
 }
+
+#[test]
+fn keypoints_eval_leaves_out_the_motion_of_an_episode_whose_hand_was_never_found() {
+    let root = tempfile::tempdir().unwrap();
+    let demos = root.path().join("demos");
+    ok(&watchlearn(&[
+        "-q",
+        "--seed",
+        "7100",
+        "demos",
+        "record",
+        "--task",
+        "place",
+        "--embodiment",
+        "human",
+        "--episodes",
+        "2",
+        "--size",
+        "64",
+        "--out",
+        s(&demos),
+    ]));
+    // The person stepped out of the second recording's view: its frames are the empty scene.
+    let front = demos.join("episode_0001/front");
+    for frame in std::fs::read_dir(front.join("rgb")).unwrap() {
+        std::fs::copy(front.join("clean_plate/rgb.png"), frame.unwrap().path()).unwrap();
+    }
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/keypoints-small-64");
+    let text = ok(&watchlearn(&[
+        "-q",
+        "keypoints",
+        "eval",
+        "--episodes",
+        s(&demos),
+        "--model",
+        s(&model),
+        "--camera",
+        "front",
+    ]));
+    assert!(text.starts_with("2 episodes, camera front"), "{text}");
+    assert!(
+        text.contains(
+            "the motion figures below leave out 1 of the 2 episodes: episode_0001: the wrist was \
+             never found"
+        ),
+        "{text}"
+    );
+    // The first episode's motion is still measured.
+    let truth = text
+        .lines()
+        .find(|l| l.starts_with("| truth |"))
+        .expect("a truth row");
+    assert!(!truth.contains("NaN"), "{truth}");
+}
