@@ -18,56 +18,14 @@ fn record(task: &str, dir: &Path, episodes: &str) {
 }
 
 fn small_bag(path: &Path) {
-    use bag_writer::{Message, camera_info, float32, image, transform, write_bag};
+    use bag_writer::{realsense_frame, realsense_header, write_bag};
     let (w, h) = (8u32, 6u32);
-    let mut m = vec![
-        Message {
-            topic: "/device_0/sensor_0/option/Depth Units/value".into(),
-            datatype: "std_msgs/Float32",
-            time_ns: 0,
-            payload: float32(0.001),
-        },
-        Message {
-            topic: "/device_0/sensor_0/Depth_0/info/camera_info".into(),
-            datatype: "sensor_msgs/CameraInfo",
-            time_ns: 0,
-            payload: camera_info(w, h, [6.0, 6.0, 3.5, 2.5], "plumb_bob", &[0.0; 5]),
-        },
-        Message {
-            topic: "/device_0/sensor_1/Color_0/info/camera_info".into(),
-            datatype: "sensor_msgs/CameraInfo",
-            time_ns: 0,
-            payload: camera_info(w, h, [6.0, 6.0, 3.5, 2.5], "plumb_bob", &[0.0; 5]),
-        },
-        Message {
-            topic: "/device_0/sensor_0/Depth_0/tf/0".into(),
-            datatype: "geometry_msgs/Transform",
-            time_ns: 0,
-            payload: transform([0.0; 3], [0.0, 0.0, 0.0, 1.0]),
-        },
-        Message {
-            topic: "/device_0/sensor_1/Color_0/tf/0".into(),
-            datatype: "geometry_msgs/Transform",
-            time_ns: 0,
-            payload: transform([0.0; 3], [0.0, 0.0, 0.0, 1.0]),
-        },
-    ];
+    let mut m = realsense_header(w, h, [6.0, 6.0, 3.5, 2.5]);
     for i in 0..4u32 {
         let t = 1_000_000_000 + u64::from(i) * 50_000_000;
         let rgb: Vec<u8> = (0..w * h * 3).map(|v| (v + i) as u8).collect();
         let depth: Vec<u8> = (0..w * h).flat_map(|_| 800u16.to_le_bytes()).collect();
-        m.push(Message {
-            topic: "/device_0/sensor_1/Color_0/image/data".into(),
-            datatype: "sensor_msgs/Image",
-            time_ns: t,
-            payload: image(i + 1, t, w, h, "rgb8", w * 3, &rgb),
-        });
-        m.push(Message {
-            topic: "/device_0/sensor_0/Depth_0/image/data".into(),
-            datatype: "sensor_msgs/Image",
-            time_ns: t,
-            payload: image(i + 1, t + 1_000_000, w, h, "z16", w * 2, &depth),
-        });
+        m.extend(realsense_frame(i + 1, t, w, h, &rgb, &depth));
     }
     write_bag(path, "lz4", &m, 4);
 }

@@ -252,7 +252,7 @@ fn write_bag(episode: &Episode, camera: &str, path: &Path) {
 /// [`write_bag`], with frame `repeat` (if any) stamped as the frame before it: the bag still
 /// imports, but its colour stamps no longer increase, which `data check` reports as an error.
 fn write_bag_with(episode: &Episode, camera: &str, path: &Path, repeat: Option<usize>) {
-    use bag_writer::{Message, camera_info, float32, image, transform};
+    use bag_writer::{realsense_frame, realsense_header};
     let meta = episode
         .meta
         .cameras
@@ -261,39 +261,7 @@ fn write_bag_with(episode: &Episode, camera: &str, path: &Path, repeat: Option<u
         .unwrap();
     let k = &meta.intrinsics;
     let (w, h) = (k.width, k.height);
-    let fk = [k.fx, k.fy, k.cx - 0.5, k.cy - 0.5];
-    let mut m = vec![
-        Message {
-            topic: "/device_0/sensor_0/option/Depth Units/value".into(),
-            datatype: "std_msgs/Float32",
-            time_ns: 0,
-            payload: float32(0.001),
-        },
-        Message {
-            topic: "/device_0/sensor_0/Depth_0/info/camera_info".into(),
-            datatype: "sensor_msgs/CameraInfo",
-            time_ns: 0,
-            payload: camera_info(w, h, fk, "plumb_bob", &[0.0; 5]),
-        },
-        Message {
-            topic: "/device_0/sensor_1/Color_0/info/camera_info".into(),
-            datatype: "sensor_msgs/CameraInfo",
-            time_ns: 0,
-            payload: camera_info(w, h, fk, "plumb_bob", &[0.0; 5]),
-        },
-        Message {
-            topic: "/device_0/sensor_0/Depth_0/tf/0".into(),
-            datatype: "geometry_msgs/Transform",
-            time_ns: 0,
-            payload: transform([0.0; 3], [0.0, 0.0, 0.0, 1.0]),
-        },
-        Message {
-            topic: "/device_0/sensor_1/Color_0/tf/0".into(),
-            datatype: "geometry_msgs/Transform",
-            time_ns: 0,
-            payload: transform([0.0; 3], [0.0, 0.0, 0.0, 1.0]),
-        },
-    ];
+    let mut m = realsense_header(w, h, [k.fx, k.fy, k.cx - 0.5, k.cy - 0.5]);
     let period_ns = (1e9 / episode.meta.fps) as u64;
     for t in 0..episode.len() {
         let frame = if repeat == Some(t) { t - 1 } else { t };
@@ -306,19 +274,7 @@ fn write_bag_with(episode: &Episode, camera: &str, path: &Path, repeat: Option<u
             .iter()
             .flat_map(|v| v.to_le_bytes())
             .collect();
-        let seq = t as u32 + 1;
-        m.push(Message {
-            topic: "/device_0/sensor_1/Color_0/image/data".into(),
-            datatype: "sensor_msgs/Image",
-            time_ns: stamp,
-            payload: image(seq, stamp, w, h, "rgb8", w * 3, &rgb),
-        });
-        m.push(Message {
-            topic: "/device_0/sensor_0/Depth_0/image/data".into(),
-            datatype: "sensor_msgs/Image",
-            time_ns: stamp,
-            payload: image(seq, stamp + 1_000_000, w, h, "z16", w * 2, &depth),
-        });
+        m.extend(realsense_frame(t as u32 + 1, stamp, w, h, &rgb, &depth));
     }
     bag_writer::write_bag(path, "lz4", &m, 16);
 }

@@ -263,3 +263,77 @@ pub fn transform(translation: [f64; 3], rotation_xyzw: [f64; 4]) -> Vec<u8> {
 pub fn float32(v: f32) -> Vec<u8> {
     v.to_le_bytes().to_vec()
 }
+
+/// The messages a RealSense recording opens with: depth units (millimetres), both streams'
+/// intrinsics (`k` = fx, fy, cx, cy in OpenCV's convention, no distortion) and their identity
+/// extrinsics.
+pub fn realsense_header(width: u32, height: u32, k: [f64; 4]) -> Vec<Message> {
+    let message = |topic: &str, datatype, payload| Message {
+        topic: topic.into(),
+        datatype,
+        time_ns: 0,
+        payload,
+    };
+    let identity = || transform([0.0; 3], [0.0, 0.0, 0.0, 1.0]);
+    vec![
+        message(
+            "/device_0/sensor_0/option/Depth Units/value",
+            "std_msgs/Float32",
+            float32(0.001),
+        ),
+        message(
+            "/device_0/sensor_0/Depth_0/info/camera_info",
+            "sensor_msgs/CameraInfo",
+            camera_info(width, height, k, "plumb_bob", &[0.0; 5]),
+        ),
+        message(
+            "/device_0/sensor_1/Color_0/info/camera_info",
+            "sensor_msgs/CameraInfo",
+            camera_info(width, height, k, "plumb_bob", &[0.0; 5]),
+        ),
+        message(
+            "/device_0/sensor_0/Depth_0/tf/0",
+            "geometry_msgs/Transform",
+            identity(),
+        ),
+        message(
+            "/device_0/sensor_1/Color_0/tf/0",
+            "geometry_msgs/Transform",
+            identity(),
+        ),
+    ]
+}
+
+/// One RealSense frame: colour (rgb8) stamped `stamp_ns`, depth (z16, millimetres, little
+/// endian bytes) 1 ms after it, both recorded at `stamp_ns`.
+pub fn realsense_frame(
+    seq: u32,
+    stamp_ns: u64,
+    width: u32,
+    height: u32,
+    rgb: &[u8],
+    depth_le: &[u8],
+) -> [Message; 2] {
+    [
+        Message {
+            topic: "/device_0/sensor_1/Color_0/image/data".into(),
+            datatype: "sensor_msgs/Image",
+            time_ns: stamp_ns,
+            payload: image(seq, stamp_ns, width, height, "rgb8", width * 3, rgb),
+        },
+        Message {
+            topic: "/device_0/sensor_0/Depth_0/image/data".into(),
+            datatype: "sensor_msgs/Image",
+            time_ns: stamp_ns,
+            payload: image(
+                seq,
+                stamp_ns + 1_000_000,
+                width,
+                height,
+                "z16",
+                width * 2,
+                depth_le,
+            ),
+        },
+    ]
+}
