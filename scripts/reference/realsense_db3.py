@@ -14,6 +14,7 @@ framesets playback returned, whose frame numbers reference.json lists) and refer
 """
 
 import argparse
+import datetime
 import json
 import os
 import sys
@@ -123,10 +124,19 @@ def play_back(path, frames):
     config.enable_device_from_file(path, repeat_playback=False)
     profile = pipeline.start(config)
     playback = profile.get_device().as_playback()
+    # The pipeline starts playing in real time, before this can turn it off: frames played
+    # meanwhile are dropped when nothing reads them (seen under load). So: paused, not real
+    # time, and back to the start.
+    playback.pause()
     playback.set_real_time(False)
+    playback.seek(datetime.timedelta(0))
+    playback.resume()
     align = rs.align(rs.stream.color)
     numbers, colors, aligned = [], [], []
-    for _ in range(frames):
+    # Until the file ends (not a fixed count of framesets): under load the syncer hands out
+    # more partial framesets, which are skipped below, and a fixed count of tries then left
+    # most frames unread.
+    for _ in range(frames * 4):
         ok, got = pipeline.try_wait_for_frames(5000)
         if not ok:
             break
