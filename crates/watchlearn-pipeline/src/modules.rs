@@ -244,6 +244,15 @@ impl Module {
         Ok(())
     }
 
+    /// The module's `kind` model, if it holds one.
+    pub fn component(&self, kind: ComponentKind) -> Option<&Component> {
+        match kind {
+            ComponentKind::Keypoints => self.manifest.keypoints.as_ref(),
+            ComponentKind::Translator => self.manifest.translator.as_ref(),
+            ComponentKind::Segmenter => self.manifest.segmenter.as_ref(),
+        }
+    }
+
     /// The models the module holds.
     pub fn components(&self) -> Vec<(ComponentKind, &Component)> {
         [
@@ -264,7 +273,7 @@ impl Module {
         task: TaskKind,
         image_size: u32,
     ) -> anyhow::Result<Option<PathBuf>> {
-        let Some((_, component)) = self.components().into_iter().find(|(k, _)| *k == kind) else {
+        let Some(component) = self.component(kind) else {
             return Ok(None);
         };
         let manifest = self.dir.join(MANIFEST);
@@ -380,11 +389,7 @@ pub fn fine_tuned(base: &Module, run: &Path, name: &str, parent: &Path) -> anyho
     if name == base.manifest.name {
         bail!("a fine-tuned module needs a name of its own (--as NAME), not {name:?}");
     }
-    let Some((_, base_keypoints)) = base
-        .components()
-        .into_iter()
-        .find(|(k, _)| *k == ComponentKind::Keypoints)
-    else {
+    let Some(base_keypoints) = base.component(ComponentKind::Keypoints) else {
         bail!(
             "{}: module {} holds no keypoint model to fine-tune",
             base.dir.join(MANIFEST).display(),

@@ -53,11 +53,7 @@ pub fn guessers(
 ) -> anyhow::Result<(Guesser, Option<Guesser>)> {
     let keypoints_of = |module: &Module| -> anyhow::Result<PathBuf> {
         module.verify()?;
-        let Some((_, keypoints)) = module
-            .components()
-            .into_iter()
-            .find(|(k, _)| *k == ComponentKind::Keypoints)
-        else {
+        let Some(keypoints) = module.component(ComponentKind::Keypoints) else {
             bail!(
                 "module {}: it has no keypoint model to guess with",
                 module.manifest.name

@@ -121,9 +121,8 @@ pub async fn index(State(state): State<Shared>, headers: HeaderMap) -> Response 
         .into_iter()
         .filter_map(|m| m.ok())
         .filter(|m| {
-            m.components()
-                .iter()
-                .any(|(k, _)| *k == watchlearn_pipeline::modules::ComponentKind::Keypoints)
+            m.component(watchlearn_pipeline::modules::ComponentKind::Keypoints)
+                .is_some()
         })
         .map(|m| format!("<option>{}</option>", escape(&m.manifest.name)))
         .collect();
