@@ -168,6 +168,17 @@ pub fn read_coco_keypoints(path: &Path) -> Result<Vec<LabelledImage>, DataError>
             group: format!("{}#image{}", path.display(), image.id),
             keypoint_names: category.keypoints.clone(),
             keypoints,
+            hand_box: (annotation.bbox.len() == 4
+                && annotation.bbox[2] > 0.0
+                && annotation.bbox[3] > 0.0)
+                .then(|| {
+                    [
+                        annotation.bbox[0],
+                        annotation.bbox[1],
+                        annotation.bbox[2],
+                        annotation.bbox[3],
+                    ]
+                }),
         });
     }
     if images.is_empty() {
@@ -388,6 +399,7 @@ mod tests {
                     visible,
                 })
                 .collect(),
+            hand_box: None,
         }
     }
 

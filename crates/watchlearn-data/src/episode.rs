@@ -413,6 +413,9 @@ pub struct Episode {
 #[derive(Deserialize)]
 struct TrackedActions {
     actions: Vec<Vec<f64>>,
+    /// Per step, whether both its frames showed a hand (absent: tracked before it was said).
+    #[serde(default)]
+    hand: Option<Vec<bool>>,
     #[serde(default)]
     start_m: Option<[f64; 3]>,
 }
@@ -564,6 +567,25 @@ impl Episode {
     /// frame but the last.
     pub fn tracked_actions(&self, camera: &str) -> Result<Vec<Vec<f64>>, DataError> {
         Ok(self.read_tracked(camera)?.actions)
+    }
+
+    /// Per tracked action, whether both its frames showed a hand (`hand` of
+    /// `actions_<camera>.json`; all true for a file from before it was recorded): a step
+    /// without one is the tracker's gap filling, not a motion seen.
+    pub fn tracked_steps_with_hand(&self, camera: &str) -> Result<Vec<bool>, DataError> {
+        let tracked = self.read_tracked(camera)?;
+        match tracked.hand {
+            None => Ok(vec![true; tracked.actions.len()]),
+            Some(hand) if hand.len() == tracked.actions.len() => Ok(hand),
+            Some(hand) => Err(format_err(
+                &self.dir.join(format!("actions_{camera}.json")),
+                format!(
+                    "{} hand flags for {} actions (expected one per action)",
+                    hand.len(),
+                    tracked.actions.len()
+                ),
+            )),
+        }
     }
 
     /// Where `keypoints track` put the grasp at frame 0 in the robot frame, m (`start_m` of

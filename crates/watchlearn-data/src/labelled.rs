@@ -32,6 +32,10 @@ pub struct LabelledImage {
     pub group: String,
     pub keypoint_names: Vec<String>,
     pub keypoints: Vec<LabelledKeypoint>,
+    /// The hand's box (x, y, width, height; continuous pixels), where the labels give one
+    /// (a COCO `bbox`): the hand's size for hand-normalised errors, and where a top-down
+    /// scorer crops.
+    pub hand_box: Option<[f64; 4]>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -106,6 +110,7 @@ pub fn read_labelled_images(dir: &Path) -> Result<Vec<LabelledImage>, DataError>
             },
             keypoint_names: l.keypoint_names,
             keypoints: l.keypoints,
+            hand_box: None,
         });
     }
     if images.is_empty() {

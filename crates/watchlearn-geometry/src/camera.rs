@@ -32,15 +32,21 @@ impl CameraIntrinsics {
     /// D435-like intrinsics for a `size × size` image: the central 480×480 crop of the
     /// 640×480 colour stream, scaled to `size` (≈ 42.6° field of view either way).
     pub fn d435_square(size: u32) -> Self {
-        let f = D435_FOCAL_PX_AT_480 * f64::from(size) / 480.0;
-        let c = f64::from(size) / 2.0;
+        Self::d435(size, size)
+    }
+
+    /// D435-like intrinsics for a `width × height` image: the colour stream's vertical field
+    /// of view (≈ 42.6°), centred; 640×480 is the stream itself (69° wide), 848×480 and
+    /// 1280×720 its wide modes.
+    pub fn d435(width: u32, height: u32) -> Self {
+        let f = D435_FOCAL_PX_AT_480 * f64::from(height) / 480.0;
         Self {
             fx: f,
             fy: f,
-            cx: c,
-            cy: c,
-            width: size,
-            height: size,
+            cx: f64::from(width) / 2.0,
+            cy: f64::from(height) / 2.0,
+            width,
+            height,
         }
     }
 

@@ -7,10 +7,12 @@
 
 pub mod actions;
 pub mod heatmap;
+pub mod landmark;
 pub mod level;
 pub mod lift;
 pub mod model;
 pub mod refine;
+pub mod scale;
 pub mod segment;
 pub mod smooth;
 pub mod track;

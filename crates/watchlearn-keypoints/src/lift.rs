@@ -10,8 +10,10 @@ use watchlearn_geometry::CameraIntrinsics;
 pub struct DepthWindow {
     /// Half side of the square window, pixels (3 → 7×7), for a 256-pixel-wide image.
     pub radius_px: usize,
-    /// Scale the window with the image width (radius_px × width / 256, at least 1): at 64² a
-    /// 7×7 window is wider than a fingertip, and the fingertips' 3D error doubled with it.
+    /// Scale the window with the image's scale (radius_px × fy / 328, at least 1: 328 px is
+    /// the focal length of a 256-px D435-like square frame, so square simulator frames scale
+    /// with their width): at 64² a 7×7 window is wider than a fingertip, and the fingertips'
+    /// 3D error doubled with it.
     pub scale_with_image: bool,
     /// Fewer valid readings than this: no depth.
     pub min_valid: usize,
@@ -39,6 +41,7 @@ pub fn robust_depth_m(
     depth_mm: &[u16],
     width: usize,
     height: usize,
+    focal_px: f64,
     uv: [f64; 2],
     window: &DepthWindow,
 ) -> Option<f64> {
@@ -47,7 +50,9 @@ pub fn robust_depth_m(
     }
     let (cx, cy) = (uv[0].floor() as i64, uv[1].floor() as i64);
     let r = if window.scale_with_image {
-        ((window.radius_px * width) as f64 / 256.0).round().max(1.0) as i64
+        (window.radius_px as f64 * focal_px / CameraIntrinsics::d435_square(256).fy)
+            .round()
+            .max(1.0) as i64
     } else {
         window.radius_px as i64
     };
@@ -128,12 +133,19 @@ mod tests {
             scale_with_image: false,
             ..Default::default()
         };
-        let z = robust_depth_m(&depth, w, h, [4.9, 4.5], &fixed).unwrap();
+        let z = robust_depth_m(&depth, w, h, 9.0, [4.9, 4.5], &fixed).unwrap();
         assert!((z - 0.601).abs() < 0.0015, "{z}");
-        let none = robust_depth_m(&vec![0; w * h], w, h, [4.0, 4.0], &DepthWindow::default());
+        let none = robust_depth_m(
+            &vec![0; w * h],
+            w,
+            h,
+            9.0,
+            [4.0, 4.0],
+            &DepthWindow::default(),
+        );
         assert_eq!(none, None);
         assert_eq!(
-            robust_depth_m(&depth, w, h, [f64::NAN, 1.0], &DepthWindow::default()),
+            robust_depth_m(&depth, w, h, 9.0, [f64::NAN, 1.0], &DepthWindow::default()),
             None
         );
     }

@@ -7,9 +7,7 @@ use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor, nn};
 use watchlearn_data::read_labelled_images;
-use watchlearn_keypoints::refine::{
-    RefineConfig, RefineSpec, crop_images, crop_origin, detection_centre,
-};
+use watchlearn_keypoints::refine::{RefineConfig, RefineSpec, detection_centre};
 use watchlearn_keypoints::train::{EpochMetrics, LabelledSet, TrainConfig, split_by_group, train};
 use watchlearn_keypoints::{KeypointModel, KeypointModelConfig, KeypointsConfig};
 use watchlearn_nn::Runtime;
@@ -128,6 +126,7 @@ pub fn labelled_items(dir: &Path) -> anyhow::Result<Vec<watchlearn_data::Labelle
                             visible: k.visible,
                         })
                         .collect(),
+                    hand_box: None,
                 });
             }
         }
@@ -594,6 +593,17 @@ pub fn load_model(
     Ok((vs, model))
 }
 
+/// A trained model from a `keypoints train` run directory, with the width and height of the
+/// images it learnt from.
+pub fn load_model_and_size(
+    run: &Path,
+    device: tch::Device,
+) -> anyhow::Result<(nn::VarStore, KeypointModel, [i64; 2])> {
+    let (vs, model, state) = load_run(run, device)?;
+    let [h, w] = state.image_size;
+    Ok((vs, model, [w, h]))
+}
+
 /// A refine model (`keypoints train --refine`) and the crops it was trained on.
 pub fn load_refine_model(run: &Path, device: tch::Device) -> anyhow::Result<RefineModel> {
     let (weights, model, state) = load_run(run, device)?;
@@ -618,6 +628,13 @@ pub struct RefineModel {
     pub spec: RefineSpec,
 }
 
+impl RefineModel {
+    /// The focal length of the full-resolution frames it learnt from, pixels.
+    pub fn learnt_focal_px(&self) -> f64 {
+        watchlearn_keypoints::scale::learnt_focal_px(self.spec.frame_size[1])
+    }
+}
+
 fn load_run(
     run: &Path,
     device: tch::Device,
@@ -631,9 +648,14 @@ fn load_run(
     Ok((vs, model, state))
 }
 
-/// Tracks one camera of an episode; with `refine`, each frame's keypoints are located again in
-/// a crop of the camera's full-resolution twin (`<camera>_full`) centred on the coarse
-/// detections, depth is read there, and the coordinates are reported in the camera's pixels.
+/// Tracks one camera of an episode, whatever its frame size: each frame is seen at the scale
+/// the coarse model learnt (resized by the ratio of focal lengths and padded to the backbone's
+/// stride, `watchlearn_keypoints::scale`) and the detections are mapped back to the frame's
+/// pixels. With `refine`, each frame's keypoints are located again in a window centred on the
+/// coarse detections, read at the refine model's scale from the camera's full-resolution twin
+/// (`<camera>_full`, the simulator's) or, without one, from the frame itself; depth is read
+/// there, and the coordinates are reported in the camera's pixels. Fails on one line when too
+/// few frames show a hand (`[keypoints.track] min_hand_fraction`).
 pub fn track_episode(
     models: TrackModels,
     device: tch::Device,
@@ -641,23 +663,132 @@ pub fn track_episode(
     camera: &str,
     config: &watchlearn_keypoints::track::TrackConfig,
 ) -> anyhow::Result<Vec<Vec<watchlearn_keypoints::track::TrackedKeypoint>>> {
-    use watchlearn_keypoints::track::{detect, lift_and_filter, to_frames};
-    let (model, refine) = (models.coarse, models.refine);
+    let (track, hands) = track_frames(models, device, episode, camera, config)?;
+    if !hands.enough(config) {
+        bail!(
+            "{}: camera {camera}: a hand in {} of {} frames (fewer than {:.0} %): is the person's hand in view, and is the keypoint model made for such images?",
+            episode.dir.display(),
+            hands.with_hand,
+            hands.frames,
+            config.min_hand_fraction * 100.0
+        );
+    }
+    Ok(track)
+}
+
+/// [`track_episode`] without the refusal: the track and how many frames showed a hand (for
+/// `keypoints eval`, which measures every frame against the simulator's truth).
+pub fn track_frames(
+    models: TrackModels,
+    device: tch::Device,
+    episode: &watchlearn_data::Episode,
+    camera: &str,
+    config: &watchlearn_keypoints::track::TrackConfig,
+) -> anyhow::Result<(
+    Vec<Vec<watchlearn_keypoints::track::TrackedKeypoint>>,
+    watchlearn_keypoints::track::HandFrames,
+)> {
+    use watchlearn_keypoints::track::{HandFrames, lift_and_filter};
     let meta = episode
         .meta
         .camera(camera)
         .with_context(|| format!("{}: no camera '{camera}'", episode.dir.display()))?;
     let k = meta.intrinsics;
-    if k.width % 32 != 0 || k.height % 32 != 0 {
-        bail!(
-            "{}: {}×{} frames; the model needs multiples of 32",
-            episode.dir.display(),
-            k.width,
-            k.height
-        );
+    let (detections, depths, source) = match models {
+        TrackModels::Heatmap {
+            coarse,
+            coarse_focal_px,
+            refine,
+        } => heatmap_detections(
+            coarse,
+            coarse_focal_px,
+            refine,
+            device,
+            episode,
+            meta,
+            config,
+        )?,
+        TrackModels::Landmarks(landmarker) => {
+            let (detections, depths) = landmark_detections(landmarker, episode, camera)?;
+            (detections, depths, None)
+        }
+    };
+    let twin = source.unwrap_or_else(|| meta.clone());
+    let hands = HandFrames::of(&detections, config);
+    // Lifted at the source's resolution (same pose, so the same camera frame), then reported
+    // in the camera's pixels.
+    let to_source = f64::from(twin.intrinsics.width) / f64::from(k.width);
+    let mut track = lift_and_filter(&detections, &depths, &twin.intrinsics, config);
+    if to_source != 1.0 {
+        for frame in &mut track {
+            for kp in frame {
+                kp.uv = [kp.uv[0] / to_source, kp.uv[1] / to_source];
+            }
+        }
     }
-    let full = match refine {
-        Some(r) => Some(full_size_twin(episode, camera, r)?),
+    Ok((track, hands))
+}
+
+/// Per frame: the three keypoints with their confidences, in the pixels of the frames depth
+/// is read from.
+type Detections = Vec<Vec<([f64; 2], f64)>>;
+
+/// The hand landmark model over a recording, as MediaPipe tracks: a frame's window from the
+/// previous frame's landmarks while the hand stays present, else a search of the frame. Every
+/// frame at its own size; depth from the camera's own frames.
+fn landmark_detections(
+    landmarker: &watchlearn_keypoints::landmark::HandLandmarker,
+    episode: &watchlearn_data::Episode,
+    camera: &str,
+) -> anyhow::Result<(Detections, Vec<Vec<u16>>)> {
+    use watchlearn_keypoints::landmark::PRESENT;
+    let mut detections = Vec::with_capacity(episode.len());
+    let mut depths = Vec::with_capacity(episode.len());
+    let mut previous: Option<watchlearn_keypoints::landmark::HandLandmarks> = None;
+    for i in 0..episode.len() {
+        let rgb = episode.rgb(camera, i)?;
+        let followed = match previous {
+            Some(p) => Some(landmarker.follow(&rgb, p, 1)?),
+            None => None,
+        };
+        let found = match followed {
+            Some(f) if f.presence > PRESENT => Some(f),
+            _ => landmarker.search(&rgb)?,
+        };
+        previous = found.filter(|f| f.presence > PRESENT);
+        detections.push(match found {
+            Some(f) => f.keypoints().to_vec(),
+            None => vec![([f64::NAN; 2], 0.0); 3],
+        });
+        depths.push(episode.depth_mm(camera, i)?.into_raw());
+    }
+    Ok((detections, depths))
+}
+
+/// The heat-map model's detections of a recording: coarse at its learnt scale and, with a
+/// refine model, refined in windows of the full-resolution source (returned when it is not
+/// the camera itself).
+#[allow(clippy::too_many_arguments)]
+fn heatmap_detections(
+    coarse: &KeypointModel,
+    coarse_focal_px: f64,
+    refine: Option<&RefineModel>,
+    device: tch::Device,
+    episode: &watchlearn_data::Episode,
+    meta: &watchlearn_data::CameraMeta,
+    config: &watchlearn_keypoints::track::TrackConfig,
+) -> anyhow::Result<(
+    Detections,
+    Vec<Vec<u16>>,
+    Option<watchlearn_data::CameraMeta>,
+)> {
+    use watchlearn_keypoints::scale::ScaledCrop;
+    use watchlearn_keypoints::track::{detect, detect_at_scale, to_frames};
+    let camera = meta.name.as_str();
+    let k = meta.intrinsics;
+    // Where the refine pass reads its windows and depth is read: the twin, or the frame.
+    let source = match refine {
+        Some(r) => Some(refine_source(episode, camera, r)?),
         None => None,
     };
     let mut detections = Vec::with_capacity(episode.len());
@@ -670,11 +801,21 @@ pub fn track_episode(
             let rgb = episode.rgb(camera, i)?;
             batch.push(crate::images::rgb_tensor(&rgb));
         }
-        let (uv, conf) = detect(model, &Tensor::stack(&batch, 0).to_device(device));
-        let coarse = to_frames(&uv, &conf);
-        match (refine, &full) {
+        let found = detect_at_scale(
+            coarse,
+            &Tensor::stack(&batch, 0),
+            device,
+            k.fy,
+            coarse_focal_px,
+            config,
+        );
+        match (refine, &source) {
             (Some(r), Some(twin)) => {
-                let scale = f64::from(twin.intrinsics.width) / f64::from(k.width);
+                let to_source = f64::from(twin.intrinsics.width) / f64::from(k.width);
+                let twin_size = [
+                    i64::from(twin.intrinsics.width),
+                    i64::from(twin.intrinsics.height),
+                ];
                 let frames = (start..end)
                     .map(|i| {
                         episode
@@ -682,38 +823,46 @@ pub fn track_episode(
                             .map(|rgb| crate::images::rgb_tensor(&rgb))
                     })
                     .collect::<Result<Vec<_>, _>>()?;
-                let centres: Vec<Option<[f64; 2]>> = coarse
+                let centres: Vec<Option<[f64; 2]>> = found
                     .iter()
                     .map(|dets| detection_centre(dets, config.min_confidence))
                     .collect();
-                let origins: Vec<[i64; 2]> = centres
+                let crops: Vec<ScaledCrop> = centres
                     .iter()
                     .map(|c| {
-                        let centre = c.map_or([-1.0, -1.0], |c| [c[0] * scale, c[1] * scale]);
-                        crop_origin(
+                        let centre =
+                            c.map_or([-1.0, -1.0], |c| [c[0] * to_source, c[1] * to_source]);
+                        ScaledCrop::centred(
                             centre,
                             r.spec.crop_px,
-                            i64::from(twin.intrinsics.width),
-                            i64::from(twin.intrinsics.height),
+                            twin_size,
+                            twin.intrinsics.fy,
+                            r.learnt_focal_px(),
                         )
                     })
+                    .collect::<Option<_>>()
+                    .with_context(|| {
+                        format!(
+                            "{}: camera '{}' is smaller than the refine model's window",
+                            episode.dir.join("meta.json").display(),
+                            twin.name
+                        )
+                    })?;
+                let windows: Vec<Tensor> = frames
+                    .iter()
+                    .zip(&crops)
+                    .map(|(f, c)| c.apply(f, config.resample))
                     .collect();
-                let crops = crop_images(&Tensor::stack(&frames, 0), &origins, r.spec.crop_px);
-                let (uv, conf) = detect(&r.model, &crops.to_device(device));
-                for ((refined, origin), centre) in to_frames(&uv, &conf)
-                    .into_iter()
-                    .zip(&origins)
-                    .zip(&centres)
+                let (uv, conf) = detect(&r.model, &Tensor::stack(&windows, 0).to_device(device));
+                for ((refined, crop), centre) in
+                    to_frames(&uv, &conf).into_iter().zip(&crops).zip(&centres)
                 {
                     // A frame where the coarse pass found nothing has no crop to trust.
                     let found = centre.is_some();
                     detections.push(
                         refined
                             .into_iter()
-                            .map(|(uv, c)| {
-                                let uv = [uv[0] + origin[0] as f64, uv[1] + origin[1] as f64];
-                                (uv, if found { c } else { 0.0 })
-                            })
+                            .map(|(uv, c)| (crop.to_frame(uv), if found { c } else { 0.0 }))
                             .collect::<Vec<_>>(),
                     );
                 }
@@ -722,7 +871,7 @@ pub fn track_episode(
                 }
             }
             _ => {
-                detections.extend(coarse);
+                detections.extend(found);
                 for i in start..end {
                     depths.push(episode.depth_mm(camera, i)?.into_raw());
                 }
@@ -730,49 +879,61 @@ pub fn track_episode(
         }
         start = end;
     }
-    let Some(twin) = full else {
-        return Ok(lift_and_filter(&detections, &depths, &k, config));
-    };
-    // Lifted at the twin's resolution (same pose, so the same camera frame), then reported in
-    // the camera's pixels like a coarse track.
-    let scale = f64::from(twin.intrinsics.width) / f64::from(k.width);
-    let mut track = lift_and_filter(&detections, &depths, &twin.intrinsics, config);
-    for frame in &mut track {
-        for kp in frame {
-            kp.uv = [kp.uv[0] / scale, kp.uv[1] / scale];
-        }
-    }
-    Ok(track)
+    Ok((detections, depths, source))
 }
 
-/// The full-resolution twin of `camera` that `refine` was trained for.
-fn full_size_twin(
+/// Where `refine` reads its windows: the full-resolution twin of `camera` that it was trained
+/// for (the simulator's), or else the camera's own frames where they are finer than the
+/// refine model's scale (a real camera's 640×480 or larger).
+fn refine_source(
     episode: &watchlearn_data::Episode,
     camera: &str,
     refine: &RefineModel,
 ) -> anyhow::Result<watchlearn_data::CameraMeta> {
     let name = watchlearn_data::full_size_camera_name(camera);
-    let twin = episode.meta.camera(&name).with_context(|| {
-        format!(
-            "{}: no camera '{name}' (crop-and-refine needs the full-resolution frames: record with [cameras] full_size, or [keypoints.refine] enabled in `watchlearn run`)",
-            episode.dir.join("meta.json").display()
+    let window_fits = |meta: &watchlearn_data::CameraMeta| {
+        let k = meta.intrinsics;
+        watchlearn_keypoints::scale::ScaledCrop::centred(
+            [0.0, 0.0],
+            refine.spec.crop_px,
+            [i64::from(k.width), i64::from(k.height)],
+            k.fy,
+            refine.learnt_focal_px(),
         )
-    })?;
-    let size = [
-        i64::from(twin.intrinsics.width),
-        i64::from(twin.intrinsics.height),
-    ];
-    if size != refine.spec.frame_size {
-        bail!(
-            "{}: camera '{name}' is {}×{}, but the refine model learnt from {}×{} frames",
-            episode.dir.join("meta.json").display(),
-            size[0],
-            size[1],
-            refine.spec.frame_size[0],
-            refine.spec.frame_size[1]
-        );
+        .is_some_and(|c| !c.upsamples())
+    };
+    if let Some(twin) = episode.meta.camera(&name) {
+        let size = [
+            i64::from(twin.intrinsics.width),
+            i64::from(twin.intrinsics.height),
+        ];
+        if size != refine.spec.frame_size && !window_fits(twin) {
+            bail!(
+                "{}: camera '{name}' is {}×{}, but the refine model learnt from {}×{} frames",
+                episode.dir.join("meta.json").display(),
+                size[0],
+                size[1],
+                refine.spec.frame_size[0],
+                refine.spec.frame_size[1]
+            );
+        }
+        return Ok(twin.clone());
     }
-    Ok(twin.clone())
+    let own = episode
+        .meta
+        .camera(camera)
+        .expect("the caller found the camera");
+    if window_fits(own) {
+        return Ok(own.clone());
+    }
+    bail!(
+        "{}: no camera '{name}', and camera '{camera}' ({}×{}) is coarser than the refine model's {}×{} frames (crop-and-refine needs the full-resolution frames: record with [cameras] full_size, or [keypoints.refine] enabled in `watchlearn run`)",
+        episode.dir.join("meta.json").display(),
+        own.intrinsics.width,
+        own.intrinsics.height,
+        refine.spec.frame_size[0],
+        refine.spec.frame_size[1]
+    )
 }
 
 /// What the grasp actions take from an episode's task: its rotation axis (for an episode
@@ -994,37 +1155,112 @@ pub fn track_command(
     track_and_write(episode_dir, models.get(), camera, mode, config, runtime)
 }
 
-/// The models a track runs: the coarse one and, for crop-and-refine, the second pass.
+/// The models a track runs: the paper's heat-map model (the coarse one and, for
+/// crop-and-refine, the second pass), or the hand landmark model for real hands.
 #[derive(Debug, Clone, Copy)]
-pub struct TrackModels<'a> {
-    pub coarse: &'a KeypointModel,
-    pub refine: Option<&'a RefineModel>,
+pub enum TrackModels<'a> {
+    Heatmap {
+        coarse: &'a KeypointModel,
+        /// The focal length of the images the coarse model learnt from, pixels.
+        coarse_focal_px: f64,
+        refine: Option<&'a RefineModel>,
+    },
+    Landmarks(&'a watchlearn_keypoints::landmark::HandLandmarker),
+}
+
+/// What keypoint model a folder holds: a `keypoints train` run, or a module whose keypoint
+/// component is a hand landmark model (`keypoints-real`).
+#[derive(Debug, Clone, PartialEq)]
+pub enum KeypointSource {
+    Heatmap(PathBuf),
+    /// The ONNX file.
+    Landmarks(PathBuf),
+}
+
+impl KeypointSource {
+    pub fn of(dir: &Path) -> anyhow::Result<Self> {
+        use crate::modules::{ComponentFormat, HAND_LANDMARK_FILE, Module};
+        if dir.join("module.toml").is_file() {
+            let module = Module::open(dir)?;
+            if let Some(c) = &module.manifest.keypoints {
+                let folder = module.dir.join(&c.path);
+                return Ok(match c.format {
+                    Some(ComponentFormat::HandLandmarkOnnx) => {
+                        Self::Landmarks(folder.join(HAND_LANDMARK_FILE))
+                    }
+                    None => Self::Heatmap(folder),
+                });
+            }
+        }
+        Ok(Self::Heatmap(dir.to_path_buf()))
+    }
 }
 
 /// The models of a track, loaded from their run folders (`keypoints train`, and
-/// `keypoints train --refine` for crop-and-refine).
-#[derive(Debug)]
-pub struct LoadedTrackModels {
-    _weights: nn::VarStore,
-    coarse: KeypointModel,
-    refine: Option<RefineModel>,
+/// `keypoints train --refine` for crop-and-refine) or a hand landmark module.
+pub enum LoadedTrackModels {
+    Heatmap {
+        _weights: nn::VarStore,
+        coarse: KeypointModel,
+        coarse_focal_px: f64,
+        refine: Option<RefineModel>,
+    },
+    Landmarks(watchlearn_keypoints::landmark::HandLandmarker),
 }
 
+impl std::fmt::Debug for LoadedTrackModels {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Heatmap { refine, .. } => {
+                write!(f, "heat-map model (refine: {})", refine.is_some())
+            }
+            Self::Landmarks(l) => write!(f, "{l:?}"),
+        }
+    }
+}
+
+/// Threads the hand landmark model's session runs on.
+const LANDMARK_THREADS: usize = 2;
+
 impl LoadedTrackModels {
+    /// `run`: a `keypoints train` run or a keypoint module's folder (a hand landmark module
+    /// takes no refine model).
     pub fn load(run: &Path, refine: Option<&Path>, device: tch::Device) -> anyhow::Result<Self> {
-        let (weights, coarse) = load_model(run, device)?;
+        if let KeypointSource::Landmarks(onnx) = KeypointSource::of(run)? {
+            if let Some(r) = refine {
+                bail!(
+                    "{}: a hand landmark model takes no refine model ({} given)",
+                    run.display(),
+                    r.display()
+                );
+            }
+            return Ok(Self::Landmarks(
+                watchlearn_keypoints::landmark::HandLandmarker::load(&onnx, LANDMARK_THREADS)?,
+            ));
+        }
+        let (weights, coarse, state) = load_run(run, device)?;
         let refine = refine.map(|r| load_refine_model(r, device)).transpose()?;
-        Ok(Self {
+        Ok(Self::Heatmap {
             _weights: weights,
             coarse,
+            coarse_focal_px: watchlearn_keypoints::scale::learnt_focal_px(state.image_size[0]),
             refine,
         })
     }
 
     pub fn get(&self) -> TrackModels<'_> {
-        TrackModels {
-            coarse: &self.coarse,
-            refine: self.refine.as_ref(),
+        match self {
+            Self::Heatmap {
+                coarse,
+                coarse_focal_px,
+                refine,
+                ..
+            } => TrackModels::Heatmap {
+                coarse,
+                coarse_focal_px: *coarse_focal_px,
+                refine: refine.as_ref(),
+            },
+            Self::Landmarks(l) => TrackModels::Landmarks(l),
         }
     }
 }
@@ -1080,7 +1316,11 @@ pub fn track_and_write(
     runtime: &Runtime,
 ) -> anyhow::Result<String> {
     let episode = watchlearn_data::Episode::open(episode_dir)?;
+    let started = std::time::Instant::now();
     let track = track_episode(models, runtime.device, &episode, camera, &config.track)?;
+    // Reading the frames, finding the keypoints and lifting them: what a frame costs to track
+    // (not the overlay GIF and the plot written below).
+    let per_frame_ms = started.elapsed().as_secs_f64() * 1000.0 / track.len().max(1) as f64;
     // Actions first: if they cannot be made, nothing is written.
     let meta = episode.meta.camera(camera).expect("checked while tracking");
     let acts = tracked_actions(
@@ -1100,6 +1340,7 @@ pub fn track_and_write(
             )
         })
         .ok();
+    let hand = hand_steps(&track, &config.track);
     let path = track_path(episode_dir, camera);
     let mut text = String::new();
     for (i, frame) in track.iter().enumerate() {
@@ -1115,6 +1356,7 @@ pub fn track_and_write(
         "smoother": config.actions.smoother,
         "action_names": episode.meta.action_names,
         "actions": acts,
+        "hand": hand,
         "start_m": start,
     }))?;
     crate::io::write_atomically(&actions_path, |p| Ok(std::fs::write(p, &json)?))?;
@@ -1130,12 +1372,37 @@ pub fn track_and_write(
         &episode_dir.join(format!("trajectory_{camera}.png")),
     )?;
     let measured = track.iter().filter(|f| f[0].measured).count();
+    let with_hand = track
+        .iter()
+        .filter(|f| frame_has_hand(f, &config.track))
+        .count();
     Ok(format!(
-        "tracked {} frames of camera {camera} (wrist measured in {measured}); wrote {} and {}",
+        "tracked {} frames of camera {camera} in {per_frame_ms:.1} ms a frame (a hand in {with_hand}, wrist measured in {measured}; {} of {} steps with a hand); wrote {} and {}",
         track.len(),
+        hand.iter().filter(|&&h| h).count(),
+        hand.len(),
         path.display(),
         actions_path.display()
     ))
+}
+
+/// Whether a tracked frame showed a hand (`[keypoints.track] hand_keypoints`).
+pub fn frame_has_hand(
+    frame: &[watchlearn_keypoints::track::TrackedKeypoint],
+    config: &watchlearn_keypoints::track::TrackConfig,
+) -> bool {
+    let detections: Vec<([f64; 2], f64)> = frame.iter().map(|k| (k.uv, k.confidence)).collect();
+    watchlearn_keypoints::track::hand_in_frame(&detections, config)
+}
+
+/// Per action step (frame t to t + 1): whether both frames showed a hand. A step without one
+/// is the gap filling's guess, not a motion seen, and is not trained on.
+fn hand_steps(
+    track: &[Vec<watchlearn_keypoints::track::TrackedKeypoint>],
+    config: &watchlearn_keypoints::track::TrackConfig,
+) -> Vec<bool> {
+    let frames: Vec<bool> = track.iter().map(|f| frame_has_hand(f, config)).collect();
+    frames.windows(2).map(|w| w[0] && w[1]).collect()
 }
 
 /// Where the grasp was at frame 0 in the robot frame (the camera's recorded pose): the offset
@@ -1245,38 +1512,6 @@ pub fn eval_command(
     tracking_report(episodes_dir, run, refine, camera, config, runtime)
 }
 
-/// `watchlearn keypoints score --model RUN --data DIR…`: each keypoint's 2D error on labelled
-/// images (a `sim images` folder, a COCO keypoint file, episodes), at the images' own size —
-/// the before / after figure of a fine-tune on someone's own labels.
-pub fn score_command(
-    run: &Path,
-    data: &[PathBuf],
-    config: &KeypointsConfig,
-    runtime: &Runtime,
-) -> anyhow::Result<KeypointScores> {
-    let (_vs, model) = load_model(run, runtime.device)?;
-    let (set, _) = load_sets(data, model.config.keypoints)?;
-    let size = set.images.size();
-    let pck_px = config.train.pck_fraction * size[2].max(size[3]) as f64;
-    let set = LabelledSet {
-        images: set.images.to_device(runtime.device),
-        uv: set.uv.to_device(runtime.device),
-        visible: set.visible.to_device(runtime.device),
-        foreground: None,
-    };
-    let errors = watchlearn_keypoints::train::keypoint_errors(&model, &set, 16, pck_px);
-    Ok(KeypointScores {
-        images: size[0] as usize,
-        size: [size[3], size[2]],
-        pck_px,
-        keypoints: watchlearn_sim::embodiment::KEYPOINT_NAMES
-            .iter()
-            .map(|n| n.to_string())
-            .zip(errors)
-            .collect(),
-    })
-}
-
 /// A keypoint model's guess for one frame, with how sure it is: what the labelling page
 /// places for a person to correct, and how it picks the frames worth labelling.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -1305,6 +1540,9 @@ pub fn predict_frames(
     frames: &[PathBuf],
     device: tch::Device,
 ) -> anyhow::Result<Vec<FramePrediction>> {
+    if let KeypointSource::Landmarks(onnx) = KeypointSource::of(run)? {
+        return predict_frames_with_landmarks(&onnx, frames);
+    }
     let (_vs, model, state) = load_run(run, device)?;
     let [mh, mw] = state.image_size;
     let window = model.config.soft_argmax_window_sigmas * model.config.sigma_px;
@@ -1368,6 +1606,47 @@ pub fn predict_frames(
                 flip_px: (d(direct[0], mirrored[0]) + fingers) / 2.0,
             });
         }
+    }
+    Ok(out)
+}
+
+/// [`predict_frames`] with the hand landmark model (`keypoints-real`): frames in order, each
+/// window from the last frame's landmarks while the hand stays present (else a search), each
+/// keypoint's peak the hand's presence. The landmark model is not mirrored (`flip_px` 0): its
+/// presence alone says how sure it is.
+fn predict_frames_with_landmarks(
+    onnx: &Path,
+    frames: &[PathBuf],
+) -> anyhow::Result<Vec<FramePrediction>> {
+    use watchlearn_keypoints::landmark::{HandLandmarker, PRESENT};
+    let landmarker = HandLandmarker::load(onnx, LANDMARK_THREADS)?;
+    let mut previous: Option<watchlearn_keypoints::landmark::HandLandmarks> = None;
+    let mut out = Vec::with_capacity(frames.len());
+    for path in frames {
+        let rgb = crate::images::load_image_rgb(path)?;
+        let followed = match previous {
+            Some(p) => Some(landmarker.follow(&rgb, p, 1)?),
+            None => None,
+        };
+        let found = match followed {
+            Some(f) if f.presence > PRESENT => Some(f),
+            _ => landmarker.search(&rgb)?,
+        };
+        previous = found.filter(|f| f.presence > PRESENT);
+        let (w, h) = rgb.dimensions();
+        out.push(match found {
+            Some(f) => FramePrediction {
+                uv: f.keypoints().map(|k| k.0),
+                peak: [f.presence; 3],
+                flip_px: 0.0,
+            },
+            // No hand found: the frame's centre, and as unsure as can be.
+            None => FramePrediction {
+                uv: [[f64::from(w) / 2.0, f64::from(h) / 2.0]; 3],
+                peak: [0.0; 3],
+                flip_px: 0.0,
+            },
+        });
     }
     Ok(out)
 }
@@ -1443,39 +1722,6 @@ pub fn run_origin(run: &Path) -> anyhow::Result<RunOrigin> {
         epochs_done: state.epochs_done,
         image_size: state.image_size,
     })
-}
-
-/// What `keypoints score` found.
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct KeypointScores {
-    pub images: usize,
-    /// Width, height.
-    pub size: [i64; 2],
-    pub pck_px: f64,
-    pub keypoints: Vec<(String, watchlearn_keypoints::train::KeypointErrors)>,
-}
-
-impl std::fmt::Display for KeypointScores {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        writeln!(
-            f,
-            "{} images of {}×{}; PCK within {:.1} px",
-            self.images, self.size[0], self.size[1], self.pck_px
-        )?;
-        writeln!(
-            f,
-            "| keypoint | labelled | 2D error px (mean / median / p95) | PCK |"
-        )?;
-        writeln!(f, "|---|---|---|---|")?;
-        for (name, e) in &self.keypoints {
-            writeln!(
-                f,
-                "| {name} | {} | {:.2} / {:.2} / {:.2} | {:.3} |",
-                e.count, e.mean_px, e.median_px, e.p95_px, e.pck
-            )?;
-        }
-        Ok(())
-    }
 }
 
 /// A [`tracking_report`] as Markdown tables.
@@ -1590,7 +1836,7 @@ pub fn tracking_report(
     let mut step_errors: Vec<([f64; 4], [f64; 4])> = Vec::new();
     for dir in &dirs {
         let episode = watchlearn_data::Episode::open(dir)?;
-        let track = track_episode(models, runtime.device, &episode, camera, &config.track)?;
+        let (track, _) = track_frames(models, runtime.device, &episode, camera, &config.track)?;
         let meta = episode.meta.camera(camera).expect("checked while tracking");
         let dt = 1.0 / episode.meta.fps;
         let world_from_cam = meta.camera_to_world.to_isometry();
@@ -1621,7 +1867,10 @@ pub fn tracking_report(
                     let d = ((frame[k].uv[0] - gt2d[k].uv[0]).powi(2)
                         + (frame[k].uv[1] - gt2d[k].uv[1]).powi(2))
                     .sqrt();
-                    err2d[k].push(d);
+                    // A frame where the model found no hand has no 2D position to measure.
+                    if d.is_finite() {
+                        err2d[k].push(d);
+                    }
                     if let (Some(p), true) = (frame[k].xyz_cam, frame[k].measured) {
                         let error_cm = (nalgebra::Point3::from(p) - truth).norm() * 100.0;
                         err3d[k].push(error_cm);

@@ -27,6 +27,7 @@ pub mod progress;
 pub mod report;
 pub mod run_folder;
 pub mod run_stages;
+pub mod score;
 pub mod segment;
 pub mod side_by_side;
 pub mod sim;

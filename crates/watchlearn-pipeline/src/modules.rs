@@ -63,9 +63,25 @@ pub struct Manifest {
 pub struct Component {
     /// Its run folder inside the module ("." for the module folder itself).
     pub path: String,
+    /// What kind of model the folder holds: unset for a watchlearn run folder (a
+    /// `keypoints train`, `translate train` or `segment train` run).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub format: Option<ComponentFormat>,
     /// How it was made.
     pub made: Provenance,
 }
+
+/// A model that is not a watchlearn run folder.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ComponentFormat {
+    /// MediaPipe's hand landmark model as ONNX (`hand_landmark_full.onnx`, made by
+    /// `scripts/setup-handlandmark`), run through ONNX Runtime on frames of any size.
+    HandLandmarkOnnx,
+}
+
+/// The file of a [`ComponentFormat::HandLandmarkOnnx`] component, in its folder.
+pub const HAND_LANDMARK_FILE: &str = "hand_landmark_full.onnx";
 
 /// How a model was made, so that whoever receives it can make it again.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -209,8 +225,15 @@ impl Module {
         for (name, expected) in &self.manifest.files {
             let path = self.dir.join(name);
             if !found.contains(name) {
+                // A file made on the user's machine (a converted model) says how to make it.
+                let made_by = self
+                    .components()
+                    .into_iter()
+                    .find(|(_, c)| c.format.is_some())
+                    .map(|(_, c)| format!(" (made by `{}`)", c.made.command))
+                    .unwrap_or_default();
                 bail!(
-                    "{}: listed in {} but missing",
+                    "{}: listed in {} but missing{made_by}",
                     path.display(),
                     manifest_path.display()
                 );
@@ -287,7 +310,8 @@ impl Module {
                 task.name()
             );
         }
-        if self.manifest.image_size != image_size {
+        // A hand landmark model takes frames of any size.
+        if self.manifest.image_size != image_size && component.format.is_none() {
             bail!(
                 "{}: module {} takes {}² images, the run makes {image_size}²",
                 manifest.display(),
@@ -510,6 +534,7 @@ pub fn fine_tuned(base: &Module, run: &Path, name: &str, parent: &Path) -> anyho
             .map(|d| d.display().to_string())
             .collect();
         manifest.keypoints = Some(Component {
+            format: None,
             path: ".".into(),
             made: Provenance {
                 data: format!(
@@ -779,6 +804,7 @@ mod tests {
             cameras: vec!["front".into()],
             versions: BTreeMap::from([("watchlearn".into(), "0.1.0".into())]),
             keypoints: Some(Component {
+                format: None,
                 path: ".".into(),
                 made: Provenance {
                     data: "none".into(),

@@ -123,6 +123,19 @@ struct LoadedDemos {
     /// Per episode (as `actions`), where the grasp was at step 0 in the robot frame (and, for
     /// pouring, its tilt 0), when asked for.
     starts: Vec<Vec<f64>>,
+    /// Per step of every episode in `actions`' order: whether its frames showed a hand (a
+    /// tracked step without one is gap filling, not a motion seen, and is not trained on).
+    seen: Vec<bool>,
+}
+
+/// `items` where `keep` is true (`keep` as long as `items`).
+fn kept<T: Clone>(items: &[T], keep: &[bool]) -> Vec<T> {
+    items
+        .iter()
+        .zip(keep)
+        .filter(|(_, k)| **k)
+        .map(|(i, _)| i.clone())
+        .collect()
 }
 
 /// Where an episode's grasp began in the robot frame, as wide as its actions: the recorded TCP
@@ -244,6 +257,7 @@ fn load_demos(
     let mut per_view: Vec<Vec<Tensor>> = Vec::new();
     let mut all_actions = Vec::new();
     let mut starts = Vec::new();
+    let mut seen = Vec::new();
     for path in episode_dirs(dirs)? {
         let episode = Episode::open(&path)?;
         let kind: TaskKind = episode
@@ -285,7 +299,12 @@ fn load_demos(
         } else {
             Vec::new()
         };
+        let hand = match actions {
+            ActionStream::Truth => vec![true; steps],
+            ActionStream::Keypoints => episode.tracked_steps_with_hand(action_camera)?,
+        };
         for &stream in images.streams() {
+            seen.extend_from_slice(&hand[..steps]);
             for (v, camera) in names.iter().enumerate() {
                 for t in 0..steps {
                     let file = frame_path(&path, camera, stream, t)?;
@@ -306,6 +325,7 @@ fn load_demos(
         views,
         actions: all_actions,
         starts,
+        seen,
     })
 }
 
@@ -378,7 +398,43 @@ pub fn bc_train_command(
     } else {
         Vec::new()
     };
-    let size = loaded.views[0].size();
+    // Steps whose frames showed no hand are left out (all kept for the simulator's hand).
+    let (rows, displaced, positions, views) = if loaded.seen.iter().all(|&k| k) {
+        (
+            rows,
+            displaced,
+            positions,
+            loaded
+                .views
+                .iter()
+                .map(Tensor::shallow_clone)
+                .collect::<Vec<_>>(),
+        )
+    } else {
+        let index: Vec<i64> = (0..loaded.seen.len() as i64)
+            .filter(|&i| loaded.seen[i as usize])
+            .collect();
+        if index.is_empty() {
+            bail!("no demonstration step shows a hand in both its frames: nothing to learn from");
+        }
+        let index = Tensor::from_slice(&index);
+        let positions = if with_position {
+            kept(&positions, &loaded.seen)
+        } else {
+            positions
+        };
+        (
+            kept(&rows, &loaded.seen),
+            kept(&displaced, &loaded.seen),
+            positions,
+            loaded
+                .views
+                .iter()
+                .map(|v| v.index_select(0, &index))
+                .collect(),
+        )
+    };
+    let size = views[0].size();
     let mut state = match run.take() {
         Some(mut r) => {
             r.config.epochs = config.epochs;
@@ -411,11 +467,7 @@ pub fn bc_train_command(
     let flat: Vec<f64> = rows.iter().flatten().copied().collect();
     let dim = state.normaliser.dim() as i64;
     let data = DemoTensors {
-        views: loaded
-            .views
-            .iter()
-            .map(|v| v.to_device(runtime.device))
-            .collect(),
+        views: views.iter().map(|v| v.to_device(runtime.device)).collect(),
         actions: state
             .normaliser
             .normalise(&Tensor::from_slice(&flat).view([rows.len() as i64, dim]))

@@ -159,9 +159,54 @@ fn task_tables(text: &mut String, name: &str, task: &TaskSummary) -> anyhow::Res
     Ok(())
 }
 
+/// `text` with the sections other scripts write into the same file (between
+/// `<!-- NAME:begin …` and `<!-- NAME:end -->` lines, e.g. `scripts/real-hands`'s) kept from
+/// the file at `path` as it is now.
+pub fn keep_other_sections(path: &std::path::Path, mut text: String) -> String {
+    let Ok(old) = std::fs::read_to_string(path) else {
+        return text;
+    };
+    let mut rest = old.as_str();
+    while let Some(a) = rest.find("<!-- ") {
+        let line_end = rest[a..].find('\n').map_or(rest.len(), |e| a + e);
+        let head = &rest[a + 5..line_end];
+        let Some(name) = head.split(':').next().filter(|_| head.contains(":begin")) else {
+            rest = &rest[line_end..];
+            continue;
+        };
+        let end = format!("<!-- {name}:end -->");
+        let Some(b) = rest[a..].find(&end).map(|b| a + b + end.len()) else {
+            break;
+        };
+        text = format!("{}\n\n{}\n", text.trim_end(), &rest[a..b]);
+        rest = &rest[b..];
+    }
+    text
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn sections_of_other_scripts_survive_a_rewrite() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("results.md");
+        std::fs::write(
+            &path,
+            "# old tables\n\n<!-- real-hands:begin (x) -->\n## Real hands\n| a |\n<!-- real-hands:end -->\n",
+        )
+        .unwrap();
+        let text = keep_other_sections(&path, "# new tables\n".into());
+        assert_eq!(
+            text,
+            "# new tables\n\n<!-- real-hands:begin (x) -->\n## Real hands\n| a |\n<!-- real-hands:end -->\n"
+        );
+        assert_eq!(
+            keep_other_sections(&dir.path().join("none.md"), "t".into()),
+            "t"
+        );
+    }
 
     fn cell(rate: f64, offset_cm: f64, distinct: usize) -> serde_json::Value {
         serde_json::json!({"controller": "x", "offset_cm": offset_cm, "trials": 10,

@@ -412,6 +412,7 @@ impl LabelSession {
                         visible: p.visible,
                     })
                     .collect(),
+                hand_box: None,
             });
             sizes.push((frame.width, frame.height));
         }

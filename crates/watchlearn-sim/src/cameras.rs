@@ -63,8 +63,12 @@ impl Default for CameraJitter {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct CameraConfig {
-    /// Square image size, pixels (paper: 256).
+    /// Image height, pixels, and its width unless `width` is set (paper: 256, square).
     pub size: u32,
+    /// Image width, pixels, for a camera's own frame shape (0 = square, `size`): e.g. 640
+    /// with `size` 480 is a D435's colour stream, 69°×42° (`CameraIntrinsics::d435`).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub width: u32,
     pub views: Vec<CameraName>,
     pub jitter: CameraJitter,
     /// Also render every camera at this square size (0 = not): the frame a higher-resolution
@@ -85,6 +89,7 @@ impl Default for CameraConfig {
     fn default() -> Self {
         Self {
             size: 256,
+            width: 0,
             views: CameraName::ALL.to_vec(),
             jitter: CameraJitter::default(),
             full_size: 0,
@@ -102,17 +107,37 @@ pub enum CameraConfigError {
         "cameras.full_size = {full}: must be 0 (off) or larger than cameras.size = {size}, at most 2048"
     )]
     FullSize { full: u32, size: u32 },
+    #[error("cameras.width = {0}: must be 0 (square) or in [16, 4096] pixels")]
+    Width(u32),
+    #[error("cameras.full_size needs square cameras (cameras.width = 0)")]
+    FullSizeNotSquare,
     #[error("cameras.jitter: max_tilt_deg and max_offset_m must be in [0, 20] deg and [0, 0.2] m")]
     Jitter,
 }
 
 impl CameraConfig {
+    /// The cameras' intrinsics: D435-like, `width`×`size`.
+    pub fn intrinsics(&self) -> CameraIntrinsics {
+        let width = if self.width == 0 {
+            self.size
+        } else {
+            self.width
+        };
+        CameraIntrinsics::d435(width, self.size)
+    }
+
     pub fn validate(&self) -> Result<(), CameraConfigError> {
         if !(16..=2048).contains(&self.size) {
             return Err(CameraConfigError::Size(self.size));
         }
         if self.views.is_empty() {
             return Err(CameraConfigError::NoViews);
+        }
+        if self.width != 0 && !(16..=4096).contains(&self.width) {
+            return Err(CameraConfigError::Width(self.width));
+        }
+        if self.width != 0 && self.width != self.size && self.full_size != 0 {
+            return Err(CameraConfigError::FullSizeNotSquare);
         }
         if self.full_size != 0 && !(self.size < self.full_size && self.full_size <= 2048) {
             return Err(CameraConfigError::FullSize {
@@ -154,7 +179,7 @@ pub struct RigCamera {
 
 /// The cameras of one episode.
 pub fn camera_rig(task: TaskKind, config: &CameraConfig, rng: &mut impl Rng) -> Vec<RigCamera> {
-    let intrinsics = CameraIntrinsics::d435_square(config.size);
+    let intrinsics = config.intrinsics();
     config
         .views
         .iter()

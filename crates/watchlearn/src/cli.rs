@@ -1043,15 +1043,28 @@ pub enum KeypointsAction {
         #[arg(long)]
         json: bool,
     },
-    /// Each keypoint's 2D error on labelled images: before / after a fine-tune.
+    /// Each keypoint's 2D error on labelled images of any size, in pixels and in hand sizes:
+    /// before / after a fine-tune, or a model on real photos.
     Score {
         /// A `keypoints train` run directory or a module's keypoint model.
-        #[arg(long, value_name = "RUN")]
-        model: PathBuf,
+        #[arg(
+            long,
+            value_name = "RUN",
+            required_unless_present = "module",
+            conflicts_with = "module"
+        )]
+        model: Option<PathBuf>,
+        /// A task module's keypoint model, by name (`watchlearn module list`).
+        #[arg(long, value_name = "NAME")]
+        module: Option<String>,
         /// Labelled images (repeatable): a `sim images` folder, a COCO keypoint .json file,
-        /// an episode or a folder of episodes; all of one size.
+        /// an episode or a folder of episodes.
         #[arg(long, value_name = "PATH", required = true)]
         data: Vec<PathBuf>,
+        /// How the model sees an image: `frame` (whole, at its learnt scale, as tracking
+        /// does) or `hand-box` (top-down, a window around each image's labelled hand box).
+        #[arg(long, default_value = "frame", value_parser = named::<watchlearn_pipeline::score::ScoreCrop>(["frame", "hand-box"]))]
+        crop: watchlearn_pipeline::score::ScoreCrop,
         #[arg(long)]
         json: bool,
     },

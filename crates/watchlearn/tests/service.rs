@@ -279,6 +279,29 @@ fn write_bag_with(episode: &Episode, camera: &str, path: &Path, repeat: Option<u
     bag_writer::write_bag(path, "lz4", &m, 16);
 }
 
+/// The first `frames` frames of the episode's `camera` stream as a RealSense v1 bag.
+fn write_short_bag(episode: &Episode, camera: &str, path: &Path, frames: usize) {
+    use bag_writer::{realsense_frame, realsense_header};
+    let meta = episode.meta.camera(camera).unwrap();
+    let k = &meta.intrinsics;
+    let (w, h) = (k.width, k.height);
+    let mut m = realsense_header(w, h, [k.fx, k.fy, k.cx - 0.5, k.cy - 0.5]);
+    let period_ns = (1e9 / episode.meta.fps) as u64;
+    for t in 0..frames.min(episode.len()) {
+        let rgb = episode.rgb(camera, t).unwrap().into_raw();
+        let depth: Vec<u8> = episode
+            .depth_mm(camera, t)
+            .unwrap()
+            .into_raw()
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
+        let stamp = 1_000_000_000 + t as u64 * period_ns;
+        m.extend(realsense_frame(t as u32 + 1, stamp, w, h, &rgb, &depth));
+    }
+    bag_writer::write_bag(path, "lz4", &m, 4);
+}
+
 /// The episode's `camera` stream as an image folder (`import folder` layout) in `dir`.
 fn write_folder(episode: &Episode, camera: &str, dir: &Path) {
     let meta = episode
@@ -415,6 +438,45 @@ const JOB_CONFIG: &str =
 const SQIL_CONFIG: &str = "sqil_steps = 40\nonline_image_size = 16\n[sac]\nhidden = 16\n\
     batch_size = 8\n[sac.encoder]\nfilters = 8\nfeature_dim = 8\n[online]\nrandom_steps = 20\n\
     updates_after = 20\nframe_stack = 2\nreplay_capacity = 500\n";
+
+#[test]
+fn recordings_at_a_realsense_s_own_frame_sizes_convert() {
+    // A D435's default 848×480 and its 1280×720 (720 is no multiple of 32): a simulated
+    // person's first 12 frames as RealSense bags, imported, tracked and translated.
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let data = t.join("service");
+    let alice = token(&data, "uploader", "alice");
+    let server = Server::start(&data, &["--workers", "1"]);
+    let client = Client::new(&server.base, &alice);
+    for (w, h) in [(848u32, 480u32), (1280, 720)] {
+        let cfg = t.join(format!("cameras-{w}.toml"));
+        std::fs::write(
+            &cfg,
+            format!("[cameras]\nviews = [\"side\"]\nwidth = {w}\n"),
+        )
+        .unwrap();
+        let demos = t.join(format!("demos-{w}"));
+        record_demos(&demos, "place", "human", 1, h, &["--config", s(&cfg)]);
+        let episode = Episode::open(&demos.join("episode_0000")).unwrap();
+        let pose =
+            serde_json::to_value(episode.meta.camera("side").unwrap().camera_to_world).unwrap();
+        let bag = t.join(format!("d435-{w}x{h}.bag"));
+        write_short_bag(&episode, "side", &bag, 12);
+        let r = client.upload(&format!("d435-{w}x{h}.bag"), &std::fs::read(&bag).unwrap());
+        assert_eq!(r.status, 201, "{}", r.text());
+        let id = r.json()["id"].as_str().unwrap().to_string();
+        let job = serde_json::json!({
+            "recordings": [id], "task": "place", "camera": "side", "camera_pose": pose,
+            "modules": ["keypoints-small-64", "translate-place-64"], "steps": ["convert"],
+            "config": JOB_CONFIG,
+        });
+        let r = client.post_json("/api/jobs", &job);
+        assert_eq!(r.status, 201, "{}", r.text());
+        let done = client.wait_job(r.json()["id"].as_str().unwrap(), Duration::from_secs(600));
+        assert_eq!(done["state"], "succeeded", "{w}×{h}: {done}");
+    }
+}
 
 #[test]
 fn a_job_on_uploaded_recordings_hands_back_a_checked_dataset_a_policy_and_a_report() {

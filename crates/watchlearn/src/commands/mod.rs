@@ -136,7 +136,10 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Tables { summaries, out } => {
             let text = tables::tables_markdown(&summaries)?;
             match out {
-                Some(path) => watchlearn_pipeline::io::write_text(&path, &text),
+                Some(path) => {
+                    let text = tables::keep_other_sections(&path, text);
+                    watchlearn_pipeline::io::write_text(&path, &text)
+                }
                 None => crate::output::print(&text),
             }
         }
@@ -224,9 +227,23 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             )
         }
         Command::Keypoints {
-            action: KeypointsAction::Score { model, data, json },
+            action:
+                KeypointsAction::Score {
+                    model,
+                    module,
+                    data,
+                    crop,
+                    json,
+                },
         } => {
-            let scores = keypoints::score_command(&model, &data, &config.keypoints, &runtime()?)?;
+            let scores = keypoints_score(
+                model.as_deref(),
+                module.as_deref(),
+                &data,
+                crop,
+                &config,
+                &runtime()?,
+            )?;
             show(
                 scores.to_string().trim_end(),
                 &serde_json::to_value(&scores)?,
@@ -993,4 +1010,42 @@ fn translate_command(
             &model, &hand, epoch, count, &out, runtime,
         )?),
     }
+}
+
+/// `keypoints score`: the model of a run folder or of a module's keypoint component.
+fn keypoints_score(
+    run: Option<&std::path::Path>,
+    module: Option<&str>,
+    data: &[std::path::PathBuf],
+    crop: watchlearn_pipeline::score::ScoreCrop,
+    config: &Config,
+    runtime: &Runtime,
+) -> anyhow::Result<watchlearn_pipeline::score::KeypointScores> {
+    use watchlearn_pipeline::modules::{ComponentKind, Module};
+    use watchlearn_pipeline::score::{HeatmapKeypoints, score};
+    let run = match (run, module) {
+        (Some(run), _) => run.to_path_buf(),
+        (None, Some(name)) => {
+            let module = Module::find(name, &watchlearn_pipeline::modules::search_path())?;
+            module.verify()?;
+            if module.component(ComponentKind::Keypoints).is_none() {
+                anyhow::bail!(
+                    "{}: module {name} has no keypoint model",
+                    module.dir.join("module.toml").display()
+                );
+            }
+            module.dir.clone()
+        }
+        (None, None) => anyhow::bail!("give a model: a run folder or a module's name"),
+    };
+    let model: Box<dyn watchlearn_pipeline::score::HandKeypoints> =
+        match keypoints::KeypointSource::of(&run)? {
+            keypoints::KeypointSource::Heatmap(run) => {
+                Box::new(HeatmapKeypoints::load(&run, crop, runtime.device)?)
+            }
+            keypoints::KeypointSource::Landmarks(onnx) => Box::new(
+                watchlearn_pipeline::score::LandmarkKeypoints::load(&onnx, crop, runtime.threads)?,
+            ),
+        };
+    score(model.as_ref(), data, config.keypoints.train.pck_fraction)
 }
