@@ -46,8 +46,13 @@ pub struct TrackConfig {
     /// A frame shows a hand when at least this many keypoints are detected with
     /// `min_confidence`; a frame without one gives no keypoint and no action.
     pub hand_keypoints: usize,
-    /// A recording in which fewer of the frames than this show a hand is refused: the person
-    /// is not in view, or the model does not find their hand.
+    /// A frame shows a confident hand when the median of its keypoints' confidences reaches
+    /// this. Chosen on validation recordings (seed 7301, 3 per task, both cameras, 64² and
+    /// 640×480): every one had a confident hand in at least 57 % of its frames (the action
+    /// cameras 79 %), a 640×480 gradient with a moving square in none (at 0.2, 45 %).
+    pub hand_confidence: f64,
+    /// A recording in which fewer of the frames than this show a confident hand is refused:
+    /// the person is not in view, or the model does not find their hand.
     pub min_hand_fraction: f64,
     /// How far behind the visible surface each keypoint lies, metres: depth cameras see the
     /// skin, the keypoint is the joint or fingertip centre (half a wrist, half a finger).
@@ -68,6 +73,7 @@ impl Default for TrackConfig {
             resample: crate::scale::Resample::Nearest,
             phases: 2,
             hand_keypoints: 2,
+            hand_confidence: 0.3,
             min_hand_fraction: 0.5,
             surface_to_keypoint_m: [0.025, 0.009, 0.008],
         }
@@ -176,6 +182,9 @@ pub fn detect(model: &KeypointModel, images: &Tensor) -> (Tensor, Tensor) {
     })
 }
 
+/// One frame's keypoints: each position (pixels) with its confidence.
+pub type FrameDetections = Vec<([f64; 2], f64)>;
+
 /// 2D detections for a batch of frames (N×3×H×W in [0, 1]) of any size, in the frames' own
 /// pixels: each seen at the model's learnt scale (`scale::Rescale`), a frame finer than it
 /// `config.phases`² times on shifted grids (each keypoint the per-axis median of the passes,
@@ -198,7 +207,7 @@ pub fn detect_at_scale(
     let offsets: Vec<i64> = (0..phases)
         .map(|k| (k as f64 * step / phases as f64).round() as i64)
         .collect();
-    let mut passes: Vec<Vec<Vec<([f64; 2], f64)>>> = Vec::new();
+    let mut passes: Vec<Vec<FrameDetections>> = Vec::new();
     for &oy in &offsets {
         for &ox in &offsets {
             let part = frames.narrow(3, ox, w - ox).narrow(2, oy, h - oy);
@@ -325,11 +334,30 @@ pub fn hand_in_frame(detections: &[([f64; 2], f64)], config: &TrackConfig) -> bo
     confident >= config.hand_keypoints.min(detections.len()).max(1)
 }
 
-/// How many of a recording's frames showed a hand.
+/// Whether a frame's detections show a confident hand: the median of their confidences
+/// reaches `hand_confidence`.
+pub fn confident_hand(detections: &[([f64; 2], f64)], config: &TrackConfig) -> bool {
+    let mut c: Vec<f64> = detections
+        .iter()
+        .map(|(uv, c)| {
+            if uv.iter().all(|v| v.is_finite()) {
+                *c
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    !c.is_empty() && median(std::mem::take(&mut c)) >= config.hand_confidence
+}
+
+/// How many of a recording's frames showed a hand, and a confident one.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct HandFrames {
     pub frames: usize,
+    /// Frames with a hand found ([`hand_in_frame`]).
     pub with_hand: usize,
+    /// Frames with a confident hand ([`confident_hand`]).
+    pub confident: usize,
 }
 
 impl HandFrames {
@@ -340,12 +368,16 @@ impl HandFrames {
                 .iter()
                 .filter(|d| hand_in_frame(d, config))
                 .count(),
+            confident: detections
+                .iter()
+                .filter(|d| confident_hand(d, config))
+                .count(),
         }
     }
 
-    /// Enough frames show a hand to track the recording (`min_hand_fraction`).
+    /// Enough frames show a confident hand to track the recording (`min_hand_fraction`).
     pub fn enough(&self, config: &TrackConfig) -> bool {
-        self.frames > 0 && self.with_hand as f64 >= config.min_hand_fraction * self.frames as f64
+        self.frames > 0 && self.confident as f64 >= config.min_hand_fraction * self.frames as f64
     }
 }
 
@@ -448,6 +480,39 @@ mod tests {
         assert_eq!(measured, [true, false, true]);
         // The gap is filled from its neighbours, not from the edge detection.
         assert_eq!(gated[1][0].xyz_cam, gated[0][0].xyz_cam);
+    }
+
+    #[test]
+    fn a_hand_is_two_confident_keypoints_and_a_recording_needs_half_its_frames_confident() {
+        let c = TrackConfig::default();
+        let frame =
+            |a: f64, b: f64, d: f64| vec![([1.0, 1.0], a), ([2.0, 2.0], b), ([3.0, 3.0], d)];
+        assert!(hand_in_frame(&frame(0.9, 0.25, 0.0), &c));
+        assert!(!hand_in_frame(&frame(0.9, 0.1, 0.0), &c));
+        // Confident: the median peak reaches 0.3; a missing point counts as nothing.
+        assert!(confident_hand(&frame(0.9, 0.35, 0.0), &c));
+        assert!(!confident_hand(&frame(0.9, 0.25, 0.0), &c));
+        assert!(!confident_hand(
+            &[([f64::NAN, 1.0], 0.9), ([1.0, 1.0], 0.9), ([1.0, 1.0], 0.1)],
+            &c
+        ));
+        let recording = vec![
+            frame(0.9, 0.9, 0.9),
+            frame(0.9, 0.25, 0.1),
+            frame(0.2, 0.1, 0.0),
+        ];
+        let hands = HandFrames::of(&recording, &c);
+        assert_eq!(
+            hands,
+            HandFrames {
+                frames: 3,
+                with_hand: 2,
+                confident: 1
+            }
+        );
+        assert!(!hands.enough(&c));
+        assert!(HandFrames::of(&recording[..2], &c).enough(&c));
+        assert!(!HandFrames::of(&[], &c).enough(&c));
     }
 
     #[test]

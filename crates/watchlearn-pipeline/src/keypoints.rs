@@ -666,9 +666,9 @@ pub fn track_episode(
     let (track, hands) = track_frames(models, device, episode, camera, config)?;
     if !hands.enough(config) {
         bail!(
-            "{}: camera {camera}: a hand in {} of {} frames (fewer than {:.0} %): is the person's hand in view, and is the keypoint model made for such images?",
+            "{}: camera {camera}: a confident hand in {} of {} frames (fewer than {:.0} %): is the person's hand in view, and is the keypoint model made for such images?",
             episode.dir.display(),
-            hands.with_hand,
+            hands.confident,
             hands.frames,
             config.min_hand_fraction * 100.0
         );
@@ -1201,9 +1201,9 @@ impl KeypointSource {
 pub enum LoadedTrackModels {
     Heatmap {
         _weights: nn::VarStore,
-        coarse: KeypointModel,
+        coarse: Box<KeypointModel>,
         coarse_focal_px: f64,
-        refine: Option<RefineModel>,
+        refine: Option<Box<RefineModel>>,
     },
     Landmarks(watchlearn_keypoints::landmark::HandLandmarker),
 }
@@ -1242,9 +1242,9 @@ impl LoadedTrackModels {
         let refine = refine.map(|r| load_refine_model(r, device)).transpose()?;
         Ok(Self::Heatmap {
             _weights: weights,
-            coarse,
+            coarse: Box::new(coarse),
             coarse_focal_px: watchlearn_keypoints::scale::learnt_focal_px(state.image_size[0]),
-            refine,
+            refine: refine.map(Box::new),
         })
     }
 
@@ -1258,7 +1258,7 @@ impl LoadedTrackModels {
             } => TrackModels::Heatmap {
                 coarse,
                 coarse_focal_px: *coarse_focal_px,
-                refine: refine.as_ref(),
+                refine: refine.as_deref(),
             },
             Self::Landmarks(l) => TrackModels::Landmarks(l),
         }
@@ -1376,8 +1376,15 @@ pub fn track_and_write(
         .iter()
         .filter(|f| frame_has_hand(f, &config.track))
         .count();
+    let confident = track
+        .iter()
+        .filter(|f| {
+            let d: Vec<([f64; 2], f64)> = f.iter().map(|k| (k.uv, k.confidence)).collect();
+            watchlearn_keypoints::track::confident_hand(&d, &config.track)
+        })
+        .count();
     Ok(format!(
-        "tracked {} frames of camera {camera} in {per_frame_ms:.1} ms a frame (a hand in {with_hand}, wrist measured in {measured}; {} of {} steps with a hand); wrote {} and {}",
+        "tracked {} frames of camera {camera} in {per_frame_ms:.1} ms a frame (a confident hand in {confident}, a hand in {with_hand}, wrist measured in {measured}; {} of {} steps with a hand); wrote {} and {}",
         track.len(),
         hand.iter().filter(|&&h| h).count(),
         hand.len(),

@@ -158,7 +158,7 @@ fn a_recording_without_a_person_is_refused_on_one_line() {
     ]);
     assert!(!out.status.success());
     let err = stderr_line(&out);
-    assert!(err.contains("camera side: a hand in"), "{err}");
+    assert!(err.contains("camera side: a confident hand in"), "{err}");
     assert!(err.contains("fewer than 50 %"), "{err}");
     // Nothing was written.
     assert!(!episode.join("actions_side.json").exists());
