@@ -261,7 +261,7 @@ fn keypoint_training_checkpoints_every_epoch_and_resumes() {
     let cfg = root.path().join("track.toml");
     std::fs::write(
         &cfg,
-        "[keypoints.track]\nmin_confidence = 0.0\nmax_deviation_m = 10.0\n",
+        "[keypoints.track]\nmin_confidence = 0.0\nhand_confidence = 0.0\nmax_deviation_m = 10.0\n",
     )
     .unwrap();
     let stdout = ok(&watchlearn(&[
@@ -390,7 +390,7 @@ fn crop_and_refine_tracks_in_the_full_resolution_twin() {
     std::fs::write(
         &cfg,
         "[cameras]\nfull_size = 64\n\n[keypoints.refine]\nfull_size = 64\ncrop_px = 32\n\
-         crops_per_image = 2\n\n[keypoints.track]\nmin_confidence = 0.0\nmax_deviation_m = 10.0\n",
+         crops_per_image = 2\n\n[keypoints.track]\nmin_confidence = 0.0\nhand_confidence = 0.0\nmax_deviation_m = 10.0\n",
     )
     .unwrap();
     let run = |args: &[&str]| {
