@@ -164,12 +164,20 @@ fn distance(a: &[f64; 3], b: &[f64; 3]) -> f64 {
 /// One keypoint in one frame.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct TrackedKeypoint {
+    /// Pixels; NaN where no hand was found (written as `null`, read back as NaN).
+    #[serde(deserialize_with = "uv_or_nan")]
     pub uv: [f64; 2],
     pub confidence: f64,
     /// Camera-frame position after filtering (None where nothing usable was found nearby).
     pub xyz_cam: Option<[f64; 3]>,
     /// Whether `xyz_cam` was measured in this frame (false: interpolated or missing).
     pub measured: bool,
+}
+
+/// JSON has no NaN: serde_json writes it as `null`, which is read back as NaN here.
+fn uv_or_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<[f64; 2], D::Error> {
+    let uv = <[Option<f64>; 2]>::deserialize(d)?;
+    Ok(uv.map(|v| v.unwrap_or(f64::NAN)))
 }
 
 /// 2D detections for a batch of images (N×3×H×W in [0, 1]): uv (N×K×2) and confidence (N×K).
@@ -204,8 +212,9 @@ pub fn detect_at_scale(
     // Frame pixels per model pixel.
     let step = w as f64 / whole.content[0] as f64;
     let phases = if step >= 2.0 { config.phases.max(1) } else { 1 };
+    // Shifts below a model pixel, and never the whole frame (a frame a few pixels high).
     let offsets: Vec<i64> = (0..phases)
-        .map(|k| (k as f64 * step / phases as f64).round() as i64)
+        .map(|k| ((k as f64 * step / phases as f64).round() as i64).min(w.min(h) - 1))
         .collect();
     let mut passes: Vec<Vec<FrameDetections>> = Vec::new();
     for &oy in &offsets {
@@ -553,6 +562,20 @@ mod tests {
         let before = again.clone();
         speed_gate(&mut again, &SpeedGate::default());
         assert_eq!(again, before);
+    }
+
+    #[test]
+    fn a_keypoint_without_a_hand_round_trips_through_json() {
+        let k = TrackedKeypoint {
+            uv: [f64::NAN; 2],
+            confidence: 0.0,
+            xyz_cam: None,
+            measured: false,
+        };
+        let text = serde_json::to_string(&k).unwrap();
+        assert!(text.contains("\"uv\":[null,null]"), "{text}");
+        let back: TrackedKeypoint = serde_json::from_str(&text).unwrap();
+        assert!(back.uv.iter().all(|v| v.is_nan()));
     }
 
     #[test]

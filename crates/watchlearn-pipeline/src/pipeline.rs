@@ -270,6 +270,11 @@ fn task_models(
             let Some(dir) = module.component_for(kind, task, image_size)? else {
                 continue;
             };
+            if module.component(kind).is_some_and(|c| c.format.is_some()) {
+                anyhow::bail!(
+                    "[run] modules: {name} holds a hand landmark model, which `watchlearn run` cannot fine-tune (use it with `keypoints track`, `keypoints score` or a service job's convert step)"
+                );
+            }
             if let Some(other) = from[i] {
                 anyhow::bail!(
                     "[run] modules: {other} and {name} both hold a {} model; name one",
@@ -389,6 +394,12 @@ pub fn run_command(
     if run.raq && run.sqil_steps == 0 {
         anyhow::bail!("[run] raq = true compares against SQIL: set [run] sqil_steps > 0");
     }
+    if config.cameras.width != 0 {
+        anyhow::bail!(
+            "[cameras] width = {}: `watchlearn run` renders square frames of [run] image_size; a camera's own shape is for `demos record` and `sim images`",
+            config.cameras.width
+        );
+    }
     for task in &request.tasks {
         let camera = run.action_camera.get(*task);
         if !config.cameras.views.iter().any(|v| v.name() == camera) {
@@ -477,6 +488,9 @@ fn said<T: std::fmt::Display>(outcome: anyhow::Result<T>) -> anyhow::Result<()> 
 fn env(config: &Config, task: TaskKind, embodiment: Embodiment) -> EnvConfig {
     let mut env = config.env(task, embodiment);
     env.cameras.size = config.run.image_size;
+    // The method's frames are square at [run] image_size (`[cameras] width` is refused in
+    // the run's config check); a camera's own shape is for `demos record` and `sim images`.
+    env.cameras.width = 0;
     env
 }
 

@@ -16,7 +16,7 @@ use serde::Serialize;
 use tch::Tensor;
 use watchlearn_data::LabelledImage;
 use watchlearn_keypoints::KeypointModel;
-use watchlearn_keypoints::scale::{Rescale, learnt_focal_px};
+use watchlearn_keypoints::scale::learnt_focal_px;
 
 /// How a scored image is shown to the model.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -189,22 +189,18 @@ impl HandKeypoints for HeatmapKeypoints {
                     bail!("a hand-box score needs each image's hand box (a COCO bbox)")
                 }
                 (ScoreCrop::Frame, _) => {
+                    // As tracking sees a frame, with its default settings.
                     let (w, h) = image.dimensions();
                     let assumed = watchlearn_geometry::CameraIntrinsics::d435(w, h).fy;
-                    let rescale = Rescale::for_frame([i64::from(w), i64::from(h)], assumed, learnt);
-                    let input = rescale.apply(
+                    watchlearn_keypoints::track::detect_at_scale(
+                        &self.model,
                         &crate::images::rgb_tensor(image).unsqueeze(0),
-                        watchlearn_keypoints::scale::Resample::Area,
-                    );
-                    self.run(&input)[0]
-                        .iter()
-                        .map(|&(uv, c)| {
-                            (
-                                rescale.to_frame(uv),
-                                if rescale.on_frame(uv) { c } else { 0.0 },
-                            )
-                        })
-                        .collect()
+                        self.device,
+                        assumed,
+                        learnt,
+                        &watchlearn_keypoints::track::TrackConfig::default(),
+                    )
+                    .remove(0)
                 }
             };
             out.push(std::array::from_fn(|k| found[k]));

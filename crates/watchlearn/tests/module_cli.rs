@@ -141,5 +141,26 @@ fn run_refuses_a_module_not_made_for_its_image_size_before_any_stage() {
         err.contains("keypoints-small-64/module.toml: module keypoints-small-64 takes 64² images, the run makes 32²"),
         "{err}"
     );
+    // A hand landmark module takes frames of any size, but the run cannot fine-tune it.
+    let out = with_modules(
+        &models,
+        &[
+            "run",
+            "--task",
+            "place",
+            "--module",
+            "keypoints-real",
+            "--out",
+            s(&out_dir),
+        ],
+    );
+    assert!(!out.status.success());
+    let err = stderr_line(&out);
+    assert!(
+        err.contains(
+            "keypoints-real holds a hand landmark model, which `watchlearn run` cannot fine-tune"
+        ),
+        "{err}"
+    );
     assert!(!out_dir.exists(), "nothing may be written");
 }

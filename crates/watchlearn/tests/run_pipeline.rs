@@ -243,9 +243,16 @@ fn bad_profiles_are_refused_on_one_line() {
     let root = tempfile::tempdir().unwrap();
     let bad = root.path().join("bad.toml");
     std::fs::write(&bad, "[run]\nimage_sise = 32\n").unwrap();
+    // A camera's own frame shape is for recording, not for the method's square frames.
+    let wide = root.path().join("wide.toml");
+    std::fs::write(&wide, format!("{TINY_PROFILE}\n[cameras]\nwidth = 640\n")).unwrap();
     for (profile, expected) in [
         ("nonesuch", "neither a shipped profile"),
         (s(&bad), "unknown field `image_sise`"),
+        (
+            s(&wide),
+            "[cameras] width = 640: `watchlearn run` renders square frames",
+        ),
     ] {
         let out = common::watchlearn(&["run", "--profile", profile, "--out", s(root.path())]);
         assert!(!out.status.success());
