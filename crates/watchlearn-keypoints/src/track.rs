@@ -80,6 +80,33 @@ impl Default for TrackConfig {
     }
 }
 
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum TrackConfigError {
+    #[error("keypoints.track.{key} = {value}: must be in [0, 1]")]
+    Fraction { key: &'static str, value: f64 },
+    #[error("keypoints.track.phases = 0: must be at least 1 (one pass)")]
+    NoPhases,
+}
+
+impl TrackConfig {
+    /// Range checks of the keys a user is likely to set.
+    pub fn validate(&self) -> Result<(), TrackConfigError> {
+        for (key, value) in [
+            ("min_confidence", self.min_confidence),
+            ("hand_confidence", self.hand_confidence),
+            ("min_hand_fraction", self.min_hand_fraction),
+        ] {
+            if !(0.0..=1.0).contains(&value) {
+                return Err(TrackConfigError::Fraction { key, value });
+            }
+        }
+        if self.phases == 0 {
+            return Err(TrackConfigError::NoPhases);
+        }
+        Ok(())
+    }
+}
+
 /// A hand's speed limit on each keypoint's 3D track: from a start in the opening second,
 /// forward and backward, a point is kept only if it lies within `noise_m` + `step_m` × (frames
 /// since the oldest of the last three kept points) of their median. The neighbour-median
@@ -562,6 +589,26 @@ mod tests {
         let before = again.clone();
         speed_gate(&mut again, &SpeedGate::default());
         assert_eq!(again, before);
+    }
+
+    #[test]
+    fn track_configs_are_range_checked() {
+        assert_eq!(TrackConfig::default().validate(), Ok(()));
+        let bad = TrackConfig {
+            min_hand_fraction: f64::NAN,
+            ..Default::default()
+        };
+        assert!(
+            bad.validate()
+                .unwrap_err()
+                .to_string()
+                .starts_with("keypoints.track.min_hand_fraction = NaN")
+        );
+        let bad = TrackConfig {
+            phases: 0,
+            ..Default::default()
+        };
+        assert_eq!(bad.validate(), Err(TrackConfigError::NoPhases));
     }
 
     #[test]

@@ -689,6 +689,7 @@ pub fn track_frames(
     watchlearn_keypoints::track::HandFrames,
 )> {
     use watchlearn_keypoints::track::{HandFrames, lift_and_filter};
+    config.validate()?;
     let meta = episode
         .meta
         .camera(camera)
