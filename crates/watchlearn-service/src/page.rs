@@ -117,14 +117,21 @@ pub async fn index(State(state): State<Shared>, headers: HeaderMap) -> Response 
             )
         })
         .collect();
-    let keypoint_modules: Vec<String> = watchlearn_pipeline::modules::list(&state.module_path)
+    let mut keypoint_modules: Vec<(bool, String)> =
+        watchlearn_pipeline::modules::list(&state.module_path)
+            .into_iter()
+            .filter_map(|m| m.ok())
+            .filter_map(|m| {
+                m.component(watchlearn_pipeline::modules::ComponentKind::Keypoints)
+                    .map(|c| (c.format.is_some(), m.manifest.name.clone()))
+            })
+            .collect();
+    // The heat-map modules first (the default choice, as before); the hand landmark module
+    // (keypoints-real, for real hands) after them, chosen from the list.
+    keypoint_modules.sort_by_key(|(other_format, _)| *other_format);
+    let keypoint_modules: Vec<String> = keypoint_modules
         .into_iter()
-        .filter_map(|m| m.ok())
-        .filter(|m| {
-            m.component(watchlearn_pipeline::modules::ComponentKind::Keypoints)
-                .is_some()
-        })
-        .map(|m| format!("<option>{}</option>", escape(&m.manifest.name)))
+        .map(|(_, name)| format!("<option>{}</option>", escape(&name)))
         .collect();
     let body = format!(
         r#"<h1>watchlearn</h1>
