@@ -414,6 +414,23 @@ impl HandLandmarker {
         Ok((found.presence > PRESENT).then_some(found))
     }
 
+    /// One frame of a recording, as MediaPipe tracks: the window from the previous frame's
+    /// landmarks while that hand was present, else (or when it is lost) a search of the
+    /// frame. `None` when no hand is found; pass the result on as the next frame's previous.
+    pub fn next_frame(
+        &self,
+        image: &RgbImage,
+        previous: Option<HandLandmarks>,
+    ) -> Result<Option<HandLandmarks>, LandmarkError> {
+        if let Some(p) = previous.filter(|p| p.presence > PRESENT) {
+            let followed = self.follow(image, p, 1)?;
+            if followed.presence > PRESENT {
+                return Ok(Some(followed));
+            }
+        }
+        self.search(image)
+    }
+
     /// `times` windows made one after another from the landmarks (MediaPipe's tracking).
     pub fn follow(
         &self,

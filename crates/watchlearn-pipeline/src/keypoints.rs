@@ -662,7 +662,10 @@ pub fn track_episode(
     episode: &watchlearn_data::Episode,
     camera: &str,
     config: &watchlearn_keypoints::track::TrackConfig,
-) -> anyhow::Result<Vec<Vec<watchlearn_keypoints::track::TrackedKeypoint>>> {
+) -> anyhow::Result<(
+    Vec<Vec<watchlearn_keypoints::track::TrackedKeypoint>>,
+    watchlearn_keypoints::track::HandFrames,
+)> {
     let (track, hands) = track_frames(models, device, episode, camera, config)?;
     if !hands.enough(config) {
         bail!(
@@ -673,7 +676,7 @@ pub fn track_episode(
             config.min_hand_fraction * 100.0
         );
     }
-    Ok(track)
+    Ok((track, hands))
 }
 
 /// [`track_episode`] without the refusal: the track and how many frames showed a hand (for
@@ -742,21 +745,12 @@ fn landmark_detections(
     episode: &watchlearn_data::Episode,
     camera: &str,
 ) -> anyhow::Result<(Detections, Vec<Vec<u16>>)> {
-    use watchlearn_keypoints::landmark::PRESENT;
     let mut detections = Vec::with_capacity(episode.len());
     let mut depths = Vec::with_capacity(episode.len());
-    let mut previous: Option<watchlearn_keypoints::landmark::HandLandmarks> = None;
+    let mut previous = None;
     for i in 0..episode.len() {
-        let rgb = episode.rgb(camera, i)?;
-        let followed = match previous {
-            Some(p) => Some(landmarker.follow(&rgb, p, 1)?),
-            None => None,
-        };
-        let found = match followed {
-            Some(f) if f.presence > PRESENT => Some(f),
-            _ => landmarker.search(&rgb)?,
-        };
-        previous = found.filter(|f| f.presence > PRESENT);
+        let found = landmarker.next_frame(&episode.rgb(camera, i)?, previous)?;
+        previous = found;
         detections.push(match found {
             Some(f) => f.keypoints().to_vec(),
             None => vec![([f64::NAN; 2], 0.0); 3],
@@ -1318,7 +1312,7 @@ pub fn track_and_write(
 ) -> anyhow::Result<String> {
     let episode = watchlearn_data::Episode::open(episode_dir)?;
     let started = std::time::Instant::now();
-    let track = track_episode(models, runtime.device, &episode, camera, &config.track)?;
+    let (track, hands) = track_episode(models, runtime.device, &episode, camera, &config.track)?;
     // Reading the frames, finding the keypoints and lifting them: what a frame costs to track
     // (not the overlay GIF and the plot written below).
     let per_frame_ms = started.elapsed().as_secs_f64() * 1000.0 / track.len().max(1) as f64;
@@ -1373,17 +1367,7 @@ pub fn track_and_write(
         &episode_dir.join(format!("trajectory_{camera}.png")),
     )?;
     let measured = track.iter().filter(|f| f[0].measured).count();
-    let with_hand = track
-        .iter()
-        .filter(|f| frame_has_hand(f, &config.track))
-        .count();
-    let confident = track
-        .iter()
-        .filter(|f| {
-            let d: Vec<([f64; 2], f64)> = f.iter().map(|k| (k.uv, k.confidence)).collect();
-            watchlearn_keypoints::track::confident_hand(&d, &config.track)
-        })
-        .count();
+    let (with_hand, confident) = (hands.with_hand, hands.confident);
     Ok(format!(
         "tracked {} frames of camera {camera} in {per_frame_ms:.1} ms a frame (a confident hand in {confident}, a hand in {with_hand}, wrist measured in {measured}; {} of {} steps with a hand); wrote {} and {}",
         track.len(),
@@ -1626,21 +1610,13 @@ fn predict_frames_with_landmarks(
     onnx: &Path,
     frames: &[PathBuf],
 ) -> anyhow::Result<Vec<FramePrediction>> {
-    use watchlearn_keypoints::landmark::{HandLandmarker, PRESENT};
-    let landmarker = HandLandmarker::load(onnx, LANDMARK_THREADS)?;
-    let mut previous: Option<watchlearn_keypoints::landmark::HandLandmarks> = None;
+    let landmarker = watchlearn_keypoints::landmark::HandLandmarker::load(onnx, LANDMARK_THREADS)?;
+    let mut previous = None;
     let mut out = Vec::with_capacity(frames.len());
     for path in frames {
         let rgb = crate::images::load_image_rgb(path)?;
-        let followed = match previous {
-            Some(p) => Some(landmarker.follow(&rgb, p, 1)?),
-            None => None,
-        };
-        let found = match followed {
-            Some(f) if f.presence > PRESENT => Some(f),
-            _ => landmarker.search(&rgb)?,
-        };
-        previous = found.filter(|f| f.presence > PRESENT);
+        let found = landmarker.next_frame(&rgb, previous)?;
+        previous = found;
         let (w, h) = rgb.dimensions();
         out.push(match found {
             Some(f) => FramePrediction {

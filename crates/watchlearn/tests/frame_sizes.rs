@@ -7,7 +7,7 @@ mod common;
 
 use std::path::{Path, PathBuf};
 
-use common::{ok, s, stderr_line, watchlearn};
+use common::{ok, record_demos, s, stderr_line, watchlearn};
 
 fn shipped_model() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/keypoints-small-64")
@@ -22,26 +22,29 @@ fn record(root: &Path, width: u32, height: u32) -> PathBuf {
     )
     .unwrap();
     let out = root.join(format!("demos-{width}x{height}"));
-    ok(&watchlearn(&[
-        "-q",
-        "--seed",
-        "7300",
-        "--config",
-        s(&cfg),
-        "demos",
-        "record",
-        "--task",
+    record_demos(
+        &out,
         "place",
-        "--embodiment",
         "human",
-        "--episodes",
-        "1",
-        "--size",
-        &height.to_string(),
-        "--out",
-        s(&out),
-    ]));
+        1,
+        height,
+        &["--seed", "7300", "--config", s(&cfg)],
+    );
     out
+}
+
+/// `keypoints track` of the shipped model on the episode's side camera.
+fn track(episode: &Path) -> std::process::Output {
+    watchlearn(&[
+        "-q",
+        "keypoints",
+        "track",
+        s(episode),
+        "--model",
+        s(&shipped_model()),
+        "--camera",
+        "side",
+    ])
 }
 
 /// `keypoints eval` of the shipped model on the side camera: per keypoint, the mean 2D error
@@ -81,16 +84,7 @@ fn a_camera_s_own_frame_sizes_track_as_well_as_the_model_s_own() {
         let demos = record(root.path(), width, height);
         let episode = demos.join("episode_0000");
         // `keypoints track` takes the frames as they are and reports in their pixels.
-        let text = ok(&watchlearn(&[
-            "-q",
-            "keypoints",
-            "track",
-            s(&episode),
-            "--model",
-            s(&shipped_model()),
-            "--camera",
-            "side",
-        ]));
+        let text = ok(&track(&episode));
         assert!(text.contains("tracked"), "{text}");
         let line = std::fs::read_to_string(episode.join("keypoints_side.jsonl")).unwrap();
         let first: serde_json::Value = serde_json::from_str(line.lines().next().unwrap()).unwrap();
@@ -146,16 +140,7 @@ fn a_recording_without_a_person_is_refused_on_one_line() {
         });
         image.save(file).unwrap();
     }
-    let out = watchlearn(&[
-        "-q",
-        "keypoints",
-        "track",
-        s(&episode),
-        "--model",
-        s(&shipped_model()),
-        "--camera",
-        "side",
-    ]);
+    let out = track(&episode);
     assert!(!out.status.success());
     let err = stderr_line(&out);
     assert!(err.contains("camera side: a confident hand in"), "{err}");

@@ -252,18 +252,25 @@ fn write_bag(episode: &Episode, camera: &str, path: &Path) {
 /// [`write_bag`], with frame `repeat` (if any) stamped as the frame before it: the bag still
 /// imports, but its colour stamps no longer increase, which `data check` reports as an error.
 fn write_bag_with(episode: &Episode, camera: &str, path: &Path, repeat: Option<usize>) {
+    write_bag_frames(episode, camera, path, episode.len(), repeat)
+}
+
+/// The first `frames` frames of the episode's `camera` stream as a RealSense v1 bag, frame
+/// `repeat` (if any) stamped as the frame before it.
+fn write_bag_frames(
+    episode: &Episode,
+    camera: &str,
+    path: &Path,
+    frames: usize,
+    repeat: Option<usize>,
+) {
     use bag_writer::{realsense_frame, realsense_header};
-    let meta = episode
-        .meta
-        .cameras
-        .iter()
-        .find(|c| c.name == camera)
-        .unwrap();
+    let meta = episode.meta.camera(camera).unwrap();
     let k = &meta.intrinsics;
     let (w, h) = (k.width, k.height);
     let mut m = realsense_header(w, h, [k.fx, k.fy, k.cx - 0.5, k.cy - 0.5]);
     let period_ns = (1e9 / episode.meta.fps) as u64;
-    for t in 0..episode.len() {
+    for t in 0..frames.min(episode.len()) {
         let frame = if repeat == Some(t) { t - 1 } else { t };
         let stamp = 1_000_000_000 + frame as u64 * period_ns;
         let rgb = episode.rgb(camera, t).unwrap().into_raw();
@@ -277,29 +284,6 @@ fn write_bag_with(episode: &Episode, camera: &str, path: &Path, repeat: Option<u
         m.extend(realsense_frame(t as u32 + 1, stamp, w, h, &rgb, &depth));
     }
     bag_writer::write_bag(path, "lz4", &m, 16);
-}
-
-/// The first `frames` frames of the episode's `camera` stream as a RealSense v1 bag.
-fn write_short_bag(episode: &Episode, camera: &str, path: &Path, frames: usize) {
-    use bag_writer::{realsense_frame, realsense_header};
-    let meta = episode.meta.camera(camera).unwrap();
-    let k = &meta.intrinsics;
-    let (w, h) = (k.width, k.height);
-    let mut m = realsense_header(w, h, [k.fx, k.fy, k.cx - 0.5, k.cy - 0.5]);
-    let period_ns = (1e9 / episode.meta.fps) as u64;
-    for t in 0..frames.min(episode.len()) {
-        let rgb = episode.rgb(camera, t).unwrap().into_raw();
-        let depth: Vec<u8> = episode
-            .depth_mm(camera, t)
-            .unwrap()
-            .into_raw()
-            .iter()
-            .flat_map(|v| v.to_le_bytes())
-            .collect();
-        let stamp = 1_000_000_000 + t as u64 * period_ns;
-        m.extend(realsense_frame(t as u32 + 1, stamp, w, h, &rgb, &depth));
-    }
-    bag_writer::write_bag(path, "lz4", &m, 4);
 }
 
 /// The episode's `camera` stream as an image folder (`import folder` layout) in `dir`.
@@ -462,7 +446,7 @@ fn recordings_at_a_realsense_s_own_frame_sizes_convert() {
         let pose =
             serde_json::to_value(episode.meta.camera("side").unwrap().camera_to_world).unwrap();
         let bag = t.join(format!("d435-{w}x{h}.bag"));
-        write_short_bag(&episode, "side", &bag, 12);
+        write_bag_frames(&episode, "side", &bag, 12, None);
         let r = client.upload(&format!("d435-{w}x{h}.bag"), &std::fs::read(&bag).unwrap());
         assert_eq!(r.status, 201, "{}", r.text());
         let id = r.json()["id"].as_str().unwrap().to_string();
