@@ -118,6 +118,30 @@ pub struct CameraMeta {
     pub jitter: Option<([f64; 3], [f64; 3])>,
     #[serde(default)]
     pub has_labels: bool,
+    /// How `camera_to_world` was found, when the camera located itself (absent: the pose was
+    /// given, or is the simulator's own).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<CalibrationRecord>,
+    /// The simulator's true pose where `camera_to_world` is an estimate. Read only to report
+    /// the estimate's error and to undo the set-up-by-eye jitter for the nominal pose; the
+    /// pipeline runs on `camera_to_world`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub true_camera_to_world: Option<PoseRecord>,
+}
+
+/// A camera's pose found from a calibration board in its frames.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CalibrationRecord {
+    /// The board file's contents (layout and where it lay).
+    pub board: serde_json::Value,
+    /// The board's tags seen, by id.
+    pub tags: Vec<u32>,
+    /// Frames looked at, and how many showed the board.
+    pub frames: usize,
+    pub frames_with_board: usize,
+    /// Reprojection error over the tag corners, pixels.
+    pub rms_px: f64,
 }
 
 impl CameraMeta {
@@ -421,6 +445,21 @@ struct TrackedActions {
 }
 
 impl Episode {
+    /// Replaces `meta.json` (atomically: a new file renamed over the old) and the copy held.
+    pub fn rewrite_meta(&mut self, meta: EpisodeMeta) -> Result<(), DataError> {
+        let path = self.dir.join(META_FILE);
+        let temp = self.dir.join(format!(".{META_FILE}.partial"));
+        let text = serde_json::to_string_pretty(&meta).map_err(|cause| DataError::Json {
+            path: path.clone(),
+            line: 0,
+            cause,
+        })?;
+        fs::write(&temp, text + "\n").map_err(io_err(&temp))?;
+        fs::rename(&temp, &path).map_err(io_err(&path))?;
+        self.meta = meta;
+        Ok(())
+    }
+
     /// Opens and checks an episode: the format and version, one record per frame in order,
     /// and every camera's first and last images present.
     pub fn open(dir: &Path) -> Result<Self, DataError> {

@@ -18,8 +18,8 @@ pub use coco::{
 };
 pub use coco_mask::{CocoMask, read_coco_masks};
 pub use episode::{
-    CameraMeta, DataError, Episode, EpisodeMeta, EpisodeWriter, FORMAT_NAME, FORMAT_VERSION,
-    FULL_SIZE_SUFFIX, FrameRecord, KEYPOINT_NAMES, Keypoint2dRecord, PoseRecord,
+    CalibrationRecord, CameraMeta, DataError, Episode, EpisodeMeta, EpisodeWriter, FORMAT_NAME,
+    FORMAT_VERSION, FULL_SIZE_SUFFIX, FrameRecord, KEYPOINT_NAMES, Keypoint2dRecord, PoseRecord,
     full_size_camera_name, is_full_size_camera, list_episodes, remove_partial_episodes,
 };
 pub use labelled::{LabelledImage, LabelledKeypoint, read_labelled_images};

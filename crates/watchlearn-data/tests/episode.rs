@@ -31,6 +31,8 @@ fn meta() -> EpisodeMeta {
             depth_scale_m: 0.001,
             jitter: None,
             has_labels: true,
+            calibration: None,
+            true_camera_to_world: None,
         }],
         keypoint_names: vec!["wrist".into(), "thumb_tip".into(), "index_tip".into()],
         action_names: vec!["dx".into(), "dy".into(), "dz".into()],

@@ -55,6 +55,8 @@ pub(crate) fn recording_meta(
             depth_scale_m: 0.001,
             jitter: None,
             has_labels: false,
+            calibration: None,
+            true_camera_to_world: None,
         }],
         keypoint_names: watchlearn_data::KEYPOINT_NAMES
             .iter()

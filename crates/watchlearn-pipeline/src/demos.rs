@@ -114,14 +114,55 @@ fn frame_record(obs: &Obs, action: Option<Vec<f64>>) -> FrameRecord {
     }
 }
 
+/// Each camera's pose found from the calibration board before an episode (by camera name), as
+/// a real camera would be located: the board rendered at `cameras.calibration`'s size, its
+/// tags detected, the pose fitted. Empty when calibration is off (the true poses are stated).
+fn locate_cameras(
+    env: &mut Env,
+    seed: u64,
+) -> anyhow::Result<std::collections::BTreeMap<String, watchlearn_calibrate::CameraFix>> {
+    let calibration = env.config().cameras.calibration;
+    let mut fixes = std::collections::BTreeMap::new();
+    if !calibration.enabled {
+        return Ok(fixes);
+    }
+    let board = watchlearn_calibrate::DEFAULT_BOARD;
+    let intrinsics = calibration.intrinsics();
+    for view in env.observe_calibration(&board) {
+        let tags = watchlearn_calibrate::detect_tags(
+            &view.rgb,
+            view.width,
+            view.height,
+            &CALIBRATION_DETECT,
+        )?;
+        let fix = watchlearn_calibrate::locate_camera(&board, &intrinsics, &[tags]).with_context(
+            || {
+                format!(
+                    "seed {seed}, camera {}: locating the camera from the calibration board",
+                    view.name.name()
+                )
+            },
+        )?;
+        fixes.insert(view.name.name().to_string(), fix);
+    }
+    Ok(fixes)
+}
+
+/// The board's frames are large (1920×1080 by default): quads are found at half size, the
+/// corners refined at full size.
+const CALIBRATION_DETECT: watchlearn_calibrate::DetectOptions =
+    watchlearn_calibrate::DetectOptions { decimate: 2.0 };
+
 fn episode_meta(
     env: &Env,
     request: &RecordRequest,
     seed: u64,
     frames: usize,
     success: bool,
+    fixes: &std::collections::BTreeMap<String, watchlearn_calibrate::CameraFix>,
 ) -> EpisodeMeta {
     let config = env.config();
+    let board_json = serde_json::to_value(watchlearn_calibrate::DEFAULT_BOARD).unwrap_or_default();
     EpisodeMeta {
         format: FORMAT_NAME.into(),
         version: FORMAT_VERSION,
@@ -153,17 +194,30 @@ fn episode_meta(
                     .into_iter()
                     .flatten(),
             )
-            .map(|(rig, name, intrinsics)| CameraMeta {
-                name,
-                intrinsics,
-                camera_to_world: PoseRecord::from_isometry(&rig.camera.pose.0),
-                depth_scale_m: 0.001,
-                jitter: config
-                    .cameras
-                    .jitter
-                    .enabled
-                    .then(|| (rig.tilt.into(), rig.offset.into())),
-                has_labels: true,
+            .map(|(rig, name, intrinsics)| {
+                let truth = PoseRecord::from_isometry(&rig.camera.pose.0);
+                let fix = fixes.get(rig.name.name());
+                CameraMeta {
+                    name,
+                    intrinsics,
+                    camera_to_world: fix
+                        .map_or(truth, |f| PoseRecord::from_isometry(&f.camera_to_world)),
+                    depth_scale_m: 0.001,
+                    jitter: config
+                        .cameras
+                        .jitter
+                        .enabled
+                        .then(|| (rig.tilt.into(), rig.offset.into())),
+                    has_labels: true,
+                    calibration: fix.map(|f| watchlearn_data::CalibrationRecord {
+                        board: board_json.clone(),
+                        tags: f.tags.clone(),
+                        frames: f.frames,
+                        frames_with_board: f.frames_with_board,
+                        rms_px: f.rms_px,
+                    }),
+                    true_camera_to_world: fix.map(|_| truth),
+                }
             })
             .collect(),
         keypoint_names: KEYPOINT_NAMES.iter().map(|s| s.to_string()).collect(),
@@ -196,6 +250,7 @@ pub fn record_episode(
     dir: &Path,
 ) -> anyhow::Result<(usize, bool)> {
     let mut obs = env.reset(seed);
+    let fixes = locate_cameras(env, seed)?;
     let mut demo = match request.translate_m {
         Some(d) => Demonstrator::Human(Box::new(HumanDemonstrator::translation(
             env.task(),
@@ -243,7 +298,7 @@ pub fn record_episode(
         obs = env.step(&action)?.obs;
     }
     let (frames, success) = (writer.frame_count(), obs.state.success);
-    writer.finish(episode_meta(env, request, seed, frames, success))?;
+    writer.finish(episode_meta(env, request, seed, frames, success, &fixes))?;
     Ok((frames, success))
 }
 

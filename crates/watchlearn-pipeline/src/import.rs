@@ -46,6 +46,109 @@ pub struct Recording {
     pub camera_pose: Option<PathBuf>,
     /// Where the clean plate (the scene without the person, for the robot overlay) comes from.
     pub clean_plate: CleanPlateSource,
+    /// Which calibration board locates the camera when no pose is given.
+    pub board: BoardChoice,
+    /// The board is looked for in this many first frames (and the clean plate).
+    pub board_frames: usize,
+}
+
+/// Which calibration board an import looks for when no `--camera-pose` is given.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub enum BoardChoice {
+    /// The shipped board (`config/board.toml`, `watchlearn calibrate print`); not seeing it
+    /// leaves the pose unknown, as the account says.
+    #[default]
+    Shipped,
+    /// A board file: the recording must show it.
+    File(PathBuf),
+    /// No board: the pose stays unknown.
+    Off,
+}
+
+/// Frames looked at for the board by default: half a second at 20 Hz.
+pub const DEFAULT_BOARD_FRAMES: usize = 10;
+
+/// Locates the camera of the imported episode at `dir` from the board in its clean plate and
+/// first frames, and records the pose in its `meta.json`; returns the account's clause.
+fn locate_from_board(dir: &Path, recording: &Recording) -> anyhow::Result<String> {
+    let (board, must) = match &recording.board {
+        BoardChoice::Off => return Ok(String::new()),
+        BoardChoice::Shipped => (watchlearn_calibrate::DEFAULT_BOARD, false),
+        BoardChoice::File(path) => (
+            watchlearn_calibrate::read_board(path).map_err(anyhow::Error::msg)?,
+            true,
+        ),
+    };
+    let mut episode = watchlearn_data::Episode::open(dir)?;
+    let camera = episode.meta.cameras[0].clone();
+    let mut images = Vec::new();
+    if let Some((plate, _)) = episode.clean_plate(&camera.name)? {
+        images.push(plate);
+    }
+    for t in 0..recording.board_frames.min(episode.len()) {
+        images.push(episode.rgb(&camera.name, t)?);
+    }
+    let mut sightings = Vec::with_capacity(images.len());
+    for image in &images {
+        let (w, h) = image.dimensions();
+        sightings.push(watchlearn_calibrate::detect_tags(
+            image.as_raw(),
+            w as usize,
+            h as usize,
+            &watchlearn_calibrate::DetectOptions::default(),
+        )?);
+    }
+    let fix = match watchlearn_calibrate::locate_camera(&board, &camera.intrinsics, &sightings) {
+        Ok(fix) => fix,
+        Err(e) if !must && matches!(e, watchlearn_calibrate::CalibrationError::NoBoard { .. }) => {
+            return Ok(format!(
+                "; camera pose unknown: {e} (give --camera-pose FILE, or record the board: \
+                 `watchlearn calibrate print`)"
+            ));
+        }
+        Err(e) => anyhow::bail!("{}: locating the camera from the board: {e}", dir.display()),
+    };
+    let mut meta = episode.meta.clone();
+    meta.cameras[0].camera_to_world = PoseRecord::from_isometry(&fix.camera_to_world);
+    meta.cameras[0].calibration = Some(watchlearn_data::CalibrationRecord {
+        board: serde_json::to_value(board)?,
+        tags: fix.tags.clone(),
+        frames: fix.frames,
+        frames_with_board: fix.frames_with_board,
+        rms_px: fix.rms_px,
+    });
+    episode.rewrite_meta(meta)?;
+    let p = fix.camera_to_world.translation.vector;
+    Ok(format!(
+        "; camera located from the board ({} tags in {} of {} frames, {:.2} px rms): at \
+         ({:.3}, {:.3}, {:.3}) m",
+        fix.tags.len(),
+        fix.frames_with_board,
+        fix.frames,
+        fix.rms_px,
+        p.x,
+        p.y,
+        p.z
+    ))
+}
+
+/// Imports, then (no pose given) locates the camera from the board; a failure removes what
+/// the import wrote, so nothing half-made is left at `out`.
+fn import_and_locate(
+    recording: &Recording,
+    import: impl FnOnce(&Path) -> anyhow::Result<String>,
+) -> anyhow::Result<String> {
+    let said = import_with_plate(recording, import)?;
+    if recording.camera_pose.is_some() {
+        return Ok(said);
+    }
+    match locate_from_board(&recording.out, recording) {
+        Ok(clause) => Ok(said + &clause),
+        Err(e) => {
+            let _ = std::fs::remove_dir_all(&recording.out);
+            Err(e)
+        }
+    }
 }
 
 /// Where an imported recording's clean plate comes from.
@@ -255,7 +358,7 @@ pub fn bag(file: &Path, recording: &Recording, progress: &dyn Progress) -> anyho
         embodiment,
         camera_to_world,
     };
-    import_with_plate(recording, |out| {
+    import_and_locate(recording, |out| {
         let (dir, report) = with_bar(progress, |report| {
             import_bag(file, out, &options, report).map_err(Into::into)
         })?;
@@ -308,7 +411,7 @@ pub fn folder(
         fps,
         camera_to_world,
     };
-    import_with_plate(recording, |out| {
+    import_and_locate(recording, |out| {
         let out = with_bar(progress, |report| {
             import_folder(dir, out, &options, report).map_err(Into::into)
         })?;

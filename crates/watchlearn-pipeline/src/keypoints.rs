@@ -556,10 +556,15 @@ fn robot_from_camera(
     mode: FrameMode,
 ) -> anyhow::Result<nalgebra::Matrix3<f64>> {
     let actual = camera.camera_to_world.to_isometry().rotation;
-    // The perturbation was applied as nominal · exp(tilt); undo it to get the nominal pose.
+    // The perturbation was applied as nominal · exp(tilt) to the true pose (which an estimated
+    // `camera_to_world` only approximates); undo it to get the nominal pose.
+    let applied = camera
+        .true_camera_to_world
+        .as_ref()
+        .map_or(actual, |truth| truth.to_isometry().rotation);
     let nominal = match camera.jitter {
         Some((tilt, _)) => {
-            actual
+            applied
                 * nalgebra::UnitQuaternion::from_scaled_axis(nalgebra::Vector3::from(tilt))
                     .inverse()
         }

@@ -8,6 +8,7 @@
 //! through `tracing`, whose subscriber the caller chooses). Errors name files and config keys,
 //! never command-line flags.
 
+pub mod calibrate;
 pub mod compare_runs;
 pub mod config;
 pub mod data;

@@ -184,10 +184,12 @@ fn check_camera_pose(episode: &watchlearn_data::Episode) -> anyhow::Result<()> {
         .config
         .get("camera_pose")
         .is_some_and(|v| !v.is_null());
-    if episode.meta.source == "recording" && !given {
+    let located = episode.meta.cameras.iter().all(|c| c.calibration.is_some());
+    if episode.meta.source == "recording" && !given && !located {
         bail!(
-            "{}: the camera's pose in the robot frame is unknown (imported without --camera-pose); \
-             the overlay needs it to draw the robot: import again with `--camera-pose FILE`",
+            "{}: the camera's pose in the robot frame is unknown (imported without --camera-pose \
+             and no calibration board seen); the overlay needs it to draw the robot: import \
+             again with the board in the first frames (`--board FILE`) or `--camera-pose FILE`",
             episode.dir.join("meta.json").display()
         );
     }

@@ -566,6 +566,9 @@ fn convert(s: &StageInputs) -> anyhow::Result<String> {
                 Some(n) => CleanPlateSource::FirstFrames(n),
                 None => CleanPlateSource::None,
             },
+            // No pose given: the camera is located from the shipped board if it shows.
+            board: watchlearn_pipeline::import::BoardChoice::Shipped,
+            board_frames: watchlearn_pipeline::import::DEFAULT_BOARD_FRAMES,
         };
         let imported = if kind.is_archive() {
             watchlearn_pipeline::import::folder(&source, &target, request.fps, s.progress)

@@ -310,6 +310,9 @@ async fn import(
             embodiment: "human".into(),
             camera_pose: None,
             clean_plate: CleanPlateSource::None,
+            // Only the frames are wanted here, not where the camera stood.
+            board: watchlearn_pipeline::import::BoardChoice::Off,
+            board_frames: 0,
         };
         let progress = watchlearn_pipeline::progress::NoProgress;
         if kind.is_archive() {

@@ -22,6 +22,9 @@ pub fn probe(file: &Path, kind: RecordingKind) -> anyhow::Result<usize> {
             embodiment: "human".into(),
             camera_pose: None,
             clean_plate: CleanPlateSource::None,
+            // Only the frames are wanted here, not where the camera stood.
+            board: watchlearn_pipeline::import::BoardChoice::Off,
+            board_frames: 0,
         };
         if kind.is_archive() {
             let unpacked = dir.join("unpacked");

@@ -77,6 +77,37 @@ pub struct CameraConfig {
     /// downscaling this one, so that policies see the same kind of image on the robot).
     #[serde(skip_serializing_if = "is_zero")]
     pub full_size: u32,
+    pub calibration: CalibrationFrames,
+}
+
+/// The calibration board's frames (`[cameras.calibration]`): before each recorded episode the
+/// board lies on the table (`watchlearn_calibrate::DEFAULT_BOARD`) and every camera records it
+/// at this size, with the same pose and field of view as its own frames; the recording's
+/// camera poses are then found from them, as a real camera's would be.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CalibrationFrames {
+    /// Locate the cameras from the board (off: the recording states the true poses, for tests
+    /// that ask for them).
+    pub enabled: bool,
+    pub width: u32,
+    pub height: u32,
+}
+
+impl Default for CalibrationFrames {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            width: 1920,
+            height: 1080,
+        }
+    }
+}
+
+impl CalibrationFrames {
+    pub fn intrinsics(&self) -> CameraIntrinsics {
+        CameraIntrinsics::d435(self.width, self.height)
+    }
 }
 
 // Unset, the key stays out of the serialised config, so configs (and the stage cache keys
@@ -93,6 +124,7 @@ impl Default for CameraConfig {
             views: CameraName::ALL.to_vec(),
             jitter: CameraJitter::default(),
             full_size: 0,
+            calibration: CalibrationFrames::default(),
         }
     }
 }
@@ -111,6 +143,8 @@ pub enum CameraConfigError {
     Width(u32),
     #[error("cameras.full_size needs square cameras (cameras.width = 0)")]
     FullSizeNotSquare,
+    #[error("cameras.calibration: width and height must be in [320, 4096] pixels")]
+    Calibration,
     #[error("cameras.jitter: max_tilt_deg and max_offset_m must be in [0, 20] deg and [0, 0.2] m")]
     Jitter,
 }
@@ -144,6 +178,10 @@ impl CameraConfig {
                 full: self.full_size,
                 size: self.size,
             });
+        }
+        let c = &self.calibration;
+        if c.enabled && !((320..=4096).contains(&c.width) && (320..=4096).contains(&c.height)) {
+            return Err(CameraConfigError::Calibration);
         }
         let j = &self.jitter;
         if !((0.0..=20.0).contains(&j.max_tilt_deg) && (0.0..=0.2).contains(&j.max_offset_m)) {

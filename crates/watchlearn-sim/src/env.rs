@@ -122,6 +122,7 @@ const FULL_SIZE_NOISE_STREAM: u64 = 0x5851_f42d_4c95_7f2d;
 /// leaves the episode's own frames as they were.
 const PLATE_NOISE_STREAM: u64 = 0x2545_f491_4f6c_dd1d;
 const STAND_IN_NOISE_STREAM: u64 = 0x94d0_49bb_1331_11eb;
+const CALIBRATION_NOISE_STREAM: u64 = 0xbf58_476d_1ce4_e5b9;
 /// Seed stream of `--appearance random`: apart from `RENDER_STREAM`'s, so that choosing it
 /// changes the person and nothing else of the scene.
 const APPEARANCE_STREAM: u64 = 0xd6e8_feb8_6659_fd93;
@@ -133,6 +134,7 @@ enum NoiseStream {
     FullSize,
     Plate,
     StandIn,
+    Calibration,
 }
 
 #[derive(Debug)]
@@ -152,6 +154,7 @@ pub struct Env {
     full_noise_rng: SmallRng,
     plate_noise_rng: SmallRng,
     stand_in_noise_rng: SmallRng,
+    calibration_noise_rng: SmallRng,
     /// The robot posed at the human's TCP for paired renders (`observe_robot_stand_in`),
     /// created on first use after each reset and moved by IK from its last joints.
     stand_in: Option<Effector>,
@@ -178,6 +181,7 @@ impl Env {
             full_noise_rng: SmallRng::seed_from_u64(0),
             plate_noise_rng: SmallRng::seed_from_u64(0),
             stand_in_noise_rng: SmallRng::seed_from_u64(0),
+            calibration_noise_rng: SmallRng::seed_from_u64(0),
             stand_in: None,
             seed: 0,
             config,
@@ -215,6 +219,7 @@ impl Env {
         self.full_noise_rng = SmallRng::seed_from_u64(seed ^ FULL_SIZE_NOISE_STREAM);
         self.plate_noise_rng = SmallRng::seed_from_u64(seed ^ PLATE_NOISE_STREAM);
         self.stand_in_noise_rng = SmallRng::seed_from_u64(seed ^ STAND_IN_NOISE_STREAM);
+        self.calibration_noise_rng = SmallRng::seed_from_u64(seed ^ CALIBRATION_NOISE_STREAM);
         self.stand_in = None;
         self.seed = seed;
         self.observe()
@@ -311,6 +316,46 @@ impl Env {
         self.render_cast(NoiseStream::Plate)
     }
 
+    /// Every camera's view of the calibration board lying on the scenery before the person
+    /// walks in, at `cameras.calibration`'s size (the cameras' poses and field of view). Its
+    /// depth noise has its own stream, so the episode's frames are the same with or without it.
+    pub fn observe_calibration(&mut self, board: &watchlearn_calibrate::Board) -> Vec<CameraView> {
+        compose_cast(&self.task, &self.style, Cast::SceneryOnly, &mut self.scene);
+        // The table is cleared for the board: distractors would only hide tags.
+        self.scene
+            .items
+            .retain(|item| item.label != labels::DISTRACTOR);
+        self.scene.items.push(crate::board::board_item(board));
+        let intrinsics = self.config.cameras.calibration.intrinsics();
+        let keypoints_world = self.task.effector().keypoints(self.task.state().opening);
+        (0..self.cameras.len())
+            .map(|i| {
+                let rig = self.cameras[i];
+                let camera = Camera {
+                    intrinsics,
+                    pose: rig.camera.pose,
+                };
+                let mut view = self.render_view(
+                    rig.name,
+                    &camera,
+                    &keypoints_world,
+                    NoiseStream::Calibration,
+                );
+                let mut frame = Frame {
+                    width: view.width,
+                    height: view.height,
+                    rgb: std::mem::take(&mut view.rgb),
+                    depth_m: Vec::new(),
+                    labels: std::mem::take(&mut view.labels),
+                };
+                crate::board::paint_board(&mut frame, &camera, board);
+                view.rgb = frame.rgb;
+                view.labels = frame.labels;
+                view
+            })
+            .collect()
+    }
+
     /// The current state as the robot would show it: the Panda's TCP at the effector's (by IK
     /// from the stand-in's previous joints, so no configuration flips between frames), holding
     /// the object where it is, at the same grip opening. The paired ground truth of a human
@@ -359,6 +404,7 @@ impl Env {
             NoiseStream::FullSize => &mut self.full_noise_rng,
             NoiseStream::Plate => &mut self.plate_noise_rng,
             NoiseStream::StandIn => &mut self.stand_in_noise_rng,
+            NoiseStream::Calibration => &mut self.calibration_noise_rng,
         };
         self.config
             .depth_noise

@@ -6,6 +6,7 @@
 //! crate's tests build and run without it.
 
 pub mod arm;
+pub mod board;
 pub mod cameras;
 mod convert;
 pub mod demonstrator;

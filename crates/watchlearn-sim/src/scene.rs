@@ -23,8 +23,10 @@ pub mod labels {
     /// The robot or the human hand and forearm.
     pub const EFFECTOR: u16 = 6;
     pub const DISTRACTOR: u16 = 7;
+    /// The calibration board (only in the frames before a recording).
+    pub const BOARD: u16 = 8;
     /// Names by id, for metadata.
-    pub const NAMES: [(u16, &str); 8] = [
+    pub const NAMES: [(u16, &str); 9] = [
         (BACKGROUND, "background"),
         (TABLE, "table"),
         (FIXTURE, "fixture"),
@@ -33,6 +35,7 @@ pub mod labels {
         (PARTICLES, "particles"),
         (EFFECTOR, "effector"),
         (DISTRACTOR, "distractor"),
+        (BOARD, "board"),
     ];
 }
 

@@ -292,6 +292,11 @@ pub enum Command {
         #[arg(long)]
         rerender_robot: bool,
     },
+    /// The calibration board that locates a camera in the robot frame.
+    Calibrate {
+        #[command(subcommand)]
+        action: CalibrateAction,
+    },
     /// Bring real recordings in as episodes (RealSense bags, image folders).
     Import {
         #[command(subcommand)]
@@ -828,10 +833,22 @@ pub struct RecordingArgs {
     /// Who demonstrates: human or robot.
     #[arg(long, default_value = "human")]
     pub embodiment: String,
-    /// The camera's pose in the robot frame, JSON {"pos": [x, y, z], "quat_xyzw": [x, y, z, w]}
-    /// (default identity: tracked actions then come out in camera axes).
+    /// The camera's pose in the robot frame, JSON {"pos": [x, y, z], "quat_xyzw": [x, y, z, w]}.
+    /// Without it the camera is located from the calibration board in the first frames; with
+    /// neither, the pose is unknown (identity: tracked actions then come out in camera axes).
     #[arg(long, value_name = "FILE")]
     pub camera_pose: Option<PathBuf>,
+    /// The calibration board's file (layout and where it lies; default the shipped
+    /// config/board.toml's, printed by `watchlearn calibrate print`). Given, the recording must
+    /// show it.
+    #[arg(long, value_name = "FILE", conflicts_with_all = ["camera_pose", "no_board"])]
+    pub board: Option<PathBuf>,
+    /// Do not look for the calibration board.
+    #[arg(long, conflicts_with = "camera_pose")]
+    pub no_board: bool,
+    /// Look for the board in this many first frames (and the clean plate).
+    #[arg(long, value_name = "N", default_value_t = watchlearn_pipeline::import::DEFAULT_BOARD_FRAMES)]
+    pub board_frames: usize,
     /// The recording's first N frames show the scene without the person: they become the
     /// clean plate the robot overlay fills the person's pixels from, not demonstration frames.
     #[arg(long, value_name = "N", conflicts_with = "clean_plate")]
@@ -857,8 +874,28 @@ impl RecordingArgs {
                 }
                 (None, None) => watchlearn_pipeline::import::CleanPlateSource::None,
             },
+            board: match (&self.board, self.no_board) {
+                (Some(file), _) => watchlearn_pipeline::import::BoardChoice::File(file.clone()),
+                (None, true) => watchlearn_pipeline::import::BoardChoice::Off,
+                (None, false) => watchlearn_pipeline::import::BoardChoice::Shipped,
+            },
+            board_frames: self.board_frames,
         }
     }
+}
+
+#[derive(Debug, Subcommand)]
+pub enum CalibrateAction {
+    /// Write the board as a PNG to print (at 100 %), with the sizes to check.
+    Print {
+        /// The board file (default the shipped config/board.toml's board).
+        #[arg(long, value_name = "FILE")]
+        board: Option<PathBuf>,
+        #[arg(long, value_name = "FILE.png")]
+        out: PathBuf,
+        #[arg(long, default_value_t = 300.0)]
+        dpi: f64,
+    },
 }
 
 #[derive(Debug, Subcommand)]

@@ -20,9 +20,9 @@ use watchlearn_sim::embodiment::Embodiment;
 use watchlearn_sim::task::TaskKind;
 
 use crate::cli::{
-    BcAction, BenchAction, Cli, Command, ConfigAction, DataAction, DemosAction, ExportAction,
-    ImportAction, KeypointsAction, ModuleAction, RaqAction, RobotAction, SegmentAction, SimAction,
-    SqilAction, TranslateAction, TranslatorMethod,
+    BcAction, BenchAction, CalibrateAction, Cli, Command, ConfigAction, DataAction, DemosAction,
+    ExportAction, ImportAction, KeypointsAction, ModuleAction, RaqAction, RobotAction,
+    SegmentAction, SimAction, SqilAction, TranslateAction, TranslatorMethod,
 };
 use crate::output::{println, show};
 use crate::progress::Bars;
@@ -479,6 +479,13 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             };
             println(&export::lerobot(&demos, &out, &options, progress)?.to_string())
         }
+        Command::Calibrate {
+            action: CalibrateAction::Print { board, out, dpi },
+        } => println(&watchlearn_pipeline::calibrate::print_command(
+            board.as_deref(),
+            &out,
+            dpi,
+        )?),
         Command::Import {
             action: ImportAction::Bag { file, recording },
         } => println(&import::bag(&file, &recording.recording(), progress)?),
