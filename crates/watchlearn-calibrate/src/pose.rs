@@ -95,38 +95,10 @@ fn homography_pose(
         .iter()
         .map(|(p, [u, v])| ([p.x, p.y], [(u - k.cx) / k.fx, (v - k.cy) / k.fy]))
         .collect();
-    let conditioner = |side: &dyn Fn(&([f64; 2], [f64; 2])) -> [f64; 2]| {
-        let n = normalised.len() as f64;
-        let mean = normalised.iter().fold([0.0; 2], |m, q| {
-            let s = side(q);
-            [m[0] + s[0] / n, m[1] + s[1] / n]
-        });
-        let spread = normalised
-            .iter()
-            .map(|q| {
-                let s = side(q);
-                ((s[0] - mean[0]).powi(2) + (s[1] - mean[1]).powi(2)).sqrt()
-            })
-            .sum::<f64>()
-            / n;
-        if spread < 1e-12 {
-            return None;
-        }
-        let s = std::f64::consts::SQRT_2 / spread;
-        Some(Matrix3::new(
-            s,
-            0.0,
-            -s * mean[0],
-            0.0,
-            s,
-            -s * mean[1],
-            0.0,
-            0.0,
-            1.0,
-        ))
-    };
-    let board_t = conditioner(&|q| q.0).ok_or(PoseError::Degenerate)?;
-    let image_t = conditioner(&|q| q.1).ok_or(PoseError::Degenerate)?;
+    let board_side: Vec<[f64; 2]> = normalised.iter().map(|q| q.0).collect();
+    let image_side: Vec<[f64; 2]> = normalised.iter().map(|q| q.1).collect();
+    let board_t = conditioner(&board_side).ok_or(PoseError::Degenerate)?;
+    let image_t = conditioner(&image_side).ok_or(PoseError::Degenerate)?;
     let mut ata = SMatrix::<f64, 9, 9>::zeros();
     for (b, m) in &normalised {
         let b = board_t * Vector3::new(b[0], b[1], 1.0);
@@ -176,6 +148,34 @@ fn homography_pose(
     Ok(Isometry3::from_parts(
         Translation3::from(t),
         UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r)),
+    ))
+}
+
+/// Hartley's conditioning: the points centred and scaled to a mean distance of √2.
+fn conditioner(points: &[[f64; 2]]) -> Option<Matrix3<f64>> {
+    let n = points.len() as f64;
+    let mean = points
+        .iter()
+        .fold([0.0; 2], |m, p| [m[0] + p[0] / n, m[1] + p[1] / n]);
+    let spread = points
+        .iter()
+        .map(|p| ((p[0] - mean[0]).powi(2) + (p[1] - mean[1]).powi(2)).sqrt())
+        .sum::<f64>()
+        / n;
+    if spread < 1e-12 {
+        return None;
+    }
+    let s = std::f64::consts::SQRT_2 / spread;
+    Some(Matrix3::new(
+        s,
+        0.0,
+        -s * mean[0],
+        0.0,
+        s,
+        -s * mean[1],
+        0.0,
+        0.0,
+        1.0,
     ))
 }
 

@@ -242,13 +242,23 @@ fn episode_meta(
     }
 }
 
-/// Records one episode into `dir` (atomically); returns (frames, success).
+/// One recorded episode: its frames, whether the task succeeded, and how far the cameras'
+/// poses found from the board are from the truth (largest over the cameras: metres, degrees;
+/// none when calibration is off).
+#[derive(Debug, Clone, Copy)]
+pub struct Recorded {
+    pub frames: usize,
+    pub success: bool,
+    pub pose_error: Option<(f64, f64)>,
+}
+
+/// Records one episode into `dir` (atomically).
 pub fn record_episode(
     env: &mut Env,
     request: &RecordRequest,
     seed: u64,
     dir: &Path,
-) -> anyhow::Result<(usize, bool)> {
+) -> anyhow::Result<Recorded> {
     let mut obs = env.reset(seed);
     let fixes = locate_cameras(env, seed)?;
     let mut demo = match request.translate_m {
@@ -298,8 +308,24 @@ pub fn record_episode(
         obs = env.step(&action)?.obs;
     }
     let (frames, success) = (writer.frame_count(), obs.state.success);
+    let pose_error = (!fixes.is_empty()).then(|| {
+        env.cameras()
+            .iter()
+            .filter_map(|rig| {
+                let fix = fixes.get(rig.name.name())?;
+                Some(watchlearn_calibrate::pose_error(
+                    &fix.camera_to_world,
+                    &rig.camera.pose.0,
+                ))
+            })
+            .fold((0.0f64, 0.0f64), |w, e| (w.0.max(e.0), w.1.max(e.1)))
+    });
     writer.finish(episode_meta(env, request, seed, frames, success, &fixes))?;
-    Ok((frames, success))
+    Ok(Recorded {
+        frames,
+        success,
+        pose_error,
+    })
 }
 
 /// `watchlearn demos record`.
@@ -336,26 +362,40 @@ pub fn record(request: &RecordRequest, progress: &dyn Progress) -> anyhow::Resul
     };
     let bar = progress.bar(request.episodes as u64, "episodes");
     let (mut successes, mut frames) = (0, 0);
+    let mut worst_pose: Option<(f64, f64)> = None;
     for i in 0..request.episodes {
         let seed = request.first_seed + i as u64;
         let env = match &mut nominal_env {
             Some(nominal) if i < request.nominal_episodes => nominal,
             _ => &mut env,
         };
-        let (n, ok) = record_episode(env, request, seed, &out.join(episode_name(i)))?;
-        successes += usize::from(ok);
-        frames += n;
+        let recorded = record_episode(env, request, seed, &out.join(episode_name(i)))?;
+        successes += usize::from(recorded.success);
+        frames += recorded.frames;
+        if let Some((moved, turned)) = recorded.pose_error {
+            let w = worst_pose.get_or_insert((0.0f64, 0.0f64));
+            *w = (w.0.max(moved), w.1.max(turned));
+        }
         bar.inc(1);
     }
     bar.finish();
     Ok(format!(
-        "recorded {} {} {} episode(s) ({} frames, {} successful) in {}",
+        "recorded {} {} {} episode(s) ({} frames, {} successful) in {}{}",
         request.episodes,
         request.env.task.name(),
         request.env.embodiment.name(),
         frames,
         successes,
-        out.display()
+        out.display(),
+        match worst_pose {
+            Some((moved, turned)) => format!(
+                "; cameras located from the calibration board, at most {:.2} mm and {:.3}° from \
+                 their true poses",
+                moved * 1000.0,
+                turned
+            ),
+            None => String::new(),
+        }
     ))
 }
 

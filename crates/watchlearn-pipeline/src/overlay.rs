@@ -226,19 +226,6 @@ pub fn apply_command(
                         .display()
                 );
             }
-            let k = &view.intrinsics;
-            if !segmenter.takes(k.width, k.height) {
-                bail!(
-                    "{}: camera {} is {}×{}, the segmenter learnt from {}×{} images (another \
-                     aspect ratio)",
-                    path.display(),
-                    view.name,
-                    k.width,
-                    k.height,
-                    segmenter.image_size[1],
-                    segmenter.image_size[0]
-                );
-            }
         }
         plans.push((episode, camera, task, tcp, opening));
     }
@@ -271,7 +258,11 @@ pub fn apply_command(
                 let plates = plate_tensor
                     .as_ref()
                     .map(|p| p.expand([batch.len() as i64, -1, -1, -1], false));
-                masks.extend(segmenter.masks(&Tensor::stack(&batch, 0), plates.as_ref()));
+                masks.extend(segmenter.masks(
+                    &Tensor::stack(&batch, 0),
+                    plates.as_ref(),
+                    view.intrinsics.fy,
+                ));
             }
             if align {
                 for (t, (mask, depth)) in masks.iter().zip(&depths).enumerate() {

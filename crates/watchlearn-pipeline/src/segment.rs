@@ -560,10 +560,50 @@ impl Segmenter {
         (frame / own - 1.0).abs() < 0.01
     }
 
-    /// One boolean mask per image (probability ≥ 0.5), row-major.
-    pub fn masks(&self, images: &Tensor, plates: Option<&Tensor>) -> Vec<Vec<bool>> {
+    /// [`Self::probabilities`] for frames of any shape from a camera of vertical focal length
+    /// `focal_px`: frames of the segmenter's aspect ratio are resized to its size as before;
+    /// any other (640×480, 848×480 for a square segmenter) is resized by the ratio of focal
+    /// lengths (the person at the scale the segmenter learnt, not stretched), padded by
+    /// repeating its edges to the network's stride, and the probabilities of the frame's own
+    /// region resized back.
+    pub fn probabilities_for(
+        &self,
+        images: &Tensor,
+        plates: Option<&Tensor>,
+        focal_px: f64,
+    ) -> Tensor {
+        let shape = images.size();
+        let (h, w) = (shape[2], shape[3]);
+        if self.takes(w as u32, h as u32) {
+            return self.probabilities(images, plates);
+        }
+        use watchlearn_keypoints::scale::{Resample, Rescale, learnt_focal_px};
+        // The learnt focal length of the segmenter's square training frames, over its height.
+        let rescale = Rescale::for_frame([w, h], focal_px, learnt_focal_px(self.image_size[0]));
+        let on_device = |t: &Tensor| t.to_device(self.device).to_kind(Kind::Float);
+        let input = rescale.apply(&on_device(images), Resample::Area);
+        let input_plates = plates.map(|p| rescale.apply(&on_device(p), Resample::Area));
+        let [cw, ch] = rescale.content;
+        tch::no_grad(|| {
+            self.model
+                .probabilities_at(
+                    &input,
+                    input_plates.as_ref(),
+                    [rescale.input[1], rescale.input[0]],
+                    16,
+                )
+                .narrow(2, 0, ch)
+                .narrow(3, 0, cw)
+                .upsample_bilinear2d([h, w], false, None, None)
+                .to_device(tch::Device::Cpu)
+        })
+    }
+
+    /// One boolean mask per image (probability ≥ 0.5), row-major, for frames from a camera of
+    /// vertical focal length `focal_px` ([`Self::probabilities_for`]).
+    pub fn masks(&self, images: &Tensor, plates: Option<&Tensor>, focal_px: f64) -> Vec<Vec<bool>> {
         let p = self
-            .probabilities(images, plates)
+            .probabilities_for(images, plates, focal_px)
             .ge(0.5)
             .to_kind(Kind::Uint8);
         let n = p.size()[0];

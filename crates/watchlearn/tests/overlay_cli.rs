@@ -135,6 +135,43 @@ fn a_persons_demonstrations_become_the_robots_and_score_close_to_its_own_frames(
 }
 
 #[test]
+fn a_640x480_recording_is_overlaid_by_the_64_px_segmenter_at_its_learnt_scale() {
+    // A RealSense's own frame shape: the square segmenter sees each frame resized by the
+    // ratio of focal lengths (85×64, padded to 96×64), not stretched to 64².
+    let root = tempfile::tempdir().unwrap();
+    let cfg = root.path().join("cameras.toml");
+    std::fs::write(&cfg, "[cameras]\nviews = [\"side\"]\nwidth = 640\n").unwrap();
+    let demos = root.path().join("demos");
+    record_demos(
+        &demos,
+        "place",
+        "human",
+        1,
+        480,
+        &["--robot-truth", "--seed", "21", "--config", s(&cfg)],
+    );
+    let episode = watchlearn_data::list_episodes(&demos).unwrap().remove(0);
+    track(&episode, "side");
+    let said = ok(&overlay(&demos, &[]));
+    assert!(said.contains("overlaid"), "{said}");
+    let scores: Vec<Score> = serde_json::from_str(&ok(&watchlearn(&[
+        "translate",
+        "score",
+        s(&demos),
+        "--json",
+    ])))
+    .unwrap();
+    let side = &scores[0];
+    eprintln!(
+        "640×480 side: {} frames, SSIM {:.3}",
+        side.frames, side.ssim
+    );
+    assert_eq!(side.camera, "side");
+    // At 64² the same seed's side camera scores 0.94 (the test above).
+    assert!(side.ssim > 0.85, "SSIM {:.3}", side.ssim);
+}
+
+#[test]
 fn without_a_clean_plate_a_camera_pose_or_a_segmenter_nothing_is_written() {
     let root = tempfile::tempdir().unwrap();
     let demos = root.path().join("demos");

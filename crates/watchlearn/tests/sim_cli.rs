@@ -49,6 +49,28 @@ fn recorded_human_demos_open_as_episodes_and_become_a_gif() {
     assert_eq!(ep.meta.success, Some(true));
     assert_eq!(ep.meta.cameras.len(), 2);
     assert!(ep.meta.cameras[0].jitter.is_some());
+    // The cameras located themselves from the board, as a real recording's would: the pose
+    // the pipeline runs on is the estimate, the truth is kept beside it.
+    assert!(
+        stdout.contains("cameras located from the calibration board"),
+        "{stdout}"
+    );
+    for camera in &ep.meta.cameras {
+        let record = camera.calibration.as_ref().expect("located from the board");
+        assert!(record.tags.len() >= 8 && record.rms_px < 1.0, "{record:?}");
+        let truth = camera.true_camera_to_world.as_ref().unwrap().to_isometry();
+        let estimate = camera.camera_to_world.to_isometry();
+        assert_ne!(estimate, truth);
+        let moved = (estimate.translation.vector - truth.translation.vector).norm();
+        let turned = (estimate.rotation.inverse() * truth.rotation)
+            .angle()
+            .to_degrees();
+        assert!(
+            moved < 0.01 && turned < 1.0,
+            "{}: {moved} m, {turned}°",
+            camera.name
+        );
+    }
     assert!(ep.len() > 20, "{} frames", ep.len());
     // Every frame but the last carries the executed action; the keypoints are in both views.
     assert!(
