@@ -148,7 +148,7 @@ pub async fn index(State(state): State<Shared>, headers: HeaderMap) -> Response 
 <label><input type="radio" name="task" value="place" checked> place</label>
 <label><input type="radio" name="task" value="pour"> pour</label>
 camera <input id="camera" value="front" size="8">
-pose in the robot frame <input id="camera-pose" size="60" placeholder='{{"pos": [x, y, z], "quat_xyzw": [x, y, z, w]}}'>
+<span title="empty: the camera is located from the calibration board (watchlearn calibrate print) in each recording's first frames">pose in the robot frame</span> <input id="camera-pose" size="60" placeholder='empty: from the board, or {{"pos": [x, y, z], "quat_xyzw": [x, y, z, w]}}'>
 <label title="the robot overlay's clean plate: the scene without the person, from each recording's first frames">clean plate from the first <input id="clean-plate-frames" type="number" min="1" size="4"> frames</label></fieldset>
 <fieldset><legend>Modules</legend>{modules}</fieldset>
 <fieldset><legend>Steps</legend>
