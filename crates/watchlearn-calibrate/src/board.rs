@@ -33,7 +33,7 @@ pub struct BoardPlacement {
     pub yaw_deg: f64,
 }
 
-/// A board file (`config/board.toml`): the layout and where it lies.
+/// A board file (`config/boards/default.toml`): the layout and where it lies.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Board {

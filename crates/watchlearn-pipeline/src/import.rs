@@ -55,7 +55,7 @@ pub struct Recording {
 /// Which calibration board an import looks for when no `--camera-pose` is given.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub enum BoardChoice {
-    /// The shipped board (`config/board.toml`, `watchlearn calibrate print`); not seeing it
+    /// The shipped board (`config/boards/default.toml`, `watchlearn calibrate print`); not seeing it
     /// leaves the pose unknown, as the account says.
     #[default]
     Shipped,

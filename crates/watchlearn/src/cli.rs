@@ -839,7 +839,7 @@ pub struct RecordingArgs {
     #[arg(long, value_name = "FILE")]
     pub camera_pose: Option<PathBuf>,
     /// The calibration board's file (layout and where it lies; default the shipped
-    /// config/board.toml's, printed by `watchlearn calibrate print`). Given, the recording must
+    /// config/boards/default.toml's, printed by `watchlearn calibrate print`). Given, the recording must
     /// show it.
     #[arg(long, value_name = "FILE", conflicts_with_all = ["camera_pose", "no_board"])]
     pub board: Option<PathBuf>,
@@ -888,7 +888,7 @@ impl RecordingArgs {
 pub enum CalibrateAction {
     /// Write the board as a PNG to print (at 100 %), with the sizes to check.
     Print {
-        /// The board file (default the shipped config/board.toml's board).
+        /// The board file (default the shipped config/boards/default.toml's board).
         #[arg(long, value_name = "FILE")]
         board: Option<PathBuf>,
         #[arg(long, value_name = "FILE.png")]

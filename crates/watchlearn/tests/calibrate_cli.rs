@@ -25,7 +25,7 @@ fn the_printed_board_is_the_shipped_board_file_and_its_tags_read_back() {
     // 280 mm at 300 dpi.
     assert_eq!(picture.dimensions(), (3307, 2480));
     // The shipped file describes the board the binary prints by default.
-    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/board.toml");
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/boards/default.toml");
     let from_file = root.path().join("from-file.png");
     ok(&watchlearn(&[
         "calibrate",
@@ -168,7 +168,7 @@ fn no_board_leaves_the_pose_unknown_unless_a_board_was_asked_for() {
             .is_none()
     );
     // Asked for, the board must show: refused, nothing left behind.
-    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/board.toml");
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/boards/default.toml");
     let refused = watchlearn(&[
         "import",
         "folder",

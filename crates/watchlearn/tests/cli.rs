@@ -98,6 +98,28 @@ fn every_shipped_config_file_parses() {
             stderr_line(&out)
         );
     }
+    // The calibration boards are files of another kind: each one prints.
+    let boards = std::fs::read_dir(root.join("boards")).unwrap();
+    let png = std::env::temp_dir().join(format!("watchlearn-board-{}.png", std::process::id()));
+    for board in boards.map(|e| e.unwrap().path()) {
+        let out = watchlearn(&[
+            "calibrate",
+            "print",
+            "--board",
+            board.to_str().unwrap(),
+            "--out",
+            png.to_str().unwrap(),
+            "--dpi",
+            "72",
+        ]);
+        assert!(
+            out.status.success(),
+            "{}: {}",
+            board.display(),
+            stderr_line(&out)
+        );
+    }
+    std::fs::remove_file(&png).ok();
 }
 
 #[test]
