@@ -202,12 +202,22 @@ impl Board {
     }
 }
 
+/// Which code bit sits at data cell (i, j) (`[j][i]`, 1..=6 each), from the family's layout:
+/// a lookup, because [`Board::is_black`] runs for every ray the simulator casts on the board.
+const BIT_AT: [[u8; 8]; 8] = {
+    let mut at = [[u8::MAX; 8]; 8];
+    let mut b = 0;
+    while b < tag36h11::BITS {
+        at[tag36h11::BIT_Y[b] as usize][tag36h11::BIT_X[b] as usize] = b as u8;
+        b += 1;
+    }
+    at
+};
+
 /// Whether data cell (i, j) of tag `id` (inside the black ring, 1..=6) is white.
 fn tag_bit(id: u32, i: u8, j: u8) -> bool {
-    let code = tag36h11::CODES[id as usize];
-    (0..tag36h11::BITS)
-        .find(|&b| tag36h11::BIT_X[b] == i && tag36h11::BIT_Y[b] == j)
-        .is_some_and(|b| code & (1u64 << (tag36h11::BITS - 1 - b)) != 0)
+    let b = BIT_AT[j as usize][i as usize];
+    b != u8::MAX && tag36h11::CODES[id as usize] & (1u64 << (tag36h11::BITS - 1 - b as usize)) != 0
 }
 
 /// The board as a printable greyscale picture at `px_per_m` (e.g. 300 dpi ≈ 11811 px/m),

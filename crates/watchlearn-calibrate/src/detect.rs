@@ -20,10 +20,6 @@ pub struct TagSighting {
 /// score tens to hundreds, false positives a few).
 const MIN_MARGIN: f32 = 20.0;
 
-/// AprilTag reports corners with the first pixel's centre at 0.5 already (its quad fitting
-/// works on pixel edges); kept as a named constant because `tests/board.rs` measures it.
-const PIXEL_CENTRE_SHIFT: f64 = 0.0;
-
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum DetectError {
     #[error("{got} bytes for a {width}×{height} RGB image (expected {expected})")]
@@ -90,9 +86,9 @@ pub fn detect_tags(
         .filter(|d| d.decision_margin() >= MIN_MARGIN)
         .map(|d| TagSighting {
             id: d.id() as u32,
-            corners: d
-                .corners()
-                .map(|[u, v]| [u + PIXEL_CENTRE_SHIFT, v + PIXEL_CENTRE_SHIFT]),
+            // AprilTag fits quads on pixel edges: its corners already have the first pixel's
+            // centre at 0.5 (`tests/board.rs` measures it on a print).
+            corners: d.corners(),
             margin: d.decision_margin(),
             hamming: d.hamming() as u32,
         })

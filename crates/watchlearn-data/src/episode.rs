@@ -402,13 +402,7 @@ impl EpisodeWriter {
         meta.frame_count = self.frame_count;
         let frames_path = self.temp.join(FRAMES_FILE);
         self.frames.flush().map_err(io_err(&frames_path))?;
-        let meta_path = self.temp.join(META_FILE);
-        let text = serde_json::to_string_pretty(&meta).map_err(|cause| DataError::Json {
-            path: meta_path.clone(),
-            line: 0,
-            cause,
-        })?;
-        fs::write(&meta_path, text + "\n").map_err(io_err(&meta_path))?;
+        write_meta(&self.temp.join(META_FILE), &meta)?;
         fs::rename(&self.temp, &self.destination).map_err(io_err(&self.destination))?;
         self.finished = true;
         Ok(self.destination.clone())
@@ -423,6 +417,16 @@ impl Drop for EpisodeWriter {
             let _ = fs::remove_dir_all(&self.temp);
         }
     }
+}
+
+/// `meta` as pretty JSON at `path`.
+fn write_meta(path: &Path, meta: &EpisodeMeta) -> Result<(), DataError> {
+    let text = serde_json::to_string_pretty(meta).map_err(|cause| DataError::Json {
+        path: path.to_path_buf(),
+        line: 0,
+        cause,
+    })?;
+    fs::write(path, text + "\n").map_err(io_err(path))
 }
 
 /// An episode opened for reading: metadata and frame records in memory, images on demand.
@@ -449,12 +453,7 @@ impl Episode {
     pub fn rewrite_meta(&mut self, meta: EpisodeMeta) -> Result<(), DataError> {
         let path = self.dir.join(META_FILE);
         let temp = self.dir.join(format!(".{META_FILE}.partial"));
-        let text = serde_json::to_string_pretty(&meta).map_err(|cause| DataError::Json {
-            path: path.clone(),
-            line: 0,
-            cause,
-        })?;
-        fs::write(&temp, text + "\n").map_err(io_err(&temp))?;
+        write_meta(&temp, &meta)?;
         fs::rename(&temp, &path).map_err(io_err(&path))?;
         self.meta = meta;
         Ok(())

@@ -1,4 +1,5 @@
-//! `watchlearn calibrate`: the calibration board as a file to print.
+//! `watchlearn calibrate`: the calibration board as a file to print; how a board fix is
+//! recorded in an episode.
 
 use std::path::Path;
 
@@ -43,4 +44,18 @@ pub fn print_command(board_file: Option<&Path>, out: &Path, dpi: f64) -> anyhow:
         board.placement.position_m[2],
         board.placement.yaw_deg
     ))
+}
+
+/// What an episode's camera records of a pose found from `board` (`cameras[].calibration`).
+pub(crate) fn calibration_record(
+    board: &watchlearn_calibrate::Board,
+    fix: &watchlearn_calibrate::CameraFix,
+) -> watchlearn_data::CalibrationRecord {
+    watchlearn_data::CalibrationRecord {
+        board: serde_json::to_value(board).expect("a board is plain numbers"),
+        tags: fix.tags.clone(),
+        frames: fix.frames,
+        frames_with_board: fix.frames_with_board,
+        rms_px: fix.rms_px,
+    }
 }

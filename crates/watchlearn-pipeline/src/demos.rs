@@ -162,7 +162,6 @@ fn episode_meta(
     fixes: &std::collections::BTreeMap<String, watchlearn_calibrate::CameraFix>,
 ) -> EpisodeMeta {
     let config = env.config();
-    let board_json = serde_json::to_value(watchlearn_calibrate::DEFAULT_BOARD).unwrap_or_default();
     EpisodeMeta {
         format: FORMAT_NAME.into(),
         version: FORMAT_VERSION,
@@ -209,12 +208,11 @@ fn episode_meta(
                         .enabled
                         .then(|| (rig.tilt.into(), rig.offset.into())),
                     has_labels: true,
-                    calibration: fix.map(|f| watchlearn_data::CalibrationRecord {
-                        board: board_json.clone(),
-                        tags: f.tags.clone(),
-                        frames: f.frames,
-                        frames_with_board: f.frames_with_board,
-                        rms_px: f.rms_px,
+                    calibration: fix.map(|f| {
+                        crate::calibrate::calibration_record(
+                            &watchlearn_calibrate::DEFAULT_BOARD,
+                            f,
+                        )
                     }),
                     true_camera_to_world: fix.map(|_| truth),
                 }

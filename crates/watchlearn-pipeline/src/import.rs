@@ -110,13 +110,7 @@ fn locate_from_board(dir: &Path, recording: &Recording) -> anyhow::Result<String
     };
     let mut meta = episode.meta.clone();
     meta.cameras[0].camera_to_world = PoseRecord::from_isometry(&fix.camera_to_world);
-    meta.cameras[0].calibration = Some(watchlearn_data::CalibrationRecord {
-        board: serde_json::to_value(board)?,
-        tags: fix.tags.clone(),
-        frames: fix.frames,
-        frames_with_board: fix.frames_with_board,
-        rms_px: fix.rms_px,
-    });
+    meta.cameras[0].calibration = Some(crate::calibrate::calibration_record(&board, &fix));
     episode.rewrite_meta(meta)?;
     let p = fix.camera_to_world.translation.vector;
     Ok(format!(

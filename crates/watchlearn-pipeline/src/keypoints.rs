@@ -568,7 +568,7 @@ fn robot_from_camera(
                 * nalgebra::UnitQuaternion::from_scaled_axis(nalgebra::Vector3::from(tilt))
                     .inverse()
         }
-        None => actual,
+        None => applied,
     };
     let rotation = match mode {
         FrameMode::Naive => nominal,

@@ -7,7 +7,7 @@
 use nalgebra::{Isometry3, Point3, Translation3, Vector3};
 use watchlearn_calibrate::Board;
 
-use crate::render::{Camera, Frame, SceneItem};
+use crate::render::{Camera, SceneItem};
 use crate::robot::ShapeKind;
 use crate::scene::labels;
 
@@ -36,39 +36,42 @@ pub fn board_item(board: &Board) -> SceneItem {
     }
 }
 
-/// Darkens the board's pixels in `frame` (rendered from `camera` with [`board_item`] in the
-/// scene) by the share of each pixel's rays that land on black print.
-pub fn paint_board(frame: &mut Frame, camera: &Camera, board: &Board) {
+/// Darkens the board's pixels of a `width`-wide render (row-major RGB8 and labels, drawn from
+/// `camera` with [`board_item`] in the scene) by the share of each pixel's rays that land on
+/// black print.
+pub fn paint_board(
+    rgb: &mut [u8],
+    label_image: &[u16],
+    width: usize,
+    camera: &Camera,
+    board: &Board,
+) {
     let board_from_camera = board.world_from_board().inverse() * camera.pose.0;
     let origin = board_from_camera * Point3::origin();
     let k = camera.intrinsics;
     let n = RAYS_PER_AXIS as f64;
-    for py in 0..frame.height {
-        for px in 0..frame.width {
-            let i = py * frame.width + px;
-            if frame.labels[i] != labels::BOARD {
-                continue;
-            }
-            let mut black = 0usize;
-            for s in 0..RAYS_PER_AXIS * RAYS_PER_AXIS {
-                let u = px as f64 + ((s % RAYS_PER_AXIS) as f64 + 0.5) / n;
-                let v = py as f64 + ((s / RAYS_PER_AXIS) as f64 + 0.5) / n;
-                let ray = board_from_camera.rotation
-                    * Vector3::new((u - k.cx) / k.fx, (v - k.cy) / k.fy, 1.0);
-                if ray.z.abs() < 1e-12 {
-                    continue;
-                }
-                let t = -origin.z / ray.z;
-                if t <= 0.0 {
-                    continue;
-                }
+    for (i, _) in label_image
+        .iter()
+        .enumerate()
+        .filter(|(_, l)| **l == labels::BOARD)
+    {
+        let (px, py) = ((i % width) as f64, (i / width) as f64);
+        let mut black = 0usize;
+        for s in 0..RAYS_PER_AXIS * RAYS_PER_AXIS {
+            let u = px + ((s % RAYS_PER_AXIS) as f64 + 0.5) / n;
+            let v = py + ((s / RAYS_PER_AXIS) as f64 + 0.5) / n;
+            let ray = board_from_camera.rotation
+                * Vector3::new((u - k.cx) / k.fx, (v - k.cy) / k.fy, 1.0);
+            let t = -origin.z / ray.z;
+            // Rays along or away from the face miss it (t is then infinite, NaN or negative).
+            if t.is_finite() && t > 0.0 {
                 let hit = origin + ray * t;
                 black += usize::from(board.is_black(hit.x, hit.y));
             }
-            let dark = 1.0 - (1.0 - BLACK_OVER_WHITE) * black as f32 / (n * n) as f32;
-            for c in &mut frame.rgb[3 * i..3 * i + 3] {
-                *c = (f32::from(*c) * dark + 0.5) as u8;
-            }
+        }
+        let dark = 1.0 - (1.0 - BLACK_OVER_WHITE) * black as f32 / (n * n) as f32;
+        for c in &mut rgb[3 * i..3 * i + 3] {
+            *c = (f32::from(*c) * dark + 0.5) as u8;
         }
     }
 }

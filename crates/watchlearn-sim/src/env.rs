@@ -341,16 +341,7 @@ impl Env {
                     &keypoints_world,
                     NoiseStream::Calibration,
                 );
-                let mut frame = Frame {
-                    width: view.width,
-                    height: view.height,
-                    rgb: std::mem::take(&mut view.rgb),
-                    depth_m: Vec::new(),
-                    labels: std::mem::take(&mut view.labels),
-                };
-                crate::board::paint_board(&mut frame, &camera, board);
-                view.rgb = frame.rgb;
-                view.labels = frame.labels;
+                crate::board::paint_board(&mut view.rgb, &view.labels, view.width, &camera, board);
                 view
             })
             .collect()

@@ -61,10 +61,7 @@ fn recorded_human_demos_open_as_episodes_and_become_a_gif() {
         let truth = camera.true_camera_to_world.as_ref().unwrap().to_isometry();
         let estimate = camera.camera_to_world.to_isometry();
         assert_ne!(estimate, truth);
-        let moved = (estimate.translation.vector - truth.translation.vector).norm();
-        let turned = (estimate.rotation.inverse() * truth.rotation)
-            .angle()
-            .to_degrees();
+        let (moved, turned) = watchlearn_calibrate::pose_error(&estimate, &truth);
         assert!(
             moved < 0.01 && turned < 1.0,
             "{}: {moved} m, {turned}°",
